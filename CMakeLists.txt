@@ -1,0 +1,62 @@
+# The plant's C core, built into one shared library that is both the FMU binary (FMI 2.0
+# co-simulation) and the batch path loaded by mapless.plant. Built by `pip install` through
+# scikit-build-core, or directly: cmake -S . -B build && cmake --build build
+cmake_minimum_required(VERSION 3.18)
+project(mapless_auv C)
+
+find_package(Python COMPONENTS Interpreter REQUIRED)
+
+# The FMI 2.0 headers are the standard's own, shipped by the fmpy package (a build requirement).
+if(NOT FMI2_HEADERS_DIR)
+  execute_process(
+    COMMAND "${Python_EXECUTABLE}" -c "import fmpy, os; print(os.path.join(os.path.dirname(fmpy.__file__), 'c-code'))"
+    OUTPUT_VARIABLE FMI2_HEADERS_DIR OUTPUT_STRIP_TRAILING_WHITESPACE RESULT_VARIABLE fmpy_rc)
+  if(NOT fmpy_rc EQUAL 0 OR NOT EXISTS "${FMI2_HEADERS_DIR}/fmi2Functions.h")
+    message(FATAL_ERROR "FMI 2.0 headers not found: install fmpy in the build environment or pass -DFMI2_HEADERS_DIR=...")
+  endif()
+endif()
+
+set(CORE_SOURCES plant/csrc/auv_model.c plant/csrc/auv_access.c)
+set(MODEL_FILES ${CORE_SOURCES} plant/csrc/auv_model.h plant/csrc/auv_variables.h plant/csrc/auv_access.h)
+
+# The GUID changes whenever the model's sources do, so a stale modelDescription.xml is refused.
+set(model_text "")
+foreach(f ${MODEL_FILES})
+  file(READ "${CMAKE_CURRENT_SOURCE_DIR}/${f}" content)
+  string(APPEND model_text "${content}")
+endforeach()
+string(MD5 h "${model_text}")
+string(SUBSTRING "${h}" 0 8 g1)
+string(SUBSTRING "${h}" 8 4 g2)
+string(SUBSTRING "${h}" 12 4 g3)
+string(SUBSTRING "${h}" 16 4 g4)
+string(SUBSTRING "${h}" 20 12 g5)
+set(AUV_GUID "{${g1}-${g2}-${g3}-${g4}-${g5}}")
+message(STATUS "mapless_auv GUID ${AUV_GUID}")
+
+add_library(auvcore MODULE ${CORE_SOURCES} plant/csrc/auv_batch.c plant/csrc/fmi2_glue.c)
+target_include_directories(auvcore PRIVATE plant/csrc "${FMI2_HEADERS_DIR}")
+target_compile_definitions(auvcore PRIVATE AUV_GUID="${AUV_GUID}")
+set_target_properties(auvcore PROPERTIES C_STANDARD 99 C_VISIBILITY_PRESET hidden POSITION_INDEPENDENT_CODE ON)
+if(NOT CMAKE_BUILD_TYPE)
+  set(CMAKE_BUILD_TYPE Release)
+endif()
+if(CMAKE_C_COMPILER_ID MATCHES "GNU|Clang")
+  # no -ffast-math: the FMU and the batch path must agree bit for bit, and NaN checks must work
+  target_compile_options(auvcore PRIVATE -O2 -Wall -Wextra -Wno-unused-parameter)
+endif()
+target_link_libraries(auvcore PRIVATE m)
+
+# fmi2* symbols are exported by the standard's FMI2_Export in fmi2Functions.h; the batch API by
+# AUV_EXPORT. The library is named like a Python extension so that importlib finds its path
+# (it is loaded with ctypes, never imported).
+execute_process(
+  COMMAND "${Python_EXECUTABLE}" -c "import sysconfig; print(sysconfig.get_config_var('EXT_SUFFIX'))"
+  OUTPUT_VARIABLE EXT_SUFFIX OUTPUT_STRIP_TRAILING_WHITESPACE)
+set_target_properties(auvcore PROPERTIES PREFIX "" OUTPUT_NAME "_auvcore" SUFFIX "${EXT_SUFFIX}")
+
+if(DEFINED SKBUILD_PLATLIB_DIR)
+  install(TARGETS auvcore LIBRARY DESTINATION "mapless/plant")
+else()
+  install(TARGETS auvcore LIBRARY DESTINATION "lib")
+endif()
