@@ -6,6 +6,8 @@ import argparse
 import importlib
 import sys
 
+from mapless.errors import UserError
+
 # Modules that define register(subparsers); each adds its subcommands.
 COMMAND_MODULES = (
     "mapless.plant.cli",
@@ -17,10 +19,6 @@ COMMAND_MODULES = (
     "mapless.bench",
     "mapless.demo",
 )
-
-
-class UserError(Exception):
-    """A problem with the user's input: printed as one clear line, exit status 2."""
 
 
 def build_parser() -> argparse.ArgumentParser:
