@@ -71,7 +71,7 @@
     PREAL(216, "N_vv", "parameter", "quadratic damping N_|v|v, Eq. (9)", "kg", 0.0, m->p.N_vv) \
     PREAL(217, "N_rv", "parameter", "quadratic damping N_|r|v, Eq. (9)", "kg.m", 0.0, m->p.N_rv) \
     PREAL(218, "N_vr", "parameter", "quadratic damping N_|v|r, Eq. (9)", "kg.m", 0.0, m->p.N_vr) \
-    PREAL(219, "N_rr", "parameter", "quadratic damping N_|r|r, Eq. (9)", "kg.m2", -500.0, m->p.N_rr) \
+    PREAL(219, "N_rr", "parameter", "quadratic damping N_|r|r, Eq. (9)", "kg.m2", -980.0, m->p.N_rr) \
     PREAL(220, "thrust_max", "parameter", "force limit of each propeller (10 kgf)", "N", 98.0665, m->p.thrust_max) \
     PREAL(221, "prop_offset", "parameter", "propeller distance from the centreline", "m", 0.2, m->p.prop_offset) \
     PREAL(222, "length", "parameter", "hull length", "m", 1.46, m->p.length) \

@@ -37,7 +37,12 @@ static void log_msg(fmu_instance *c, fmi2Status status, const char *category, co
     va_start(ap, fmt);
     vsnprintf(buf, sizeof buf, fmt, ap);
     va_end(ap);
-    c->cb.logger(c->cb.componentEnvironment, c->instance_name, status, category, "%s", buf);
+    /* pass the text as the format with '%' doubled, for importers that format and those that don't */
+    char esc[2 * sizeof buf];
+    size_t j = 0;
+    for (size_t i = 0; buf[i] && j + 2 < sizeof esc; i++) { if (buf[i] == '%') esc[j++] = '%'; esc[j++] = buf[i]; }
+    esc[j] = 0;
+    c->cb.logger(c->cb.componentEnvironment, c->instance_name, status, category, esc);
 }
 
 static fmi2Status error(fmu_instance *c, const char *fmt_reason) {

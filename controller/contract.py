@@ -1,0 +1,108 @@
+"""The observation and action contract between the plant, the policy and the controller.
+
+Defined once, here, on the controller side (numpy only: it runs onboard), and used by the
+training environment, the ONNX export and the 2 Hz loop alike. Paper, Section 3.1 and Eq. (11):
+the observation is the ten sonar ranges, the target's position in the body frame and the
+vehicle's velocity; the action is the normalised surge force and yaw moment.
+
+Units are SI (metres, m/s, rad/s); the policy's own normalisation of these inputs is inside
+the exported ONNX graph, so callers always pass raw values.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+N_SONARS = 10
+SONAR_RANGE_M = 20.0
+CONTROL_PERIOD_S = 0.5  # the paper's step: "the planning system can output regularly at 0.5 s"
+
+OBSERVATION_NAMES = (
+    *(f"sonar_{i}" for i in range(1, N_SONARS + 1)),  # m, 1 = 90 deg to port ... 10 = 90 deg to starboard
+    "target_x_body",  # m, ahead of the vehicle
+    "target_y_body",  # m, to starboard
+    "u",  # m/s, surge over ground
+    "v",  # m/s, sway over ground
+    "r",  # rad/s, yaw rate
+)
+OBS_DIM = len(OBSERVATION_NAMES)  # 15
+
+ACTION_NAMES = ("surge_cmd", "yaw_cmd")
+ACTION_DIM = 2
+ACTION_LOW = np.array([-0.2, -1.0], dtype=np.float32)
+ACTION_HIGH = np.array([1.0, 1.0], dtype=np.float32)
+
+# Physical bounds an observation must respect; the controller's failsafe refuses values
+# outside them (a broken sensor, not a manoeuvre).
+OBSERVATION_LIMITS = {
+    "sonar": (0.0, SONAR_RANGE_M),
+    "target_body": (-5000.0, 5000.0),
+    "u": (-5.0, 5.0),
+    "v": (-5.0, 5.0),
+    "r": (-3.0, 3.0),
+}
+
+
+def target_in_body(north, east, psi, target_north, target_east):
+    """The target's position in the body frame, R(psi)^T (p_target - p), Eq. (3)."""
+    dn = np.asarray(target_north) - np.asarray(north)
+    de = np.asarray(target_east) - np.asarray(east)
+    c, s = np.cos(psi), np.sin(psi)
+    return c * dn + s * de, -s * dn + c * de
+
+
+def build_observation(sonar, north, east, psi, u, v, r, target_north, target_east) -> np.ndarray:
+    """Observation(s) of Eq. (11): shape (..., 15), float32.
+
+    `sonar` has shape (..., 10); the other arguments broadcast against its leading shape.
+    """
+    sonar = np.asarray(sonar, dtype=np.float64)
+    if sonar.shape[-1] != N_SONARS:
+        raise ValueError(f"sonar must have {N_SONARS} ranges in its last axis, got shape {sonar.shape}")
+    x_b, y_b = target_in_body(north, east, psi, target_north, target_east)
+    lead = sonar.shape[:-1]
+    out = np.empty(lead + (OBS_DIM,), dtype=np.float32)
+    out[..., :N_SONARS] = np.clip(sonar, 0.0, SONAR_RANGE_M)
+    out[..., 10] = np.broadcast_to(x_b, lead)
+    out[..., 11] = np.broadcast_to(y_b, lead)
+    out[..., 12] = np.broadcast_to(u, lead)
+    out[..., 13] = np.broadcast_to(v, lead)
+    out[..., 14] = np.broadcast_to(r, lead)
+    return out
+
+
+def clip_action(action) -> np.ndarray:
+    """Clip to the paper's ranges: surge in [-0.2, 1], yaw in [-1, 1]."""
+    return np.clip(np.asarray(action, dtype=np.float32), ACTION_LOW, ACTION_HIGH)
+
+
+def observation_problems(obs) -> list[str]:
+    """What is wrong with one observation (NaN, out of physical range); empty if fine."""
+    obs = np.asarray(obs, dtype=np.float64).reshape(-1)
+    if obs.shape != (OBS_DIM,):
+        return [f"observation has {obs.size} values, expected {OBS_DIM}"]
+    problems = [f"{OBSERVATION_NAMES[i]} is not finite" for i in np.flatnonzero(~np.isfinite(obs))]
+    if problems:
+        return problems
+    lo, hi = OBSERVATION_LIMITS["sonar"]
+    for i in range(N_SONARS):
+        if not lo <= obs[i] <= hi:
+            problems.append(f"{OBSERVATION_NAMES[i]} = {obs[i]:.3g} m outside [{lo}, {hi}]")
+    checks = [(10, "target_body"), (11, "target_body"), (12, "u"), (13, "v"), (14, "r")]
+    for i, key in checks:
+        lo, hi = OBSERVATION_LIMITS[key]
+        if not lo <= obs[i] <= hi:
+            problems.append(f"{OBSERVATION_NAMES[i]} = {obs[i]:.3g} outside [{lo}, {hi}]")
+    return problems
+
+
+# Metadata keys written into the exported ONNX model and checked by the controller at start.
+ONNX_INPUT_NAME = "observation"
+ONNX_OUTPUT_NAME = "action"
+ONNX_METADATA = {
+    "mapless.contract": "1",
+    "mapless.observation": ",".join(OBSERVATION_NAMES),
+    "mapless.action": ",".join(ACTION_NAMES),
+    "mapless.action_low": ",".join(repr(float(x)) for x in ACTION_LOW),
+    "mapless.action_high": ",".join(repr(float(x)) for x in ACTION_HIGH),
+    "mapless.control_period_s": repr(CONTROL_PERIOD_S),
+}
