@@ -15,6 +15,9 @@
 #endif
 
 static double clampd(double x, double lo, double hi) { return x < lo ? lo : (x > hi ? hi : x); }
+/* sqrt of the sum of squares: libm's hypot guards against overflow we cannot have here, and is
+ * several times slower on the hot path (collision and sonar checks run 50 times a second). */
+static double norm2(double a, double b) { return sqrt(a * a + b * b); }
 
 /* ------------------------------------------------------------------ random numbers ---- */
 /* xoshiro256** seeded through splitmix64: small, fast, and the same on every platform, so a
@@ -82,7 +85,7 @@ int auv_set_obstacles(auv_model *m, const char *text) {
  *   polygon N1 E1 N2 E2 N3 E3 ...         (simple polygon, at least 3 points)
  * Boxes become 4-point polygons. */
 void auv_world_free(auv_world *w) {
-    free(w->obstacles); free(w->vn); free(w->ve);
+    free(w->obstacles); free(w->vn); free(w->ve); free(w->scratch);
     memset(w, 0, sizeof *w);
 }
 
@@ -106,7 +109,7 @@ static void finish_polygon(auv_world *w, auv_obstacle *o) {
     for (int k = 0; k < o->n_vertices; k++) { cn += w->vn[o->first_vertex + k]; ce += w->ve[o->first_vertex + k]; }
     cn /= o->n_vertices; ce /= o->n_vertices;
     for (int k = 0; k < o->n_vertices; k++) {
-        double d = hypot(w->vn[o->first_vertex + k] - cn, w->ve[o->first_vertex + k] - ce);
+        double d = norm2(w->vn[o->first_vertex + k] - cn, w->ve[o->first_vertex + k] - ce);
         if (d > rmax) rmax = d;
     }
     o->cn = cn; o->ce = ce; o->radius = rmax;
@@ -189,38 +192,36 @@ int auv_world_parse(auv_world *w, const char *text, char *err, int err_len) {
         }
         w->n_obstacles++;
     }
+    w->scratch = malloc((size_t)(w->n_obstacles > 0 ? w->n_obstacles : 1) * sizeof(double));
+    if (!w->scratch) { snprintf(err, err_len, "out of memory"); auv_world_free(w); return -1; }
     return 0;
 }
 
 /* -------------------------------------------------------------------- geometry ---- */
 static double cross2(double an, double ae, double bn, double be) { return an * be - ae * bn; }
 
-/* Distance between segments p0-p1 and q0-q1 (0 when they cross). */
-static double seg_seg_dist(double p0n, double p0e, double p1n, double p1e,
-                           double q0n, double q0e, double q1n, double q1e) {
+/* Squared distance from point p to segment a-b. */
+static double point_seg_dist2(double pn, double pe, double an, double ae, double bn, double be) {
+    double sn = bn - an, se = be - ae, len2 = sn * sn + se * se;
+    double t = len2 > 0 ? clampd(((pn - an) * sn + (pe - ae) * se) / len2, 0.0, 1.0) : 0.0;
+    double dn = pn - (an + t * sn), de = pe - (ae + t * se);
+    return dn * dn + de * de;
+}
+
+/* Squared distance between segments p0-p1 and q0-q1 (0 when they cross). */
+static double seg_seg_dist2(double p0n, double p0e, double p1n, double p1e,
+                            double q0n, double q0e, double q1n, double q1e) {
     double dn = p1n - p0n, de = p1e - p0e, en = q1n - q0n, ee = q1e - q0e;
     double d1 = cross2(en, ee, p0n - q0n, p0e - q0e), d2 = cross2(en, ee, p1n - q0n, p1e - q0e);
     double d3 = cross2(dn, de, q0n - p0n, q0e - p0e), d4 = cross2(dn, de, q1n - p0n, q1e - p0e);
     if (((d1 > 0 && d2 < 0) || (d1 < 0 && d2 > 0)) && ((d3 > 0 && d4 < 0) || (d3 < 0 && d4 > 0))) return 0.0;
     /* otherwise the minimum is at an endpoint of one against the other */
-    double best = DBL_MAX;
-    const double pts[4][2] = {{p0n, p0e}, {p1n, p1e}, {q0n, q0e}, {q1n, q1e}};
-    for (int k = 0; k < 4; k++) {
-        double an, ae, bn, be;
-        if (k < 2) { an = q0n; ae = q0e; bn = q1n; be = q1e; } else { an = p0n; ae = p0e; bn = p1n; be = p1e; }
-        double sn = bn - an, se = be - ae, len2 = sn * sn + se * se;
-        double t = len2 > 0 ? ((pts[k][0] - an) * sn + (pts[k][1] - ae) * se) / len2 : 0.0;
-        t = clampd(t, 0.0, 1.0);
-        double d = hypot(pts[k][0] - (an + t * sn), pts[k][1] - (ae + t * se));
-        if (d < best) best = d;
-    }
-    return best;
+    return fmin(fmin(point_seg_dist2(p0n, p0e, q0n, q0e, q1n, q1e), point_seg_dist2(p1n, p1e, q0n, q0e, q1n, q1e)),
+                fmin(point_seg_dist2(q0n, q0e, p0n, p0e, p1n, p1e), point_seg_dist2(q1n, q1e, p0n, p0e, p1n, p1e)));
 }
 
 static double point_seg_dist(double pn, double pe, double an, double ae, double bn, double be) {
-    double sn = bn - an, se = be - ae, len2 = sn * sn + se * se;
-    double t = len2 > 0 ? clampd(((pn - an) * sn + (pe - ae) * se) / len2, 0.0, 1.0) : 0.0;
-    return hypot(pn - (an + t * sn), pe - (ae + t * se));
+    return sqrt(point_seg_dist2(pn, pe, an, ae, bn, be));
 }
 
 /* Even-odd point-in-polygon test (the polygon may be concave). */
@@ -243,16 +244,18 @@ static double segment_obstacle_dist(const auv_world *w, const auv_obstacle *o,
     if (point_in_polygon(w, o, an, ae) || point_in_polygon(w, o, bn, be)) return 0.0;
     double best = DBL_MAX;
     for (int i = 0, j = o->n_vertices - 1; i < o->n_vertices; j = i++) {
-        double d = seg_seg_dist(an, ae, bn, be, w->vn[o->first_vertex + j], w->ve[o->first_vertex + j],
-                                w->vn[o->first_vertex + i], w->ve[o->first_vertex + i]);
-        if (d < best) best = d;
+        double d2 = seg_seg_dist2(an, ae, bn, be, w->vn[o->first_vertex + j], w->ve[o->first_vertex + j],
+                                  w->vn[o->first_vertex + i], w->ve[o->first_vertex + i]);
+        if (d2 < best) best = d2;
         if (best == 0.0) break;
     }
-    return best;
+    return sqrt(best);
 }
 
-double auv_segment_clearance(const auv_model *m, double an, double ae, double bn, double be) {
-    double best = DBL_MAX;
+/* Distance from segment a-b to the nearest obstacle or wall, exact when it is below `limit`;
+ * otherwise some value >= limit (the search stops once nothing nearer than `limit` remains). */
+static double clearance_below(const auv_model *m, double an, double ae, double bn, double be, double limit) {
+    double best = limit;
     if (m->p.walls) {
         /* distance to each boundary line is linear along the segment: the minimum is at an end */
         const double ends[2][2] = {{an, ae}, {bn, be}};
@@ -262,16 +265,29 @@ double auv_segment_clearance(const auv_model *m, double an, double ae, double bn
         }
         if (best < 0) best = 0;
     }
-    double mn = 0.5 * (an + bn), me = 0.5 * (ae + be), half = 0.5 * hypot(bn - an, be - ae);
-    for (int i = 0; i < m->world.n_obstacles && best > 0; i++) {
-        const auv_obstacle *o = &m->world.obstacles[i];
-        /* broad phase: a lower bound from the bounding circles, exact distance only if it can win */
-        double lower = hypot(o->cn - mn, o->ce - me) - o->radius - half;
-        if (lower >= best) continue;
-        double d = segment_obstacle_dist(&m->world, o, an, ae, bn, be);
+    double mn = 0.5 * (an + bn), me = 0.5 * (ae + be), half = 0.5 * norm2(bn - an, be - ae);
+    /* broad phase: lower bounds from the bounding circles; exact distances in increasing order
+     * of the bound, stopping as soon as no remaining obstacle can be nearer */
+    const auv_world *w = &m->world;
+    double *lower = w->scratch;
+    for (int i = 0; i < w->n_obstacles; i++) {
+        const auv_obstacle *o = &w->obstacles[i];
+        lower[i] = norm2(o->cn - mn, o->ce - me) - o->radius - half;
+    }
+    while (best > 0) {
+        int k = -1;
+        double lo = best;
+        for (int i = 0; i < w->n_obstacles; i++) if (lower[i] < lo) { lo = lower[i]; k = i; }
+        if (k < 0) break;
+        lower[k] = DBL_MAX; /* done */
+        double d = segment_obstacle_dist(w, &w->obstacles[k], an, ae, bn, be);
         if (d < best) best = d;
     }
     return best;
+}
+
+double auv_segment_clearance(const auv_model *m, double an, double ae, double bn, double be) {
+    return clearance_below(m, an, ae, bn, be, DBL_MAX);
 }
 
 /* ----------------------------------------------------------------------- sonars ---- */
@@ -313,7 +329,7 @@ static double wedge_segment_dist(const wedge *g, double an, double ae, double bn
     if (!clip_segment_to_wedge(g, an, ae, dn, de, &t0, &t1)) return DBL_MAX;
     double len2 = dn * dn + de * de;
     double t = len2 > 0 ? clampd(-(an * dn + ae * de) / len2, t0, t1) : t0;
-    return hypot(an + t * dn, ae + t * de);
+    return norm2(an + t * dn, ae + t * de);
 }
 
 static double ray_circle(double on, double oe, double un, double ue, double cn, double ce, double r) {
@@ -326,7 +342,7 @@ static double ray_circle(double on, double oe, double un, double ue, double cn, 
 }
 
 static double wedge_circle_dist(const wedge *g, double cn, double ce, double r) {
-    double pn = cn - g->on, pe = ce - g->oe, dc = hypot(pn, pe);
+    double pn = cn - g->on, pe = ce - g->oe, dc = norm2(pn, pe);
     if (dc <= r) return 0.0;
     if (g->is_ray) return ray_circle(g->on, g->oe, g->cn, g->ce, cn, ce, r);
     /* nearest point of the disc is along the centre direction: inside the wedge? */
@@ -358,7 +374,7 @@ double auv_sonar_range(const auv_model *m, int i, double north, double east, dou
     const auv_world *wd = &m->world;
     for (int k = 0; k < wd->n_obstacles; k++) {
         const auv_obstacle *o = &wd->obstacles[k];
-        if (hypot(o->cn - g.on, o->ce - g.oe) - o->radius >= best) continue; /* out of reach */
+        if (norm2(o->cn - g.on, o->ce - g.oe) - o->radius >= best) continue; /* out of reach */
         if (o->kind == AUV_OBS_CIRCLE) { best = fmin(best, wedge_circle_dist(&g, o->cn, o->ce, o->radius)); continue; }
         if (point_in_polygon(wd, o, g.on, g.oe)) return 0.0;
         for (int a = 0, b = o->n_vertices - 1; a < o->n_vertices; b = a++)
@@ -445,13 +461,16 @@ static void sample_ins(auv_model *m) {
     for (int i = 0; i < 6; i++) m->s.ins[i] = truth[i] + (sd[i] > 0 ? sd[i] * rng_normal(&m->s) : 0.0);
 }
 
-/* Collision (shell) and arrival (hull) at the current pose; both latch. */
-static void check_contacts(auv_model *m) {
+/* Collision (shell) and arrival (hull) at the current pose; both latch. The distance is needed
+ * exactly only where it can trigger a collision or lower min_clearance, so the search is cut
+ * there; `exact` asks for the exact clearance too (for the output, once per communication step). */
+static void check_contacts(auv_model *m, int exact) {
     double an, ae, bn, be;
     hull_segment(m, &an, &ae, &bn, &be);
-    double d = auv_segment_clearance(m, an, ae, bn, be);
-    m->s.clearance = d - m->p.hull_radius;
-    if (m->s.clearance < m->s.min_clearance) m->s.min_clearance = m->s.clearance;
+    double limit = exact ? DBL_MAX : fmax(m->p.shell_radius, m->s.min_clearance + m->p.hull_radius);
+    double d = clearance_below(m, an, ae, bn, be, limit);
+    if (exact) m->s.clearance = d - m->p.hull_radius;
+    if (d - m->p.hull_radius < m->s.min_clearance) m->s.min_clearance = d - m->p.hull_radius;
     if (d <= m->p.shell_radius) m->s.collided = 1;
     const auv_inputs *in = &m->in;
     if (in->target_north != m->s.last_target[0] || in->target_east != m->s.last_target[1] || in->target_radius != m->s.last_target[2]) {
@@ -503,7 +522,7 @@ int auv_init(auv_model *m) {
     s->nu_r[0] = p->initial_u; /* relative to the water */
     s->min_clearance = DBL_MAX;
     s->last_target[0] = m->in.target_north; s->last_target[1] = m->in.target_east; s->last_target[2] = m->in.target_radius;
-    check_contacts(m);
+    check_contacts(m, 1);
     sample_sonars(m);
     sample_ins(m);
     allocate(m, m->in.surge_cmd, m->in.yaw_cmd, &s->thrust_port, &s->thrust_starboard);
@@ -535,7 +554,7 @@ void auv_step(auv_model *m, int64_t n) {
         s->eta[0] = x[0]; s->eta[1] = x[1]; s->eta[2] = x[2];
         s->nu_r[0] = x[3]; s->nu_r[1] = x[4]; s->nu_r[2] = x[5];
         s->steps++;
-        check_contacts(m); /* every internal step (0.02 s by default), as the paper */
+        check_contacts(m, k == n - 1); /* every internal step (0.02 s by default), as the paper */
         if (s->steps % m->substeps_per_sonar == 0) sample_sonars(m);
         if (s->steps % m->substeps_per_ins == 0) sample_ins(m);
     }

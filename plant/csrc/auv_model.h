@@ -32,6 +32,7 @@ typedef struct {
     auv_obstacle *obstacles;
     int n_vertices;
     double *vn, *ve;     /* polygon vertices, north and east */
+    double *scratch;     /* one double per obstacle, for the broad phase */
 } auv_world;
 
 /* Parameters: set before initialisation (FMI "fixed" parameters). */
