@@ -190,7 +190,7 @@ class FmuPlant:
             raise UserError(f"{self.fmu_path}: no variable '{name}'")
         setter = {"Real": self.fmu.setReal, "Integer": self.fmu.setInteger,
                   "Boolean": self.fmu.setBoolean, "String": self.fmu.setString}[v.type]
-        conv = {"Real": float, "Integer": int, "Boolean": bool, "String": lambda s: str(s).encode()}[v.type]
+        conv = {"Real": float, "Integer": int, "Boolean": bool, "String": str}[v.type]
         setter([v.valueReference], [conv(value)])
 
     def get(self, name: str):
