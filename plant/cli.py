@@ -13,7 +13,23 @@ def _plot(args) -> int:
     return 0
 
 
+def _fmu(args) -> int:
+    from mapless.plant.fmu import build_fmu
+    from mapless.plant.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario) if args.scenario else None
+    path = build_fmu(args.out, scenario)
+    print(path)
+    return 0
+
+
 def register(sub) -> None:
+    f = sub.add_parser("fmu", help="write the plant as an FMI 2.0 co-simulation FMU")
+    f.add_argument("--out", required=True, metavar="FILE.fmu")
+    f.add_argument("--scenario", metavar="NAME_OR_FILE",
+                   help="its world, obstacles and start pose become the parameters' start values")
+    f.set_defaults(func=_fmu)
+
     p = sub.add_parser("plot", help="draw a scenario's map to a PNG")
     p.add_argument("--scenario", required=True, metavar="NAME_OR_FILE",
                    help="a bundled scenario (training, single-target, multi-target) or a .toml file")

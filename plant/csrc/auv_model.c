@@ -467,11 +467,19 @@ static void sample_ins(auv_model *m) {
 static void check_contacts(auv_model *m, int exact) {
     double an, ae, bn, be;
     hull_segment(m, &an, &ae, &bn, &be);
-    double limit = exact ? DBL_MAX : fmax(m->p.shell_radius, m->s.min_clearance + m->p.hull_radius);
-    double d = clearance_below(m, an, ae, bn, be, limit);
-    if (exact) m->s.clearance = d - m->p.hull_radius;
-    if (d - m->p.hull_radius < m->s.min_clearance) m->s.min_clearance = d - m->p.hull_radius;
-    if (d <= m->p.shell_radius) m->s.collided = 1;
+    auv_state *s = &m->s;
+    /* The segment's distance to the world is 1-Lipschitz in the motion of its points, so a lower
+     * bound carried from the last search, less the motion since, often shows that nothing can
+     * have changed (no collision, no new minimum) without searching at all. */
+    double limit = exact ? DBL_MAX : fmax(m->p.shell_radius, s->min_clearance + m->p.hull_radius);
+    if (exact || s->clearance_bound - s->moved_since_bound < limit) {
+        double d = clearance_below(m, an, ae, bn, be, limit); /* exact below limit, else >= limit */
+        if (exact) s->clearance = d - m->p.hull_radius;
+        if (d - m->p.hull_radius < s->min_clearance) s->min_clearance = d - m->p.hull_radius;
+        if (d <= m->p.shell_radius) s->collided = 1;
+        s->clearance_bound = d;
+        s->moved_since_bound = 0.0;
+    }
     const auv_inputs *in = &m->in;
     if (in->target_north != m->s.last_target[0] || in->target_east != m->s.last_target[1] || in->target_radius != m->s.last_target[2]) {
         m->s.target_reached = 0; /* a new target clears the latch */
@@ -551,6 +559,9 @@ void auv_step(auv_model *m, int64_t n) {
         for (int i = 0; i < 6; i++) xt[i] = x[i] + h * k3[i];
         deriv(p, Minv, xt, tau_u, tau_r, cn, ce, k4);
         for (int i = 0; i < 6; i++) x[i] += h / 6.0 * (k1[i] + 2 * k2[i] + 2 * k3[i] + k4[i]);
+        /* largest displacement of any point of the hull segment over this step */
+        s->moved_since_bound += norm2(x[0] - s->eta[0], x[1] - s->eta[1]) +
+                                (0.5 * p->length - p->hull_radius) * fabs(x[2] - s->eta[2]);
         s->eta[0] = x[0]; s->eta[1] = x[1]; s->eta[2] = x[2];
         s->nu_r[0] = x[3]; s->nu_r[1] = x[4]; s->nu_r[2] = x[5];
         s->steps++;

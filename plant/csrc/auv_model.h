@@ -81,6 +81,7 @@ typedef struct {
     double ins[6];                      /* north, east, psi, u, v, r as measured */
     int collided, target_reached;
     double clearance, min_clearance;
+    double clearance_bound, moved_since_bound; /* lower bound on the hull's distance, and motion since */
     double last_target[3];              /* target the reached latch refers to */
     uint64_t rng[4];
     int has_spare_normal;
