@@ -1,0 +1,34 @@
+"""Procedural worlds for generalisation: families of obstacle layouts, a generator that ships
+only feasible worlds (scenario format 1), and a per-episode sampler for training.
+See docs/worlds.md."""
+from mapless.worlds.families import FAMILIES
+from mapless.worlds.generator import (
+    GENERATOR_VERSION,
+    Feasibility,
+    WorldDraw,
+    WorldError,
+    WorldSampler,
+    check_feasible,
+    families,
+    feasibility_clearance,
+    generate_world,
+    parse_mixture,
+    scenario_toml,
+    write_scenario_toml,
+)
+
+__all__ = [
+    "FAMILIES",
+    "GENERATOR_VERSION",
+    "Feasibility",
+    "WorldDraw",
+    "WorldError",
+    "WorldSampler",
+    "check_feasible",
+    "families",
+    "feasibility_clearance",
+    "generate_world",
+    "parse_mixture",
+    "scenario_toml",
+    "write_scenario_toml",
+]
