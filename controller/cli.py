@@ -1,0 +1,91 @@
+"""`mapless controller`: the onboard process (companion computer), on its own.
+
+Never imports torch: the vehicle install is `pip install mapless` (no [train] extra).
+"""
+from __future__ import annotations
+
+
+def add_controller_arguments(p) -> None:
+    p.add_argument("--connect", required=True, metavar="URL",
+                   help="the autopilot: udpin:0.0.0.0:14551, udpout:HOST:PORT, tcp:HOST:PORT, /dev/ttyACM0:115200")
+    p.add_argument("--baud", type=int, help="serial baud rate (or write it in the URL: /dev/ttyAMA0:921600)")
+    p.add_argument("--policy", metavar="FILE.onnx", help="ONNX policy (default: the shipped controller/policies/default.onnx)")
+    p.add_argument("--mission", metavar="FILE",
+                   help="targets: a JSON file {\"targets\": [[north, east], ...], \"radius\": 3} or a scenario "
+                        "(name or .toml); default: download the vehicle's mission")
+    p.add_argument("--rate", type=float, default=2.0, metavar="HZ", help="control rate (default 2 Hz, the policy's 0.5 s)")
+    p.add_argument("--sysid", type=int, default=255, help="our system id (ArduSub's SYSID_MYGCS, default 255)")
+    p.add_argument("--compid", type=int, default=191, help="our component id (default 191, onboard computer)")
+    p.add_argument("--target-system", type=int, default=1)
+    p.add_argument("--target-component", type=int, default=1)
+    p.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing: 64 hex digits or a passphrase")
+    p.add_argument("--gcs", metavar="URL", help="forward telemetry and our status to a ground station, "
+                   "e.g. udpout:127.0.0.1:14550")
+    p.add_argument("--tlog", metavar="FILE.tlog", help="log of every message (default: mapless-YYYYmmdd-HHMMSS.tlog "
+                   "in the current directory; 'none' for none)")
+    p.add_argument("--json", dest="json_out", metavar="OUT.json", help="write the run's summary")
+    p.add_argument("--sensor-timeout", type=float, default=1.5, metavar="S")
+    p.add_argument("--link-timeout", type=float, default=1.0, metavar="S")
+    p.add_argument("--max-steps-per-target", type=int, metavar="N", help="abort when a target takes more ticks")
+    p.add_argument("--max-time", type=float, metavar="S", help="stop after flying this long")
+    p.add_argument("--exit-when-done", action="store_true", help="exit (disarmed) when the mission is complete or aborted")
+    p.add_argument("--lockstep", action="store_true",
+                   help="SITL only: tick on the simulated vehicle's frames instead of the clock")
+    p.add_argument("--heartbeat-wait", type=float, default=30.0, metavar="S")
+    p.add_argument("--no-collision-abort", action="store_true", help="keep flying when the vehicle reports a collision")
+    p.add_argument("--quiet", action="store_true")
+
+
+def config_from_args(args):
+    import time
+
+    from mapless.controller.runtime import ControllerConfig
+    from mapless.errors import UserError
+
+    if not args.rate > 0:
+        raise UserError(f"--rate {args.rate}: must be positive")
+    key = None
+    if args.signing_key:
+        from mapless.mavlink.link import load_signing_key
+
+        key = load_signing_key(args.signing_key)
+    tlog = args.tlog
+    if tlog is None:
+        tlog = time.strftime("mapless-%Y%m%d-%H%M%S.tlog")
+    elif tlog.lower() == "none":
+        tlog = None
+    return ControllerConfig(
+        connect=args.connect, policy=args.policy, mission=args.mission, rate=args.rate, baud=args.baud,
+        sysid=args.sysid, compid=args.compid, target_system=args.target_system,
+        target_component=args.target_component, signing_key=key, gcs=args.gcs, tlog=tlog, lockstep=args.lockstep,
+        sensor_timeout=args.sensor_timeout, link_timeout=args.link_timeout, exit_when_done=args.exit_when_done,
+        max_time=args.max_time, heartbeat_wait=args.heartbeat_wait, max_steps_per_target=args.max_steps_per_target,
+        abort_on_collision=not args.no_collision_abort, json_out=args.json_out, quiet=args.quiet)
+
+
+def _run(args) -> int:
+    from mapless.controller.runtime import Controller
+
+    summary = Controller(config_from_args(args)).run()
+    return 0 if summary["mission_state"] in ("complete", "idle") or args.max_time else 1
+
+
+def _check(args) -> int:
+    from mapless.controller.policy import load_policy, probe_observations
+
+    policy = load_policy(args.policy)
+    import numpy as np
+
+    a = policy.act_batch(probe_observations(8))
+    print(f"ok: {policy.describe()}; probe actions surge {np.min(a[:, 0]):.2f}..{np.max(a[:, 0]):.2f}, "
+          f"yaw {np.min(a[:, 1]):.2f}..{np.max(a[:, 1]):.2f}")
+    return 0
+
+
+def register(sub) -> None:
+    p = sub.add_parser("controller", help="the onboard controller: ONNX policy at 2 Hz over MAVLink (no torch)")
+    add_controller_arguments(p)
+    p.set_defaults(func=_run)
+    c = sub.add_parser("check-policy", help="load and check an ONNX policy as the controller does at start")
+    c.add_argument("policy", nargs="?", help="FILE.onnx (default: the shipped policy)")
+    c.set_defaults(func=_check)

@@ -1,0 +1,142 @@
+"""The ONNX policy, loaded and checked before the vehicle moves.
+
+`load_policy(path)` refuses, with one clear line, a file that is missing, not ONNX, or not a
+policy of our contract: the input and output names, their shapes and element types, the
+metadata every exported policy carries (controller.contract.ONNX_METADATA), and the action
+ranges (probe observations must give finite actions inside ACTION_LOW..ACTION_HIGH).
+
+onnxruntime only: the onboard runtime needs neither torch nor the onnx package.
+"""
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from mapless.controller.contract import (ACTION_DIM, ACTION_HIGH, ACTION_LOW, N_SONARS, OBS_DIM, ONNX_INPUT_NAME,
+                                         ONNX_METADATA, ONNX_OUTPUT_NAME, SONAR_RANGE_M)
+from mapless.errors import UserError
+
+DEFAULT_POLICY = Path(__file__).resolve().parent / "policies" / "default.onnx"
+_TOL = 1e-5
+
+
+class PolicyError(UserError):
+    """The policy file cannot be used; the message names the file and what is wrong."""
+
+
+def _dim_ok(dim, want: int) -> bool:
+    """A symbolic (batch) dimension or the exact size."""
+    return isinstance(dim, str) or dim is None or dim == want
+
+
+def probe_observations(n: int = 64, seed: int = 0) -> np.ndarray:
+    """Observations across the physical range (used to check the action ranges)."""
+    rng = np.random.default_rng(seed)
+    obs = np.zeros((n, OBS_DIM), dtype=np.float32)
+    obs[:, :N_SONARS] = rng.uniform(0.5, SONAR_RANGE_M, (n, N_SONARS))
+    obs[:, 10:12] = rng.uniform(-300.0, 300.0, (n, 2))
+    obs[:, 12] = rng.uniform(-0.5, 2.5, n)
+    obs[:, 13] = rng.uniform(-0.5, 0.5, n)
+    obs[:, 14] = rng.uniform(-0.5, 0.5, n)
+    obs[0] = 0.0
+    obs[0, :N_SONARS] = SONAR_RANGE_M
+    obs[1, :N_SONARS] = 0.5
+    return obs
+
+
+class Policy:
+    """A checked ONNX policy: act(obs (15,)) -> action (2,) float32, clipped by the graph."""
+
+    def __init__(self, path, session, metadata: dict):
+        self.path = str(path)
+        self.session = session
+        self.metadata = metadata
+        self._buf = np.zeros((1, OBS_DIM), dtype=np.float32)
+        self.last_inference_s = 0.0
+
+    def act(self, obs) -> np.ndarray:
+        self._buf[0] = obs
+        t0 = time.perf_counter()
+        out = self.session.run([ONNX_OUTPUT_NAME], {ONNX_INPUT_NAME: self._buf})[0]
+        self.last_inference_s = time.perf_counter() - t0
+        return np.asarray(out[0], dtype=np.float32)
+
+    def act_batch(self, obs) -> np.ndarray:
+        return self.session.run([ONNX_OUTPUT_NAME], {ONNX_INPUT_NAME: np.asarray(obs, dtype=np.float32)})[0]
+
+    def describe(self) -> str:
+        extra = {k: v for k, v in self.metadata.items() if k not in ONNX_METADATA}
+        info = ", ".join(f"{k}={v}" for k, v in sorted(extra.items())[:6])
+        return f"{self.path} (contract {self.metadata.get('mapless.contract')}{', ' + info if info else ''})"
+
+
+def load_policy(path=None, intra_threads: int = 1) -> Policy:
+    """Load and check a policy; raise PolicyError with a clear message if it is unusable."""
+    path = Path(path) if path is not None else DEFAULT_POLICY
+    name = str(path)
+    if not path.exists():
+        hint = " (the shipped policy is trained by `mapless train`)" if path == DEFAULT_POLICY else ""
+        raise PolicyError(f"policy {name}: no such file{hint}")
+    if path.stat().st_size == 0:
+        raise PolicyError(f"policy {name}: the file is empty, not an ONNX model")
+    import onnxruntime as ort
+
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = intra_threads
+    opts.inter_op_num_threads = 1
+    opts.log_severity_level = 3
+    try:
+        session = ort.InferenceSession(name, sess_options=opts, providers=["CPUExecutionProvider"])
+    except Exception as exc:  # onnxruntime raises its own exception types
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise PolicyError(f"policy {name}: not a valid ONNX model ({first[:300]})") from None
+
+    inputs, outputs = session.get_inputs(), session.get_outputs()
+    if len(inputs) != 1 or inputs[0].name != ONNX_INPUT_NAME:
+        raise PolicyError(f"policy {name}: expected one input named '{ONNX_INPUT_NAME}', "
+                          f"found {[i.name for i in inputs]}")
+    if not any(o.name == ONNX_OUTPUT_NAME for o in outputs):
+        raise PolicyError(f"policy {name}: expected an output named '{ONNX_OUTPUT_NAME}', "
+                          f"found {[o.name for o in outputs]}")
+    out = next(o for o in outputs if o.name == ONNX_OUTPUT_NAME)
+    for what, arg, want in (("input", inputs[0], OBS_DIM), ("output", out, ACTION_DIM)):
+        shape = list(arg.shape)
+        if len(shape) != 2 or not _dim_ok(shape[0], 1) or shape[1] != want:
+            raise PolicyError(f"policy {name}: {what} '{arg.name}' has shape {shape}, expected [batch, {want}]")
+        if arg.type != "tensor(float)":
+            raise PolicyError(f"policy {name}: {what} '{arg.name}' is {arg.type}, expected tensor(float) (float32)")
+
+    metadata = dict(session.get_modelmeta().custom_metadata_map)
+    missing = [k for k in ONNX_METADATA if k not in metadata]
+    if missing:
+        raise PolicyError(f"policy {name}: metadata key(s) {', '.join(missing)} missing: not a mapless policy "
+                          "(export it with `mapless train export`)")
+    wrong = [k for k, v in ONNX_METADATA.items() if k not in ("mapless.control_period_s",) and metadata[k] != v]
+    if wrong:
+        k = wrong[0]
+        raise PolicyError(f"policy {name}: metadata {k} = '{metadata[k]}', this controller expects '{ONNX_METADATA[k]}'")
+
+    policy = Policy(path, session, metadata)
+    try:
+        probe = probe_observations()
+        actions = np.asarray(policy.act_batch(probe))
+    except Exception as exc:
+        raise PolicyError(f"policy {name}: inference failed on a probe batch ({str(exc).splitlines()[0][:300]})") from None
+    if actions.shape != (len(probe), ACTION_DIM):
+        raise PolicyError(f"policy {name}: a batch of {len(probe)} observations gave actions of shape "
+                          f"{list(actions.shape)}, expected [{len(probe)}, {ACTION_DIM}]")
+    if not np.all(np.isfinite(actions)):
+        raise PolicyError(f"policy {name}: non-finite actions on probe observations")
+    lo, hi = actions.min(axis=0), actions.max(axis=0)
+    if np.any(lo < ACTION_LOW - _TOL) or np.any(hi > ACTION_HIGH + _TOL):
+        raise PolicyError(f"policy {name}: actions outside the contract's ranges (surge {lo[0]:.3g}..{hi[0]:.3g}, "
+                          f"yaw {lo[1]:.3g}..{hi[1]:.3g}; expected [-0.2, -1]..[1, 1]): "
+                          "the clip must be inside the graph")
+    return policy
+
+
+def policy_path_from_env(path=None):
+    return path or os.environ.get("MAPLESS_POLICY") or DEFAULT_POLICY

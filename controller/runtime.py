@@ -1,0 +1,659 @@
+"""The onboard controller: the 2 Hz loop between the vehicle's sensors and its thrusters.
+
+    mapless controller --connect udpin:0.0.0.0:14551 [--policy FILE] [--mission FILE] [--rate HZ]
+
+Start-up: load and check the policy (refused before anything moves), connect, wait for the
+vehicle's HEARTBEAT, get the mission (--mission FILE, or download it from the vehicle with the
+mission protocol), set MANUAL mode, arm, then every tick:
+
+    INS samples -> Kalman filter (every sample, as it arrives) -> estimate
+    mission: reach detection on the estimate, next target
+    observation (controller.contract.build_observation, the code training uses)
+    failsafes (stale data, lost link, NaN / out of range) -> zero thrust, STATUSTEXT, log
+    ONNX policy -> action -> MANUAL_CONTROL (x = surge, r = yaw, -1000..1000, z = 500 neutral)
+
+MANUAL_CONTROL goes out every tick, changed or not (ArduSub's pilot-input failsafe wants a
+steady stream). The vehicle's messages are forwarded to --gcs with the controller's own
+status, and everything sent and received is written to a .tlog.
+
+In lockstep (SITL) the loop ticks on the vehicle's simulated frames instead of the monotonic
+clock: the vehicle advances one control step per command, so the run is as fast as both ends.
+"""
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from mapless.controller.contract import CONTROL_PERIOD_S, N_SONARS, build_observation, observation_problems
+from mapless.controller.failsafe import Failsafe, FailsafeConfig, check_ages
+from mapless.controller.filter import NavFilter, NavFilterConfig
+from mapless.controller.loop import FixedRateLoop, LoopStats, TickRecord
+from mapless.controller.mission import Mission, load_mission_file
+from mapless.controller.policy import load_policy
+from mapless.errors import UserError
+
+
+@dataclass
+class ControllerConfig:
+    connect: str = "udpin:0.0.0.0:14551"
+    policy: str | None = None
+    mission: str | None = None
+    rate: float = 1.0 / CONTROL_PERIOD_S
+    baud: int | None = None
+    sysid: int = 255  # ArduSub obeys MANUAL_CONTROL only from SYSID_MYGCS (255)
+    compid: int = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
+    target_system: int = 1
+    target_component: int = 1
+    signing_key: bytes | None = None
+    gcs: str | None = None
+    tlog: str | None = None
+    lockstep: bool = False
+    sensor_timeout: float = 1.5
+    link_timeout: float = 1.0
+    exit_when_done: bool = False
+    max_time: float | None = None  # controller-clock seconds of flying, then stop
+    heartbeat_wait: float = 30.0
+    max_steps_per_target: int | None = None
+    abort_on_collision: bool = True
+    json_out: str | None = None
+    quiet: bool = False
+    filter: NavFilterConfig = field(default_factory=NavFilterConfig)
+    status_period: float = 1.0  # wall seconds between status messages to the ground station
+
+
+class VehicleState:
+    """What the controller knows from the vehicle's messages."""
+
+    def __init__(self):
+        self.heartbeat_wall = None
+        self.armed = False
+        self.mode = None
+        self.rx_wall = None  # wall (monotonic) time of the last message from the vehicle
+        self.att = None  # (ms, yaw, yawspeed)
+        self.pos = None  # (ms, x, y, vx, vy)
+        self.last_ins_ms = None
+        self.ins_t = None  # vehicle time (s) of the last INS sample
+        self.ins_rx = None  # monotonic time it arrived
+        self.ins_z = None
+        self.sonar = np.full(N_SONARS, np.nan)
+        self.sonar_ms = np.full(N_SONARS, -1, dtype=np.int64)
+        self.sonar_rx = np.full(N_SONARS, np.nan)
+        self.origin = None  # (lat, lon, alt)
+        self.frame_ms = None  # last SYSTEM_TIME (end of a telemetry frame)
+        self.frame_unix = None
+        self.frame_new = False
+        self.mission_total = None
+        self.mission_seq = None
+        self.reached = []
+        self.collision = None
+
+
+class Controller:
+    def __init__(self, cfg: ControllerConfig):
+        self.cfg = cfg
+        # the policy first: a wrong model is refused before a connection is even opened
+        self.policy = load_policy(cfg.policy)
+        self.mission = load_mission_file(cfg.mission) if cfg.mission else Mission()
+        self.mission_from_file = bool(cfg.mission)
+        if cfg.max_steps_per_target and not self.mission.max_steps_per_target:
+            self.mission.max_steps_per_target = cfg.max_steps_per_target
+        self.filter = NavFilter(cfg.filter)
+        self.failsafe = Failsafe(FailsafeConfig(cfg.sensor_timeout, cfg.link_timeout))
+        self.v = VehicleState()
+        self.events: list[dict] = []
+        self.conn = None
+        self.gcs = None
+        self.tlog = None
+        self.rx_count = 0
+        self.tx_count = 0
+        self.last_action = np.zeros(2, dtype=np.float32)
+        self.last_cmd = (0, 0)
+        self.last_cmd_wall = 0.0
+        self.armed_by_us = False
+        self.need_download = not self.mission_from_file
+        self._last_download_try = -1e9
+        self._next_hb = 0.0
+        self._next_status = 0.0
+        self.reasons = {}
+        self.loop_stats = LoopStats(1.0 / cfg.rate)
+        self.t_start = None
+        self.signing = None
+        self._pending_acks = {}
+        self.commanded_current = None
+        self._mission_rx = None  # collects mission-protocol replies while downloading
+
+    # -- logging ----------------------------------------------------------------------------
+    def now(self) -> float:
+        """The controller clock: monotonic, or the vehicle's simulated time in lockstep."""
+        if self.cfg.lockstep:
+            return (self.v.frame_ms or 0) / 1000.0
+        return time.monotonic()
+
+    def clock_since_start(self) -> float:
+        return self.now() - self.t_start if self.t_start is not None else 0.0
+
+    def log(self, text: str, status: bool = False, severity: int | None = None) -> None:
+        t = self.clock_since_start()
+        self.events.append({"t": round(t, 3), "wall": time.time(), "text": text})
+        if not self.cfg.quiet:
+            print(f"[controller t={t:8.1f}s] {text}", flush=True)
+        if status and self.conn is not None:
+            from mapless.mavlink.link import mavlink, statustext
+
+            sev = mavlink.MAV_SEVERITY_INFO if severity is None else severity
+            statustext(self.conn, text, sev)
+            if self.gcs is not None:
+                statustext(self.gcs, text, sev)
+
+    # -- link -------------------------------------------------------------------------------
+    def _tlog_time(self) -> float:
+        if self.cfg.lockstep and self.v.frame_unix is not None:
+            return self.v.frame_unix
+        return time.time()
+
+    def open(self) -> None:
+        from mapless.mavlink import link
+
+        self.conn = link.connect(self.cfg.connect, self.cfg.sysid, self.cfg.compid, self.cfg.baud)
+        if self.cfg.signing_key:
+            self.signing = link.enable_signing(self.conn, self.cfg.signing_key)
+        if self.cfg.gcs:
+            self.gcs = link.connect(self.cfg.gcs, self.cfg.sysid, self.cfg.compid)
+        if self.cfg.tlog:
+            self.tlog = link.Tlog(self.cfg.tlog, clock=self._tlog_time)
+        # every message we send goes to the tlog too
+        mav = self.conn.mav
+        orig_send = mav.send
+
+        def send(msg, force_mavlink1=False):
+            orig_send(msg, force_mavlink1=force_mavlink1)
+            self.tx_count += 1
+            if self.tlog is not None:
+                self.tlog.write(msg.get_msgbuf())
+
+        mav.send = send
+
+    def pump(self, timeout: float = 0.0) -> int:
+        from mapless.mavlink import link
+
+        if timeout > 0:
+            link.wait_readable([self.conn, self.gcs], timeout)
+        n = 0
+        while True:
+            msg = self.conn.recv_msg()
+            if msg is None:
+                break
+            n += 1
+            self._handle(msg)
+        if self.gcs is not None:
+            while self.gcs.recv_msg() is not None:  # drain (ground stations send heartbeats, requests)
+                pass
+        self._periodic()
+        return n
+
+    def _periodic(self) -> None:
+        from mapless.mavlink.link import mavlink
+
+        wall = time.monotonic()
+        if wall >= self._next_hb:
+            self._next_hb = wall + 1.0
+            state = mavlink.MAV_STATE_CRITICAL if self.failsafe.engaged else mavlink.MAV_STATE_ACTIVE
+            self.conn.mav.heartbeat_send(mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, state)
+            if self.gcs is not None:
+                self.gcs.mav.heartbeat_send(mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                                            state)
+        if self.gcs is not None and wall >= self._next_status:
+            self._next_status = wall + self.cfg.status_period
+            self._send_status()
+        # link loss between ticks: engage at once, not at the next tick
+        if self.t_start is not None and self.v.rx_wall is not None and "link" not in self.failsafe.active:
+            if wall - self.v.rx_wall > self.cfg.link_timeout:
+                reasons = dict(self.failsafe.active)
+                reasons["link"] = f"link lost (vehicle silent {wall - self.v.rx_wall:.1f} s)"
+                self._failsafe_events(self.failsafe.update(self.clock_since_start(), reasons))
+                self._send_manual(0.0, 0.0)
+
+    def _send_status(self) -> None:
+        s = self.loop_stats
+        recs = s.records[-20:]
+        ms = int(self.clock_since_start() * 1000) & 0xFFFFFFFF
+        values = {
+            "loop_hz": (len(s.records) / max(self.clock_since_start(), 1e-9)) if s.records else 0.0,
+            "overruns": float(s.overruns),
+            "infer_ms": float(np.median([r.inference_s for r in recs]) * 1000) if recs else 0.0,
+            "target": float(self.mission.index + 1 if self.mission.active else 0),
+            "reached": float(len(self.mission.reached)),
+            "dist_m": float(self._target_distance()),
+            "failsafe": float(len(self.failsafe.active)),
+        }
+        for name, value in values.items():
+            self.gcs.mav.named_value_float_send(ms, name.encode(), value if math.isfinite(value) else -1.0)
+
+    def _target_distance(self) -> float:
+        if not self.filter.initialised or not self.mission.active:
+            return float("nan")
+        x = self.filter.estimate()
+        return self.mission.distance(x[0], x[1])
+
+    def _handle(self, msg) -> None:
+        kind = msg.get_type()
+        if kind == "BAD_DATA":
+            return
+        if msg.get_srcSystem() != self.cfg.target_system:
+            return
+        wall = time.monotonic()
+        self.v.rx_wall = wall
+        self.rx_count += 1
+        buf = msg.get_msgbuf()
+        if self.tlog is not None:
+            self.tlog.write(buf)
+        if self.gcs is not None:
+            self.gcs.write(buf)
+        v = self.v
+        if kind == "HEARTBEAT":
+            if msg.get_srcComponent() != self.cfg.target_component:
+                return
+            from mapless.mavlink.link import mavlink
+
+            v.heartbeat_wall = wall
+            v.armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+            v.mode = msg.custom_mode
+        elif kind == "ATTITUDE":
+            v.att = (msg.time_boot_ms, msg.yaw, msg.yawspeed)
+            self._ins_sample(wall)
+        elif kind == "LOCAL_POSITION_NED":
+            v.pos = (msg.time_boot_ms, msg.x, msg.y, msg.vx, msg.vy)
+            self._ins_sample(wall)
+        elif kind == "DISTANCE_SENSOR":
+            i = msg.id - 1
+            if 0 <= i < N_SONARS:
+                rng = msg.current_distance / 100.0
+                if msg.current_distance >= msg.max_distance or msg.current_distance == 65535:
+                    rng = msg.max_distance / 100.0  # no echo: free to the maximum range
+                v.sonar[i] = rng
+                v.sonar_ms[i] = msg.time_boot_ms
+                v.sonar_rx[i] = wall
+        elif kind == "SYSTEM_TIME":
+            v.frame_ms = msg.time_boot_ms
+            v.frame_unix = msg.time_unix_usec / 1e6
+            v.frame_new = True
+        elif kind == "GPS_GLOBAL_ORIGIN":
+            v.origin = (msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1000.0)
+        elif kind == "MISSION_CURRENT":
+            if v.mission_total is not None and msg.total != v.mission_total and not self.mission_from_file:
+                self.need_download = True
+            if self.mission.state == "idle" and msg.total > 0 and not self.mission_from_file:
+                self.need_download = True
+            v.mission_total, v.mission_seq = msg.total, msg.seq
+        elif kind == "MISSION_ITEM_REACHED":
+            v.reached.append(msg.seq)
+            text = self.mission.mark_reached(msg.seq, by="vehicle")
+            if text:
+                self.log(text, status=True)
+        elif kind == "STATUSTEXT":
+            text = msg.text
+            if msg.severity <= 2 and "COLLISION" in text.upper():
+                v.collision = text
+                if self.cfg.abort_on_collision and self.mission.active:
+                    self.log(self.mission.abort(f"vehicle reports: {text}"), status=True)
+        elif kind == "COMMAND_ACK":
+            self._pending_acks[msg.command] = msg.result
+        elif kind in ("MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ACK"):
+            if self._mission_rx is not None:
+                self._mission_rx.append(msg)
+
+    def _ins_sample(self, wall: float) -> None:
+        v = self.v
+        if v.att is None or v.pos is None or v.att[0] != v.pos[0] or v.att[0] == v.last_ins_ms:
+            return
+        ms, yaw, r = v.att
+        _, x, y, vx, vy = v.pos
+        c, s = math.cos(yaw), math.sin(yaw)
+        u, vv = vx * c + vy * s, -vx * s + vy * c
+        z = [x, y, yaw, u, vv, r]
+        v.last_ins_ms = ms
+        v.ins_t = ms / 1000.0
+        v.ins_rx = wall
+        v.ins_z = z
+        self.filter.update(v.ins_t, z)
+
+    # -- commands ---------------------------------------------------------------------------
+    def command(self, cmd: int, params=(0, 0, 0, 0, 0, 0, 0), timeout: float = 1.0, tries: int = 3) -> int | None:
+        """COMMAND_LONG with retries; returns the COMMAND_ACK result, or None without one."""
+        for attempt in range(tries):
+            self._pending_acks.pop(cmd, None)
+            self.conn.mav.command_long_send(self.cfg.target_system, self.cfg.target_component, cmd, attempt, *params)
+            end = time.monotonic() + timeout
+            while time.monotonic() < end:
+                self.pump(0.02)
+                if cmd in self._pending_acks:
+                    return self._pending_acks.pop(cmd)
+        return None
+
+    def wait_vehicle(self) -> None:
+        end = time.monotonic() + self.cfg.heartbeat_wait
+        self.log(f"waiting for the vehicle {self.cfg.target_system}:{self.cfg.target_component} on {self.cfg.connect}")
+        while self.v.heartbeat_wall is None:
+            if time.monotonic() > end:
+                raise UserError(f"no HEARTBEAT from system {self.cfg.target_system} component "
+                                f"{self.cfg.target_component} on {self.cfg.connect} within {self.cfg.heartbeat_wait:.0f} s "
+                                "(is the vehicle running, the URL right, the signing key the same?)")
+            self.pump(0.05)
+        from mapless.mavlink.link import MODE_NAMES
+
+        self.log(f"vehicle found: mode {MODE_NAMES.get(self.v.mode, self.v.mode)}, "
+                 f"{'armed' if self.v.armed else 'disarmed'}")
+
+    def download_mission(self, timeout: float = 1.0) -> Mission | None:
+        """The vehicle's mission (MISSION_REQUEST_LIST ... MISSION_ACK); None if it fails."""
+        from mapless.mavlink.link import LocalOrigin, item_to_local, mavlink
+
+        ts, tc = self.cfg.target_system, self.cfg.target_component
+        self._mission_rx = []
+
+        def wait_for(pred, t):
+            end = time.monotonic() + t
+            while time.monotonic() < end:
+                self.pump(0.02)
+                for i, m in enumerate(self._mission_rx):
+                    if pred(m):
+                        del self._mission_rx[: i + 1]
+                        return m
+            return None
+
+        try:
+            count = None
+            for _ in range(3):
+                self.conn.mav.mission_request_list_send(ts, tc, mavlink.MAV_MISSION_TYPE_MISSION)
+                m = wait_for(lambda m: m.get_type() == "MISSION_COUNT", timeout)
+                if m is not None:
+                    count = m.count
+                    break
+            if count is None:
+                return None
+            items = []
+            for seq in range(count):
+                got = None
+                for _ in range(3):
+                    self.conn.mav.mission_request_int_send(ts, tc, seq, mavlink.MAV_MISSION_TYPE_MISSION)
+                    got = wait_for(lambda m, s=seq: m.get_type() == "MISSION_ITEM_INT" and m.seq == s, timeout)
+                    if got is not None:
+                        break
+                if got is None:
+                    return None
+                items.append(got)
+            self.conn.mav.mission_ack_send(ts, tc, mavlink.MAV_MISSION_ACCEPTED, mavlink.MAV_MISSION_TYPE_MISSION)
+        finally:
+            self._mission_rx = None
+        if any(it.frame in (0, 3, 5, 6, 10, 11) for it in items) and self.v.origin is None:
+            end = time.monotonic() + 3.0
+            self.command(mavlink.MAV_CMD_REQUEST_MESSAGE, (mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN, 0, 0, 0, 0, 0, 0),
+                         timeout=0.5, tries=1)
+            while self.v.origin is None and time.monotonic() < end:
+                self.pump(0.05)
+            if self.v.origin is None:
+                self.log("mission in a global frame but the vehicle sent no GPS_GLOBAL_ORIGIN: ignored", status=True)
+                return None
+        origin = LocalOrigin(*self.v.origin) if self.v.origin else LocalOrigin()
+        targets, radius = [], None
+        for it in items:
+            if it.command != mavlink.MAV_CMD_NAV_WAYPOINT:
+                continue
+            ne = item_to_local(it, origin)
+            if ne is None:
+                continue
+            targets.append(ne)
+            if radius is None and it.param2 > 0:
+                radius = float(it.param2)
+        m = Mission(targets, radius or 3.0, self.cfg.max_steps_per_target, source="vehicle")
+        if m.total == 0:
+            m.state = "idle"
+        return m
+
+    # -- the loop ---------------------------------------------------------------------------
+    def _send_manual(self, surge: float, yaw: float) -> None:
+        from mapless.mavlink.link import mavlink
+
+        x = int(max(-1000, min(1000, round(surge * 1000.0))))
+        r = int(max(-1000, min(1000, round(yaw * 1000.0))))
+        if self.cfg.lockstep and self.v.frame_ms is not None:
+            self.conn.mav.named_value_int_send(self.v.frame_ms & 0xFFFFFFFF, b"lockstep", int(self.v.frame_ms))
+        self.conn.mav.manual_control_send(self.cfg.target_system, x, 0, 500, r, 0)
+        self.last_cmd = (x, r)
+        self.last_cmd_wall = time.monotonic()
+
+    def _failsafe_events(self, events) -> None:
+        from mapless.mavlink.link import mavlink
+
+        for kind, text in events:
+            sev = mavlink.MAV_SEVERITY_CRITICAL if kind == "engaged" else mavlink.MAV_SEVERITY_NOTICE
+            self.log(text, status=True, severity=sev)
+
+    def tick(self, k: int, lateness: float) -> None:
+        t_work0 = time.perf_counter()
+        cfg, v = self.cfg, self.v
+        now = self.now()
+        wall = time.monotonic()
+        if cfg.lockstep:
+            ins_t, sonar_t = v.ins_t, (float(v.sonar_ms.min()) / 1000.0 if v.sonar_ms.min() >= 0 else None)
+            # the sonar is sampled at 2 Hz and held: its timestamp is the sample's time
+        else:
+            ins_t = v.ins_rx
+            sonar_t = float(np.nanmin(v.sonar_rx)) if not np.any(np.isnan(v.sonar_rx)) else None
+        reasons = check_ages(now, ins_t, sonar_t, v.rx_wall, wall, self.failsafe.config)
+        sensor_age = now - ins_t if ins_t is not None else float("nan")
+
+        t_f0 = time.perf_counter()
+        if self.filter.initialised:
+            t_vehicle = v.ins_t if cfg.lockstep else v.ins_t + (wall - v.ins_rx)
+            est = self.filter.estimate(t_vehicle)
+        else:
+            est = None
+        filter_s = time.perf_counter() - t_f0
+
+        if self.mission.active and self.armed_by_us and not v.armed and v.heartbeat_wall is not None:
+            self.log(self.mission.abort("the vehicle is disarmed"), status=True)
+        if self.mission.active and est is not None and not reasons:
+            for text in self.mission.step(est[0], est[1]):
+                self.log(text, status=True)
+                if self.mission.active:
+                    self._set_vehicle_current(self.mission.index)
+                elif self.mission.state == "complete":
+                    self._set_vehicle_current(self.mission.total)
+
+        surge = yaw = 0.0
+        infer_s = 0.0
+        target = self.mission.current()
+        if target is not None and est is not None and not reasons:
+            obs = build_observation(v.sonar, est[0], est[1], est[2], est[3], est[4], est[5], target[0], target[1])
+            problems = observation_problems(obs)
+            if problems:
+                reasons["observation"] = "bad observation: " + "; ".join(problems[:3])
+            else:
+                action = self.policy.act(obs)
+                infer_s = self.policy.last_inference_s
+                if not np.all(np.isfinite(action)):
+                    reasons["action"] = "the policy returned a non-finite action"
+                else:
+                    surge, yaw = float(action[0]), float(action[1])
+                    self.last_action = action
+        if reasons and not self.mission.active:
+            # idle, complete or aborted: stale data is not a failsafe while we hold zero thrust
+            reasons = {k2: t for k2, t in reasons.items() if k2 == "link"}
+        events = self.failsafe.update(self.clock_since_start(), reasons)
+        if reasons:
+            surge = yaw = 0.0
+        t_s0 = time.perf_counter()
+        self._send_manual(surge, yaw)
+        send_s = time.perf_counter() - t_s0
+        self._failsafe_events(events)
+        work = time.perf_counter() - t_work0
+        self.loop_stats.add(TickRecord(k, now, lateness, sensor_age, filter_s, infer_s, send_s, work))
+
+    def _set_vehicle_current(self, seq: int) -> None:
+        """Tell the vehicle which target we fly to now (it then watches for that one)."""
+        from mapless.mavlink.link import mavlink
+
+        if self.v.mission_seq is not None and self.mission.source == "vehicle":
+            self.conn.mav.command_long_send(self.cfg.target_system, self.cfg.target_component,
+                                            mavlink.MAV_CMD_DO_SET_MISSION_CURRENT, 0, seq, 0, 0, 0, 0, 0, 0)
+
+    def _prepare(self) -> bool:
+        """Mission and arming; True when armed with an active mission."""
+        from mapless.mavlink.link import ARDUSUB_MODES, mavlink
+
+        if self.need_download and time.monotonic() - self._last_download_try > 2.0:
+            self._last_download_try = time.monotonic()
+            m = self.download_mission()
+            if m is not None:
+                self.need_download = False
+                if m.total:
+                    m.max_steps_per_target = m.max_steps_per_target or self.cfg.max_steps_per_target
+                    self.mission = m
+                    self.log(f"mission from the vehicle: {m.total} targets", status=True)
+                elif self.mission.state == "idle":
+                    self.log("the vehicle has no mission: waiting for one (upload it from the ground station)")
+        if not self.mission.active:
+            return False
+        if not self.armed_by_us or not self.v.armed:
+            res = self.command(mavlink.MAV_CMD_DO_SET_MODE,
+                               (mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, ARDUSUB_MODES["MANUAL"], 0, 0, 0, 0, 0))
+            if res != mavlink.MAV_RESULT_ACCEPTED:
+                self.log(f"set mode MANUAL: {'no answer' if res is None else f'refused ({res})'}", status=True)
+                return False
+            res = self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1, 0, 0, 0, 0, 0, 0))
+            if res != mavlink.MAV_RESULT_ACCEPTED:
+                self.log(f"arm: {'no answer' if res is None else f'refused ({res})'}", status=True)
+                return False
+            self.armed_by_us = True
+            self.v.armed = True
+            self.log(f"armed; flying {self.mission.total} targets from {self.mission.source or 'file'}", status=True)
+        return True
+
+    def disarm(self) -> None:
+        from mapless.mavlink.link import mavlink
+
+        for _ in range(2):
+            self._send_manual(0.0, 0.0)
+        if self.armed_by_us:
+            res = self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (0, 0, 0, 0, 0, 0, 0), timeout=0.5, tries=3)
+            self.log("disarmed" if res == mavlink.MAV_RESULT_ACCEPTED else "disarm not acknowledged")
+            self.armed_by_us = False
+
+    def run(self) -> dict:
+        self.open()
+        t_wall0 = time.monotonic()
+        try:
+            self.wait_vehicle()
+            self._run_loop()
+        except KeyboardInterrupt:
+            self.log("interrupted: thrust zero")
+        finally:
+            try:
+                self.disarm()
+            except Exception:
+                pass
+            summary = self.summary(time.monotonic() - t_wall0)
+            if self.cfg.json_out:
+                Path(self.cfg.json_out).parent.mkdir(parents=True, exist_ok=True)
+                Path(self.cfg.json_out).write_text(json.dumps(summary, indent=1))
+            self.close()
+        return summary
+
+    def _run_loop(self) -> None:
+        cfg = self.cfg
+        period = 1.0 / cfg.rate
+        loop = FixedRateLoop(cfg.rate)
+        loop.stats = self.loop_stats
+        last_state = self.mission.state
+        flying_since = None
+        k = 0
+        while True:
+            ready = self._prepare() if (self.need_download or not self.mission.done) else False
+            if ready and flying_since is None:
+                flying_since = self.now()
+                if self.t_start is None:
+                    self.t_start = self.now()
+            if self.t_start is None and (self.mission.done or not ready):
+                self.t_start = self.now()
+            # wait for the tick
+            if cfg.lockstep:
+                lateness = 0.0
+                end = time.monotonic() + max(2.0, 4 * cfg.link_timeout)
+                while not self.v.frame_new:
+                    self.pump(0.05)
+                    if time.monotonic() > end:
+                        break
+                if self.v.frame_new:
+                    self.v.frame_new = False
+                    if self.loop_stats.records and self.v.frame_ms / 1000.0 <= self.loop_stats.records[-1].t + 1e-6:
+                        # the vehicle repeated a frame we answered: our command was lost, send it again
+                        if time.monotonic() - self.last_cmd_wall > 0.1:
+                            self._send_manual(*(c / 1000.0 for c in self.last_cmd))
+                        continue
+                else:
+                    self.tick(k, 0.0)  # nothing from the vehicle: the failsafe decides
+                    k += 1
+                    continue
+                self.tick(k, lateness)
+                k += 1
+            else:
+                if loop.t0 is None:
+                    loop.start()
+                k, due, lateness = loop.wait_next(lambda t: self.pump(t))
+                self.pump()
+                self.tick(k, lateness)
+                loop.end_tick()
+            if self.mission.state != last_state:
+                if self.mission.done:
+                    done_text = (f"mission complete: {len(self.mission.reached)}/{self.mission.total} targets, thrust zero"
+                                 if self.mission.state == "complete" else
+                                 f"mission aborted ({self.mission.abort_reason}): thrust zero")
+                    self.log(done_text, status=True)
+                last_state = self.mission.state
+            if self.mission.done and cfg.exit_when_done:
+                return
+            if cfg.max_time is not None and flying_since is not None and self.now() - flying_since >= cfg.max_time:
+                self.log(f"max time {cfg.max_time:.0f} s reached: stopping")
+                return
+            if (not ready and self.mission.state == "idle" and not self.need_download and not self.mission_from_file
+                    and time.monotonic() - self._last_download_try > 5.0):
+                self.need_download = True  # poll the vehicle for a new mission
+
+    def summary(self, wall: float) -> dict:
+        elapsed = self.clock_since_start()
+        s = self.loop_stats.summary(elapsed if elapsed > 0 else None)
+        return {
+            "targets_total": self.mission.total,
+            "targets_reached_estimate": len(self.mission.reached),
+            "vehicle_reached": sorted(set(self.v.reached)),
+            "mission_state": self.mission.state,
+            "abort_reason": self.mission.abort_reason,
+            "time_s": elapsed,
+            "wall_s": wall,
+            "lockstep": self.cfg.lockstep,
+            **s,
+            "failsafe_engaged": self.failsafe.engaged_count,
+            "failsafe_history": [{"t": t, "kind": k, "text": x} for t, k, x in self.failsafe.history],
+            "events": self.events,
+            "rx_messages": self.rx_count,
+            "tx_messages": self.tx_count,
+            "signing": self.signing.as_dict(self.conn) if self.signing else None,
+            "tlog": self.cfg.tlog,
+            "policy": self.policy.path,
+        }
+
+    def close(self) -> None:
+        for c in (self.conn, self.gcs):
+            try:
+                if c is not None:
+                    c.close()
+            except Exception:
+                pass
+        if self.tlog is not None:
+            self.tlog.close()

@@ -1,0 +1,316 @@
+"""MAVLink link helpers shared by the vehicle side (plant-server) and the controller.
+
+* connect(url, ...): any pymavlink URL (udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT,
+  tcpin:HOST:PORT, a serial device /dev/ttyACM0 with `baud`, or DEVICE:BAUD / DEVICE,BAUD),
+  MAVLink 2, explicit system and component ids.
+* Signing: load_signing_key(FILE), enable_signing(conn, key): MAVLink 2 signing; unsigned or
+  wrongly signed messages are rejected and counted (SigningStats).
+* LocalOrigin: flat-earth conversion between the local NED frame and latitude/longitude.
+* Tlog: a .tlog (8-byte big-endian microsecond timestamp + raw message) of a run.
+* UdpRelay: a loopback UDP relay that can cut the link (tests, demos).
+"""
+from __future__ import annotations
+
+import hashlib
+import math
+import os
+import re
+import select
+import socket
+import struct
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+os.environ.setdefault("MAVLINK20", "1")  # before pymavlink is imported: MAVLink 2 (signing, extensions)
+os.environ.setdefault("MAVLINK_DIALECT", "ardupilotmega")
+
+from pymavlink import mavutil  # noqa: E402
+from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
+
+from mapless.errors import UserError  # noqa: E402
+
+# Ids used by default (ArduSub: the autopilot is 1:1; SYSID_MYGCS is 255, the only system whose
+# MANUAL_CONTROL it obeys; the controller runs as that system from the companion computer).
+VEHICLE_SYSID = 1
+VEHICLE_COMPID = mavlink.MAV_COMP_ID_AUTOPILOT1  # 1
+CONTROLLER_SYSID = 255
+CONTROLLER_COMPID = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
+
+# ArduSub flight modes (custom_mode in HEARTBEAT)
+ARDUSUB_MODES = {"STABILIZE": 0, "ACRO": 1, "ALT_HOLD": 2, "AUTO": 3, "GUIDED": 4, "CIRCLE": 7, "SURFACE": 9,
+                 "POSHOLD": 16, "MANUAL": 19, "MOTOR_DETECT": 20, "SURFTRAK": 21}
+MODE_NAMES = {v: k for k, v in ARDUSUB_MODES.items()}
+
+_SERIAL_RE = re.compile(r"^(?:serial:)?(/dev/[^:,]+|COM\d+)(?:[:,](\d+))?$")
+
+
+def parse_url(url: str, baud: int | None = None) -> tuple[str, int | None]:
+    """(device, baud) for mavutil; raises UserError on an URL pymavlink cannot open."""
+    url = url.strip()
+    m = _SERIAL_RE.match(url)
+    if m:
+        return m.group(1), int(m.group(2)) if m.group(2) else (baud or 115200)
+    if re.match(r"^(udpin|udpout|udp|udpbcast|tcp|tcpin|mcast):", url):
+        parts = url.split(":")
+        if parts[0] != "mcast" and (len(parts) != 3 or not parts[2].isdigit()):
+            raise UserError(f"connection '{url}': expected KIND:HOST:PORT (e.g. udpin:0.0.0.0:14550)")
+        return url, None
+    raise UserError(f"connection '{url}': not a pymavlink URL (udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, "
+                    "tcpin:HOST:PORT, /dev/ttyACM0:115200)")
+
+
+def connect(url: str, source_system: int, source_component: int, baud: int | None = None):
+    device, baud = parse_url(url, baud)
+    kwargs = dict(source_system=source_system, source_component=source_component, autoreconnect=True)
+    if baud:
+        kwargs["baud"] = baud
+    try:
+        conn = mavutil.mavlink_connection(device, **kwargs)
+    except (OSError, ValueError) as exc:
+        raise UserError(f"connection '{url}': {exc}") from None
+    conn.mav.robust_parsing = True
+    return conn
+
+
+def fileno(conn) -> int | None:
+    try:
+        return conn.port.fileno()
+    except Exception:
+        try:
+            return conn.fd
+        except Exception:
+            return None
+
+
+def wait_readable(conns, timeout: float) -> None:
+    """Sleep until one of the connections has data or `timeout` passes."""
+    fds = [f for f in (fileno(c) for c in conns if c is not None) if f is not None]
+    if timeout <= 0:
+        return
+    if not fds:
+        time.sleep(timeout)
+        return
+    try:
+        select.select(fds, [], [], timeout)
+    except (OSError, ValueError):
+        time.sleep(min(timeout, 0.01))
+
+
+# -- signing ---------------------------------------------------------------------------------
+def load_signing_key(path) -> bytes:
+    """A 32-byte MAVLink 2 secret key from a file.
+
+    64 hex digits are the key itself; anything else is a passphrase, hashed with SHA-256 as
+    MAVProxy's `signing setup PASSPHRASE` does (so the same passphrase works there).
+    """
+    p = Path(path)
+    try:
+        raw = p.read_bytes()
+    except OSError as exc:
+        raise UserError(f"signing key {p}: {exc.strerror or exc}") from None
+    text = raw.decode(errors="replace").strip()
+    if not text:
+        raise UserError(f"signing key {p}: the file is empty")
+    if re.fullmatch(r"[0-9a-fA-F]{64}", text):
+        return bytes.fromhex(text)
+    return hashlib.sha256(text.encode()).digest()
+
+
+@dataclass
+class SigningStats:
+    rejected: int = 0
+    by_type: dict = field(default_factory=dict)
+
+    def as_dict(self, conn=None) -> dict:
+        d = {"rejected": self.rejected, "rejected_by_type": dict(self.by_type)}
+        if conn is not None:
+            s = conn.mav.signing
+            d.update(good=s.goodsig_count, bad_signature=s.badsig_count)
+        return d
+
+
+def enable_signing(conn, key: bytes, link_id: int = 0) -> SigningStats:
+    """Sign everything sent on `conn`; reject (and count) every unsigned or badly signed message."""
+    stats = SigningStats()
+
+    def _reject(mav, msg_id):
+        cls = mavlink.mavlink_map.get(msg_id)
+        name = cls.msgname if cls is not None else str(msg_id)
+        stats.rejected += 1
+        stats.by_type[name] = stats.by_type.get(name, 0) + 1
+        return False
+
+    conn.setup_signing(key, sign_outgoing=True, allow_unsigned_callback=_reject, link_id=link_id)
+    return stats
+
+
+# -- geography ---------------------------------------------------------------------------------
+EARTH_RADIUS_M = 6378137.0
+
+
+@dataclass(frozen=True)
+class LocalOrigin:
+    """Latitude/longitude (deg) and altitude (m AMSL) of the local frame's (0, 0)."""
+
+    lat: float = 47.3977420  # the ArduPilot SITL default site (CMAC-like), editable by --origin
+    lon: float = 8.5455940
+    alt: float = 0.0
+
+    @classmethod
+    def parse(cls, text: str) -> "LocalOrigin":
+        try:
+            vals = [float(x) for x in text.split(",")]
+        except ValueError:
+            vals = []
+        if len(vals) not in (2, 3) or not (-90 <= vals[0] <= 90 and -180 <= vals[1] <= 180):
+            raise UserError(f"--origin '{text}': expected LAT,LON[,ALT] in degrees (and metres)")
+        return cls(*vals)
+
+    def to_global(self, north: float, east: float) -> tuple[float, float]:
+        lat = self.lat + math.degrees(north / EARTH_RADIUS_M)
+        lon = self.lon + math.degrees(east / (EARTH_RADIUS_M * math.cos(math.radians(self.lat))))
+        return lat, lon
+
+    def to_local(self, lat: float, lon: float) -> tuple[float, float]:
+        north = math.radians(lat - self.lat) * EARTH_RADIUS_M
+        east = math.radians(lon - self.lon) * EARTH_RADIUS_M * math.cos(math.radians(self.lat))
+        return north, east
+
+
+GLOBAL_FRAMES = (mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                 mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT,
+                 mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT)
+LOCAL_FRAMES = (mavlink.MAV_FRAME_LOCAL_NED,)
+
+
+def item_to_local(item, origin: LocalOrigin) -> tuple[float, float] | None:
+    """(north, east) of a MISSION_ITEM_INT in a global or local NED frame, else None."""
+    if item.frame in GLOBAL_FRAMES:
+        return origin.to_local(item.x / 1e7, item.y / 1e7)
+    if item.frame in LOCAL_FRAMES:
+        return item.x / 1e4, item.y / 1e4
+    return None
+
+
+def waypoint_item(seq: int, north: float, east: float, radius: float, origin: LocalOrigin, target_system: int,
+                  target_component: int, global_frame: bool = True, depth: float = 0.0):
+    """A MAV_CMD_NAV_WAYPOINT MISSION_ITEM_INT at (north, east), acceptance radius in param2."""
+    if global_frame:
+        lat, lon = origin.to_global(north, east)
+        x, y, frame = int(round(lat * 1e7)), int(round(lon * 1e7)), mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+        z = -depth
+    else:
+        x, y, frame, z = int(round(north * 1e4)), int(round(east * 1e4)), mavlink.MAV_FRAME_LOCAL_NED, depth
+    return mavlink.MAVLink_mission_item_int_message(target_system, target_component, seq, frame,
+                                                    mavlink.MAV_CMD_NAV_WAYPOINT, 1 if seq == 0 else 0, 1,
+                                                    0.0, float(radius), 0.0, float("nan"), x, y, float(z),
+                                                    mavlink.MAV_MISSION_TYPE_MISSION)
+
+
+# -- tlog ------------------------------------------------------------------------------------
+class Tlog:
+    """Every message of a run as MAVProxy/QGC write them: >Q microseconds then the raw bytes.
+
+    `clock` gives the timestamp in seconds since the epoch; lockstep runs pass the start time
+    plus simulated time, so a replay runs at the simulated pace.
+    """
+
+    def __init__(self, path, clock=time.time):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._f = open(self.path, "wb")
+        self.clock = clock
+        self.count = 0
+
+    def write(self, msgbuf: bytes, t: float | None = None) -> None:
+        if self._f is None:
+            return
+        usec = int((self.clock() if t is None else t) * 1e6) & ~3
+        self._f.write(struct.pack(">Q", usec) + bytes(msgbuf))
+        self.count += 1
+
+    def close(self) -> None:
+        if self._f is not None:
+            self._f.close()
+            self._f = None
+
+
+# -- a relay that can cut the link ---------------------------------------------------------------
+class UdpRelay:
+    """Listens on listen_port (loopback); forwards datagrams to target_port and the replies back.
+
+    cut() drops everything both ways until restore(). Runs in a daemon thread.
+    """
+
+    def __init__(self, target_port: int, listen_port: int = 0, host: str = "127.0.0.1"):
+        self.host = host
+        self.target = (host, target_port)
+        self.front = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.front.bind((host, listen_port))
+        self.listen_port = self.front.getsockname()[1]
+        self.back = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.back.bind((host, 0))
+        self.peer = None
+        self.cut_flag = threading.Event()
+        self.stop_flag = threading.Event()
+        self.dropped = 0
+        self.forwarded = 0
+        self.thread = threading.Thread(target=self._run, name="udp-relay", daemon=True)
+        self.thread.start()
+
+    def cut(self) -> None:
+        self.cut_flag.set()
+
+    def restore(self) -> None:
+        self.cut_flag.clear()
+
+    def _run(self) -> None:
+        while not self.stop_flag.is_set():
+            try:
+                ready, _, _ = select.select([self.front, self.back], [], [], 0.1)
+            except (OSError, ValueError):
+                return
+            for s in ready:
+                try:
+                    data, addr = s.recvfrom(65535)
+                except OSError:
+                    continue
+                if self.cut_flag.is_set():
+                    self.dropped += 1
+                    continue
+                try:
+                    if s is self.front:
+                        self.peer = addr
+                        self.back.sendto(data, self.target)
+                    elif self.peer is not None:
+                        self.front.sendto(data, self.peer)
+                    self.forwarded += 1
+                except OSError:
+                    pass
+
+    def close(self) -> None:
+        self.stop_flag.set()
+        self.thread.join(timeout=1.0)
+        self.front.close()
+        self.back.close()
+
+
+def free_udp_port(host: str = "127.0.0.1") -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind((host, 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+def statustext(conn, text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> None:
+    """STATUSTEXT (50 characters per message; MAVLink 2 chunks longer text with id/chunk_seq)."""
+    data = text.encode("ascii", errors="replace")
+    if len(data) <= 50:
+        conn.mav.statustext_send(severity, data)
+        return
+    sid = (hash(text) & 0xFFFF) or 1
+    for i in range(0, min(len(data), 50 * 8), 50):
+        conn.mav.statustext_send(severity, data[i:i + 50], sid, i // 50)

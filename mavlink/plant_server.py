@@ -1,0 +1,638 @@
+"""The FMU plant as a MAVLink vehicle (`mapless plant-server`).
+
+It behaves, for the parts the controller and a ground station use, like ArduSub in MANUAL:
+
+* HEARTBEAT from system 1 component 1 (MAV_TYPE_SUBMARINE, MAV_AUTOPILOT_ARDUPILOTMEGA,
+  custom_mode 19 = MANUAL, the armed flag in base_mode) once per second.
+* ATTITUDE and LOCAL_POSITION_NED (the INS outputs), GLOBAL_POSITION_INT around a geographic
+  origin, one DISTANCE_SENSOR per sonar (cm, id = sonar index 1..10, MAV_SENSOR_ROTATION_CUSTOM
+  with the bearing in the quaternion), SYS_STATUS, HOME_POSITION, GPS_GLOBAL_ORIGIN,
+  MISSION_CURRENT, SYSTEM_TIME (the end of each telemetry frame).
+* MANUAL_CONTROL as ArduSub takes it: only from the ground-station system id (SYSID_MYGCS,
+  255 by default) with target = this vehicle; x = surge and r = yaw in -1000..1000 (x/1000 is
+  the surge command, r/1000 the yaw command, clipped to the contract's ranges). A pilot-input
+  failsafe zeroes the thrust when no MANUAL_CONTROL arrives for `pilot_timeout` seconds.
+* COMMAND_LONG: arm/disarm, set mode (MANUAL, STABILIZE), set mission current, request
+  message / home position; a COMMAND_ACK for every command (UNSUPPORTED for the rest).
+* The mission protocol (upload and download, clear), MISSION_CURRENT and MISSION_ITEM_REACHED
+  as the true vehicle reaches the targets (the FMU's target detection).
+
+Timing: real time (the plant advances every `telemetry_period` on the monotonic clock) or
+lockstep (the plant advances one control step when the controller's MANUAL_CONTROL for the
+current frame has arrived; timestamps are simulated time, so it runs as fast as both ends can).
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from mapless.controller.contract import ACTION_HIGH, ACTION_LOW, N_SONARS
+from mapless.errors import UserError
+from mapless.mavlink import link
+from mapless.mavlink.link import LocalOrigin, mavlink
+
+MANUAL = link.ARDUSUB_MODES["MANUAL"]
+ACCEPTED_MODES = (link.ARDUSUB_MODES["MANUAL"], link.ARDUSUB_MODES["STABILIZE"])
+SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+           | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink.MAV_SYS_STATUS_SENSOR_LASER_POSITION
+           | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS)
+
+
+@dataclass
+class PlantServerConfig:
+    connect: str = "udpout:127.0.0.1:14551"
+    realtime: bool = False
+    step: float = 0.5  # lockstep: plant time per command (the control period)
+    telemetry_period: float = 0.1  # real time: plant step and ATTITUDE/LOCAL_POSITION_NED period
+    sysid: int = link.VEHICLE_SYSID
+    compid: int = link.VEHICLE_COMPID
+    gcs_sysid: int = link.CONTROLLER_SYSID  # SYSID_MYGCS
+    origin: LocalOrigin = field(default_factory=LocalOrigin)
+    depth: float = 2.0  # m, reported (the plant is planar)
+    signing_key: bytes | None = None
+    pilot_timeout: float = 1.5  # s without MANUAL_CONTROL -> zero thrust (ArduSub FS_PILOT_TIMEOUT)
+    preload_mission: bool = True  # the scenario's targets are the vehicle's mission
+    ins_noise: dict = field(default_factory=dict)  # FMU parameters ins_pos_std, ... (and seed)
+    result_json: str | None = None
+    exit_on_disarm: bool = False  # SITL: end after the controller disarms
+    max_time: float | None = None  # simulated seconds
+    wait_timeout: float = 0.2  # lockstep: resend the frame when no command came in this (wall) time
+    idle_timeout: float | None = None  # exit after this long (wall) without any message
+    quiet: bool = False
+
+
+def _norm_angle(a: float) -> float:
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+class PlantServer:
+    def __init__(self, scenario, config: PlantServerConfig, fmu_path: str | None = None):
+        from mapless.plant.fmu import FmuPlant, build_fmu
+
+        self.cfg = config
+        self.scenario = scenario
+        self._tmpdir = None
+        if fmu_path is None:
+            self._tmpdir = tempfile.TemporaryDirectory(prefix="mapless-plant-")
+            fmu_path = build_fmu(os.path.join(self._tmpdir.name, "AUV.fmu"), scenario)
+        params = dict(scenario.plant_parameters())
+        params.update(config.ins_noise or {})
+        self.plant = FmuPlant(fmu_path, parameters=params)
+        self.conn = link.connect(config.connect, config.sysid, config.compid)
+        self.signing = link.enable_signing(self.conn, config.signing_key) if config.signing_key else None
+        self.t = 0.0  # simulated time, s
+        self.t_unix0 = time.time()
+        self.armed = False
+        self.was_armed = False
+        self.mode = MANUAL
+        self.surge = 0.0
+        self.yaw = 0.0
+        self.last_manual_t = None  # simulated time of the last MANUAL_CONTROL
+        self.manual_count = 0
+        self.manual_ignored = 0
+        self.pilot_failsafe = False
+        self.commands = {}
+        self.pending_command = False  # lockstep: a MANUAL_CONTROL arrived for this frame
+        self._tag_ms = None  # lockstep: the frame time the controller's last command answered
+        # mission
+        self.mission: list[tuple[float, float, float]] = []  # (north, east, radius)
+        self.mission_items: list = []
+        self.mission_current = 0
+        self.reached: list[int] = []
+        self.skipped: list[int] = []
+        self.upload = None  # {"count", "items", "peer", "last_t"}
+        radius = getattr(scenario, "target_radius", 3.0)
+        if config.preload_mission and scenario.target_points:
+            for i, (n, e) in enumerate(scenario.target_points):
+                self._add_item(i, n, e, radius)
+        self.mission_complete = False
+        # truth
+        out = self.plant.outputs()
+        self.truth_n = [out["north"]]
+        self.truth_e = [out["east"]]
+        self.distance = 0.0
+        self.collided = False
+        self.collision_t = None
+        self.steps = 0
+        self.frames = 0
+        self.last_rx_wall = time.monotonic()
+        self._next_hb = 0.0
+        self._next_slow = 0.0
+        self._next_home = 0.0
+        self._stop = False
+        self._set_target_inputs()
+        self._apply_current()
+
+    # -- mission helpers ------------------------------------------------------------------
+    def _add_item(self, seq, north, east, radius, item=None):
+        if item is None:
+            item = link.waypoint_item(seq, north, east, radius, self.cfg.origin, self.cfg.gcs_sysid, 0, True,
+                                      self.cfg.depth)
+        self.mission.append((float(north), float(east), float(radius)))
+        self.mission_items.append(item)
+
+    def _set_target_inputs(self):
+        if self.mission and self.mission_current < len(self.mission):
+            n, e, r = self.mission[self.mission_current]
+            self.plant.set_inputs(target_north=n, target_east=e, target_radius=r)
+        else:
+            self.plant.set_inputs(target_radius=0.0)
+
+    def _apply_current(self):
+        self.plant.set_inputs(current_north=float(getattr(self.scenario, "current_north", 0.0) or 0.0),
+                              current_east=float(getattr(self.scenario, "current_east", 0.0) or 0.0))
+
+    def _mission_state(self):
+        if not self.mission:
+            return mavlink.MISSION_STATE_NO_MISSION
+        if self.mission_current >= len(self.mission):
+            return mavlink.MISSION_STATE_COMPLETE
+        return mavlink.MISSION_STATE_ACTIVE if self.armed else mavlink.MISSION_STATE_NOT_STARTED
+
+    # -- output ---------------------------------------------------------------------------
+    def log(self, text):
+        if not self.cfg.quiet:
+            print(f"[plant-server t={self.t:8.1f}s] {text}", flush=True)
+
+    def status(self, text, severity=mavlink.MAV_SEVERITY_INFO):
+        self.log(text)
+        link.statustext(self.conn, text, severity)
+
+    def _ms(self) -> int:
+        return int(round(self.t * 1000.0))
+
+    def send_heartbeat(self):
+        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+        if self.armed:
+            base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        state = mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY
+        if self.collided:
+            state = mavlink.MAV_STATE_CRITICAL
+        self.conn.mav.heartbeat_send(mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, base,
+                                     self.mode, state)
+
+    def send_slow(self):
+        """Once a second: SYS_STATUS, MISSION_CURRENT, GPS_GLOBAL_ORIGIN."""
+        health = SENSORS if not self.collided else SENSORS & ~mavlink.MAV_SYS_STATUS_SENSOR_LASER_POSITION
+        rejected = self.signing.rejected if self.signing else 0
+        self.conn.mav.sys_status_send(SENSORS, SENSORS, health, 100, 16000, -1, -1, 0, 0,
+                                      min(rejected, 65535), 0, 0, 0, 0)
+        total = len(self.mission)
+        self.conn.mav.mission_current_send(min(self.mission_current, max(total - 1, 0)), total,
+                                           self._mission_state(), 0)
+        o = self.cfg.origin
+        self.conn.mav.gps_global_origin_send(int(round(o.lat * 1e7)), int(round(o.lon * 1e7)),
+                                             int(round(o.alt * 1000)), int(self.t_unix0 * 1e6))
+
+    def send_home(self):
+        o = self.cfg.origin
+        n, e = self.truth_n[0], self.truth_e[0]
+        lat, lon = o.to_global(n, e)
+        self.conn.mav.home_position_send(int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(o.alt * 1000)),
+                                         n, e, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0,
+                                         int((self.t_unix0 + self.t) * 1e6))
+
+    def send_nav(self, out):
+        ms = self._ms()
+        psi = _norm_angle(out["ins_psi"])
+        c, s = math.cos(out["ins_psi"]), math.sin(out["ins_psi"])
+        u, v = out["ins_u"], out["ins_v"]
+        vn, ve = u * c - v * s, u * s + v * c
+        self.conn.mav.attitude_send(ms, 0.0, 0.0, psi, 0.0, 0.0, out["ins_r"])
+        self.conn.mav.local_position_ned_send(ms, out["ins_north"], out["ins_east"], self.cfg.depth, vn, ve, 0.0)
+
+    def send_sonar_and_global(self, out):
+        ms = self._ms()
+        sonar_ms = int(round(math.floor(self.t / 0.5 + 1e-9) * 500))
+        max_cm = 2000
+        for i in range(1, N_SONARS + 1):
+            rng = out[f"sonar_range[{i}]"]
+            cm = int(round(min(max(rng, 0.0), 20.0) * 100.0)) if math.isfinite(rng) else 65535
+            b = math.radians(self.bearings[i - 1])
+            q = [math.cos(b / 2), 0.0, 0.0, math.sin(b / 2)]
+            self.conn.mav.distance_sensor_send(sonar_ms, 10, max_cm, cm, mavlink.MAV_DISTANCE_SENSOR_ULTRASOUND, i,
+                                               mavlink.MAV_SENSOR_ROTATION_CUSTOM, 255, math.radians(20.0),
+                                               math.radians(20.0), q, 0)
+        o = self.cfg.origin
+        lat, lon = o.to_global(out["ins_north"], out["ins_east"])
+        c, s = math.cos(out["ins_psi"]), math.sin(out["ins_psi"])
+        u, v = out["ins_u"], out["ins_v"]
+        vn, ve = u * c - v * s, u * s + v * c
+        hdg = int(round(math.degrees(out["ins_psi"]) % 360.0 * 100)) % 36000
+        self.conn.mav.global_position_int_send(ms, int(round(lat * 1e7)), int(round(lon * 1e7)),
+                                               int(round((o.alt - self.cfg.depth) * 1000)),
+                                               int(round(-self.cfg.depth * 1000)), int(round(vn * 100)),
+                                               int(round(ve * 100)), 0, hdg)
+
+    def send_frame_end(self):
+        self.conn.mav.system_time_send(int((self.t_unix0 + self.t) * 1e6), self._ms())
+        self.frames += 1
+
+    def send_periodic(self, now):
+        if now >= self._next_hb:
+            self.send_heartbeat()
+            self._next_hb = now + 1.0
+        if now >= self._next_slow:
+            self.send_slow()
+            self._next_slow = now + 1.0
+        if now >= self._next_home:
+            self.send_home()
+            self._next_home = now + 10.0
+
+    # -- input ----------------------------------------------------------------------------
+    def pump(self) -> int:
+        """Handle every message waiting on the link; returns how many."""
+        n = 0
+        while True:
+            msg = self.conn.recv_msg()
+            if msg is None:
+                return n
+            n += 1
+            self.last_rx_wall = time.monotonic()
+            try:
+                self.handle(msg)
+            except UserError as exc:
+                self.log(f"refused {msg.get_type()}: {exc}")
+
+    def _for_me(self, msg, field_sys="target_system", field_comp="target_component") -> bool:
+        ts = getattr(msg, field_sys, self.cfg.sysid)
+        tc = getattr(msg, field_comp, 0) if field_comp else 0
+        return ts in (self.cfg.sysid, 0) and tc in (self.cfg.compid, 0)
+
+    def handle(self, msg):
+        kind = msg.get_type()
+        if kind == "BAD_DATA":
+            return
+        if kind == "MANUAL_CONTROL":
+            if msg.get_srcSystem() != self.cfg.gcs_sysid or msg.target != self.cfg.sysid:
+                self.manual_ignored += 1
+                return
+            self.manual_count += 1
+            self.last_manual_t = self.t
+            self._manual_wall = time.monotonic()
+            if self.pilot_failsafe:
+                self.pilot_failsafe = False
+                self.status("pilot input restored")
+            if self.armed:
+                self.surge = float(np.clip(msg.x / 1000.0, ACTION_LOW[0], ACTION_HIGH[0]))
+                self.yaw = float(np.clip(msg.r / 1000.0, ACTION_LOW[1], ACTION_HIGH[1]))
+            else:
+                self.surge = self.yaw = 0.0
+            # lockstep: the command counts for this frame only when the controller tagged it with
+            # the frame's time (NAMED_VALUE_INT "lockstep" just before); untagged senders are taken as is
+            if self._tag_ms is None or self._tag_ms == self._ms():
+                self.pending_command = True
+        elif kind == "NAMED_VALUE_INT":
+            if msg.get_srcSystem() == self.cfg.gcs_sysid and msg.name.rstrip("\x00") == "lockstep":
+                self._tag_ms = int(msg.value)
+        elif kind == "COMMAND_LONG":
+            if self._for_me(msg):
+                self.handle_command(msg)
+        elif kind == "SET_MODE":
+            if msg.target_system == self.cfg.sysid:
+                if msg.custom_mode in ACCEPTED_MODES:
+                    self.mode = msg.custom_mode
+        elif kind in ("MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_REQUEST_LIST",
+                      "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_CLEAR_ALL", "MISSION_SET_CURRENT",
+                      "MISSION_ACK"):
+            if self._for_me(msg):
+                self.handle_mission(msg)
+
+    def ack(self, msg, result):
+        self.conn.mav.command_ack_send(msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
+
+    def handle_command(self, msg):
+        cmd = msg.command
+        self.commands[cmd] = self.commands.get(cmd, 0) + 1
+        R = mavlink
+        if cmd == R.MAV_CMD_COMPONENT_ARM_DISARM:
+            arm = msg.param1 >= 0.5
+            if arm and self.mode not in ACCEPTED_MODES:
+                self.ack(msg, R.MAV_RESULT_DENIED)
+                return
+            if arm != self.armed:
+                self.armed = arm
+                if arm:
+                    self.was_armed = True
+                self.surge = self.yaw = 0.0
+                self.status("ARMED" if arm else "DISARMED")
+            self.ack(msg, R.MAV_RESULT_ACCEPTED)
+            self.send_heartbeat()
+            if not arm and self.cfg.exit_on_disarm and self.was_armed:
+                self._stop = True
+        elif cmd == R.MAV_CMD_DO_SET_MODE:
+            custom = int(msg.param2)
+            if int(msg.param1) & R.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED and custom in ACCEPTED_MODES:
+                self.mode = custom
+                self.ack(msg, R.MAV_RESULT_ACCEPTED)
+                self.send_heartbeat()
+            else:
+                self.ack(msg, R.MAV_RESULT_UNSUPPORTED)
+        elif cmd == R.MAV_CMD_DO_SET_MISSION_CURRENT:
+            seq = int(msg.param1)
+            if 0 <= seq <= len(self.mission):
+                self._set_current(seq, skipped=True)
+                self.ack(msg, R.MAV_RESULT_ACCEPTED)
+            else:
+                self.ack(msg, R.MAV_RESULT_DENIED)
+        elif cmd == R.MAV_CMD_GET_HOME_POSITION:
+            self.ack(msg, R.MAV_RESULT_ACCEPTED)
+            self.send_home()
+        elif cmd == R.MAV_CMD_REQUEST_MESSAGE:
+            mid = int(msg.param1)
+            senders = {R.MAVLINK_MSG_ID_HOME_POSITION: self.send_home, R.MAVLINK_MSG_ID_HEARTBEAT: self.send_heartbeat,
+                       R.MAVLINK_MSG_ID_SYS_STATUS: self.send_slow, R.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: self.send_slow,
+                       R.MAVLINK_MSG_ID_MISSION_CURRENT: self.send_slow}
+            if mid in senders:
+                self.ack(msg, R.MAV_RESULT_ACCEPTED)
+                senders[mid]()
+            else:
+                self.ack(msg, R.MAV_RESULT_UNSUPPORTED)
+        elif cmd in (R.MAV_CMD_SET_MESSAGE_INTERVAL, R.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
+            self.ack(msg, R.MAV_RESULT_ACCEPTED if cmd == R.MAV_CMD_SET_MESSAGE_INTERVAL else R.MAV_RESULT_UNSUPPORTED)
+        else:
+            self.ack(msg, R.MAV_RESULT_UNSUPPORTED)
+
+    def _set_current(self, seq, skipped=False):
+        if skipped and seq > self.mission_current:
+            self.skipped.extend(range(self.mission_current, min(seq, len(self.mission))))
+        self.mission_current = seq
+        self._set_target_inputs()
+        total = len(self.mission)
+        self.conn.mav.mission_current_send(min(seq, max(total - 1, 0)), total, self._mission_state(), 0)
+
+    def handle_mission(self, msg):
+        R = mavlink
+        kind = msg.get_type()
+        mtype = getattr(msg, "mission_type", 0)
+        peer = (msg.get_srcSystem(), msg.get_srcComponent())
+        if mtype != R.MAV_MISSION_TYPE_MISSION and kind != "MISSION_ACK":
+            self.conn.mav.mission_ack_send(peer[0], peer[1], R.MAV_MISSION_UNSUPPORTED, mtype)
+            return
+        if kind == "MISSION_COUNT":
+            if msg.count == 0:
+                self._clear_mission()
+                self.conn.mav.mission_ack_send(peer[0], peer[1], R.MAV_MISSION_ACCEPTED, 0)
+                return
+            self.upload = {"count": msg.count, "items": [], "peer": peer, "last": time.monotonic(), "tries": 0}
+            self.conn.mav.mission_request_int_send(peer[0], peer[1], 0, 0)
+        elif kind in ("MISSION_ITEM_INT", "MISSION_ITEM"):
+            up = self.upload
+            if up is None or peer != up["peer"]:
+                self.conn.mav.mission_ack_send(peer[0], peer[1], R.MAV_MISSION_DENIED, 0)
+                return
+            if msg.seq != len(up["items"]):
+                if msg.seq < len(up["items"]):
+                    return  # a repeat
+                self.conn.mav.mission_ack_send(peer[0], peer[1], R.MAV_MISSION_INVALID_SEQUENCE, 0)
+                return
+            if kind == "MISSION_ITEM":  # float lat/lon: convert to the INT form
+                msg = R.MAVLink_mission_item_int_message(
+                    msg.target_system, msg.target_component, msg.seq, msg.frame, msg.command, msg.current,
+                    msg.autocontinue, msg.param1, msg.param2, msg.param3, msg.param4,
+                    int(round(msg.x * (1e7 if msg.frame in link.GLOBAL_FRAMES else 1e4))),
+                    int(round(msg.y * (1e7 if msg.frame in link.GLOBAL_FRAMES else 1e4))), msg.z, 0)
+            if msg.command != R.MAV_CMD_NAV_WAYPOINT:
+                self.upload = None
+                self.conn.mav.mission_ack_send(peer[0], peer[1], R.MAV_MISSION_UNSUPPORTED, 0)
+                self.status(f"mission refused: item {msg.seq} command {msg.command} (only NAV_WAYPOINT)",
+                            R.MAV_SEVERITY_WARNING)
+                return
+            if link.item_to_local(msg, self.cfg.origin) is None:
+                self.upload = None
+                self.conn.mav.mission_ack_send(peer[0], peer[1], R.MAV_MISSION_UNSUPPORTED_FRAME, 0)
+                return
+            up["items"].append(msg)
+            up["last"] = time.monotonic()
+            up["tries"] = 0
+            if len(up["items"]) < up["count"]:
+                self.conn.mav.mission_request_int_send(peer[0], peer[1], len(up["items"]), 0)
+            else:
+                self._clear_mission()
+                radius = float(getattr(self.scenario, "target_radius", 3.0))
+                for item in up["items"]:
+                    n, e = link.item_to_local(item, self.cfg.origin)
+                    r = item.param2 if item.param2 > 0 else radius
+                    self._add_item(item.seq, n, e, r, item)
+                self.upload = None
+                self.conn.mav.mission_ack_send(peer[0], peer[1], R.MAV_MISSION_ACCEPTED, 0)
+                self._set_current(0)
+                self.status(f"mission received: {len(self.mission)} waypoints")
+        elif kind == "MISSION_REQUEST_LIST":
+            self.conn.mav.mission_count_send(peer[0], peer[1], len(self.mission_items), 0)
+        elif kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
+            if 0 <= msg.seq < len(self.mission_items):
+                it = self.mission_items[msg.seq]
+                self.conn.mav.mission_item_int_send(peer[0], peer[1], it.seq, it.frame, it.command,
+                                                    1 if it.seq == self.mission_current else 0, it.autocontinue,
+                                                    it.param1, it.param2, it.param3, it.param4, it.x, it.y, it.z, 0)
+            else:
+                self.conn.mav.mission_ack_send(peer[0], peer[1], R.MAV_MISSION_INVALID_SEQUENCE, 0)
+        elif kind == "MISSION_CLEAR_ALL":
+            self._clear_mission()
+            self.conn.mav.mission_ack_send(peer[0], peer[1], R.MAV_MISSION_ACCEPTED, 0)
+        elif kind == "MISSION_SET_CURRENT":
+            if 0 <= msg.seq <= len(self.mission):
+                self._set_current(msg.seq, skipped=True)
+
+    def _clear_mission(self):
+        self.mission, self.mission_items = [], []
+        self.mission_current = 0
+        self.reached, self.skipped = [], []
+        self.mission_complete = False
+        self._set_target_inputs()
+
+    def _check_upload_timeout(self):
+        up = self.upload
+        if up and time.monotonic() - up["last"] > 0.5:
+            up["tries"] += 1
+            up["last"] = time.monotonic()
+            if up["tries"] > 5:
+                self.upload = None
+                self.status("mission upload timed out", mavlink.MAV_SEVERITY_WARNING)
+            else:
+                self.conn.mav.mission_request_int_send(up["peer"][0], up["peer"][1], len(up["items"]), 0)
+
+    # -- plant ------------------------------------------------------------------------------
+    def advance(self, h: float):
+        """Step the FMU by h with the current command; check reach and collision."""
+        surge, yaw = (self.surge, self.yaw) if self.armed and not self.pilot_failsafe else (0.0, 0.0)
+        self.plant.set_inputs(surge_cmd=surge, yaw_cmd=yaw)
+        self.plant.step(h)
+        self.t = round(self.t + h, 9)
+        self.steps += 1
+        out = self.plant.outputs()
+        self.distance += math.hypot(out["north"] - self.truth_n[-1], out["east"] - self.truth_e[-1])
+        self.truth_n.append(out["north"])
+        self.truth_e.append(out["east"])
+        if out["collided"] and not self.collided:
+            self.collided = True
+            self.collision_t = self.t
+            self.status(f"COLLISION at north {out['north']:.1f} east {out['east']:.1f}", mavlink.MAV_SEVERITY_EMERGENCY)
+        if out["target_reached"] and self.mission and self.mission_current < len(self.mission):
+            seq = self.mission_current
+            self.reached.append(seq)
+            self.conn.mav.mission_item_reached_send(seq)
+            self.status(f"reached waypoint {seq + 1}/{len(self.mission)}")
+            self._set_current(seq + 1)
+            if self.mission_current >= len(self.mission):
+                self.mission_complete = True
+        return out
+
+    def check_pilot_timeout(self, now_wall):
+        if not self.armed or self.pilot_failsafe:
+            return
+        last = getattr(self, "_manual_wall", None)
+        if last is None:
+            self._manual_wall = now_wall
+            return
+        if now_wall - last > self.cfg.pilot_timeout:
+            self.pilot_failsafe = True
+            self.status("pilot input failsafe: no MANUAL_CONTROL, thrust zero", mavlink.MAV_SEVERITY_CRITICAL)
+
+    # -- run --------------------------------------------------------------------------------
+    def stop(self, *args):
+        self._stop = True
+
+    def run(self) -> dict:
+        if hasattr(signal, "SIGTERM"):
+            try:
+                signal.signal(signal.SIGTERM, self.stop)
+            except ValueError:
+                pass  # not the main thread
+        self.bearings = [float(self.plant.get(f"sonar_bearing_deg[{i}]")) for i in range(1, N_SONARS + 1)]
+        self.log(f"{self.scenario.name}: vehicle {self.cfg.sysid}:{self.cfg.compid} on {self.cfg.connect}, "
+                 f"{'real time' if self.cfg.realtime else 'lockstep'}, {len(self.mission)} waypoints"
+                 f"{', signed' if self.signing else ''}")
+        t_wall0 = time.monotonic()
+        try:
+            if self.cfg.realtime:
+                self._run_realtime()
+            else:
+                self._run_lockstep()
+        except KeyboardInterrupt:
+            pass
+        finally:
+            wall = time.monotonic() - t_wall0
+            result = self.result(wall)
+            if self.cfg.result_json:
+                Path(self.cfg.result_json).parent.mkdir(parents=True, exist_ok=True)
+                Path(self.cfg.result_json).write_text(json.dumps(result))
+            self.close()
+        return result
+
+    def _done(self) -> bool:
+        if self._stop:
+            return True
+        if self.cfg.max_time is not None and self.t >= self.cfg.max_time:
+            return True
+        if self.cfg.idle_timeout and time.monotonic() - self.last_rx_wall > self.cfg.idle_timeout:
+            self.log(f"no message for {self.cfg.idle_timeout:.0f} s: exiting")
+            return True
+        return False
+
+    def _send_frame(self, out):
+        self.send_periodic(self.t)
+        self.send_nav(out)
+        self.send_sonar_and_global(out)
+        self.send_frame_end()
+
+    def _run_lockstep(self):
+        out = self.plant.outputs()
+        self._send_frame(out)
+        last_send = time.monotonic()
+        last_hb_wall = last_send
+        while not self._done():
+            link.wait_readable([self.conn], 0.02)
+            self.pump()
+            self._check_upload_timeout()
+            if self.pending_command:
+                self.pending_command = False
+                out = self.advance(self.cfg.step)
+                self._send_frame(out)
+                last_send = time.monotonic()
+                continue
+            now = time.monotonic()
+            if now - last_send > self.cfg.wait_timeout:  # nobody commanded this frame: send it again
+                if now - last_hb_wall > 1.0:
+                    self.send_heartbeat()
+                    self.send_slow()
+                    last_hb_wall = now
+                self.send_nav(out)
+                self.send_sonar_and_global(out)
+                self.send_frame_end()
+                last_send = now
+
+    def _run_realtime(self):
+        dt = self.cfg.telemetry_period
+        n_sub = max(1, int(round(0.5 / dt)))
+        t0 = time.monotonic()
+        k = 0
+        out = self.plant.outputs()
+        self._send_frame(out)
+        while not self._done():
+            k += 1
+            deadline = t0 + k * dt
+            while True:
+                now = time.monotonic()
+                if now >= deadline:
+                    break
+                link.wait_readable([self.conn], min(deadline - now, 0.02))
+                self.pump()
+            self.pump()
+            self._check_upload_timeout()
+            self.check_pilot_timeout(time.monotonic())
+            out = self.advance(dt)
+            self.send_periodic(self.t)
+            self.send_nav(out)
+            if k % n_sub == 0:
+                self.send_sonar_and_global(out)
+            self.send_frame_end()
+            behind = time.monotonic() - (t0 + k * dt)
+            if behind > 5 * dt:  # far behind (suspended?): do not catch up in a burst
+                t0 += behind
+        return
+
+    def result(self, wall: float) -> dict:
+        return {
+            "scenario": self.scenario.name,
+            "time_s": self.t,
+            "wall_s": wall,
+            "realtime_factor": self.t / wall if wall > 0 else None,
+            "steps": self.steps,
+            "frames": self.frames,
+            "targets_total": len(self.mission),
+            "targets_reached": len(self.reached),
+            "reached": self.reached,
+            "skipped": self.skipped,
+            "mission_complete": self.mission_complete,
+            "collided": self.collided,
+            "collision_t": self.collision_t,
+            "distance_m": self.distance,
+            "manual_control": self.manual_count,
+            "manual_control_ignored": self.manual_ignored,
+            "commands": {str(k): v for k, v in self.commands.items()},
+            "signing": self.signing.as_dict(self.conn) if self.signing else None,
+            "trajectory": {"north": self.truth_n, "east": self.truth_e},
+        }
+
+    def close(self):
+        try:
+            self.conn.close()
+        except Exception:
+            pass
+        try:
+            self.plant.close()
+        except Exception:
+            pass
+        if self._tmpdir is not None:
+            self._tmpdir.cleanup()
+            self._tmpdir = None

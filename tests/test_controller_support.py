@@ -1,0 +1,78 @@
+"""Stand-in ONNX policies for the controller and MAVLink tests (built with onnx.helper).
+
+No tests here: helpers that test_controller*.py, test_mavlink*.py and test_sitl*.py import.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from mapless.controller.contract import (ACTION_HIGH, ACTION_LOW, ONNX_INPUT_NAME, ONNX_METADATA,
+                                         ONNX_OUTPUT_NAME)
+
+
+def _model(nodes, inits, in_shape=("batch", 15), out_shape=("batch", 2), metadata=None, in_name=ONNX_INPUT_NAME,
+           out_name=ONNX_OUTPUT_NAME):
+    import onnx
+    from onnx import TensorProto, helper
+
+    graph = helper.make_graph(
+        nodes, "standin",
+        [helper.make_tensor_value_info(in_name, TensorProto.FLOAT, list(in_shape))],
+        [helper.make_tensor_value_info(out_name, TensorProto.FLOAT, list(out_shape))],
+        initializer=[onnx.numpy_helper.from_array(
+            v if isinstance(v, np.ndarray) and v.dtype == np.int64 else np.asarray(v, dtype=np.float32), k)
+            for k, v in inits.items()],
+    )
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    model.ir_version = 8
+    for k, v in (ONNX_METADATA if metadata is None else metadata).items():
+        p = model.metadata_props.add()
+        p.key, p.value = k, v
+    onnx.checker.check_model(model)
+    return model
+
+
+def steer_model(surge: float = 0.7, gain: float = 4.0, out_name=ONNX_OUTPUT_NAME, metadata=None):
+    """surge constant, yaw = clip(gain * y_body / (|target| + 1e-3)): turn towards the target."""
+    from onnx import helper
+
+    nodes = [
+        helper.make_node("Slice", [ONNX_INPUT_NAME, "s10", "s12", "ax1"], ["tb"]),  # [N, 2] target in body
+        helper.make_node("Mul", ["tb", "tb"], ["tb2"]),
+        helper.make_node("ReduceSum", ["tb2", "ax1"], ["r2"], keepdims=1),
+        helper.make_node("Sqrt", ["r2"], ["r"]),
+        helper.make_node("Add", ["r", "eps"], ["re"]),
+        helper.make_node("Slice", ["tb", "s1", "s2", "ax1"], ["y"]),
+        helper.make_node("Div", ["y", "re"], ["yn"]),
+        helper.make_node("Mul", ["yn", "gain"], ["yaw_raw"]),
+        helper.make_node("Mul", ["yn", "zero"], ["z"]),
+        helper.make_node("Add", ["z", "surge"], ["surge_col"]),
+        helper.make_node("Concat", ["surge_col", "yaw_raw"], ["act_raw"], axis=1),
+        helper.make_node("Max", ["act_raw", "low"], ["act_lo"]),
+        helper.make_node("Min", ["act_lo", "high"], [out_name]),
+    ]
+    inits = {"s10": np.array([10], np.int64), "s12": np.array([12], np.int64), "ax1": np.array([1], np.int64),
+             "s1": np.array([1], np.int64), "s2": np.array([2], np.int64), "eps": [1e-3], "gain": [gain],
+             "zero": [0.0], "surge": [surge], "low": ACTION_LOW, "high": ACTION_HIGH}
+    return _model(nodes, inits, out_name=out_name, metadata=metadata)
+
+
+def constant_model(action=(2.0, 0.0), clip=False, in_shape=("batch", 15), out_shape=("batch", 2), metadata=None):
+    """An action that ignores the observation (2.0 surge: outside the contract unless clipped)."""
+    from onnx import helper
+
+    nodes = [helper.make_node("ReduceSum", [ONNX_INPUT_NAME, "ax1"], ["s"], keepdims=1),
+             helper.make_node("Mul", ["s", "zero"], ["z"]),
+             helper.make_node("Add", ["z", "act"], ["a" if clip else ONNX_OUTPUT_NAME])]
+    inits = {"ax1": np.array([1], np.int64), "zero": [0.0], "act": np.asarray(action, np.float32).reshape(1, -1)}
+    if clip:
+        nodes += [helper.make_node("Max", ["a", "low"], ["b"]), helper.make_node("Min", ["b", "high"], [ONNX_OUTPUT_NAME])]
+        inits.update(low=ACTION_LOW, high=ACTION_HIGH)
+    return _model(nodes, inits, in_shape=in_shape, out_shape=out_shape, metadata=metadata)
+
+
+def save(model, path) -> str:
+    import onnx
+
+    onnx.save(model, str(path))
+    return str(path)
