@@ -1,0 +1,207 @@
+"""Episode outcomes and their summary: the paper's indicators (trajectory distance, time,
+collision frequency) plus success and timeout rates with Wilson 95 % intervals, clearance,
+targets reached and per-target figures. numpy only.
+
+Definitions (docs/evaluation.md):
+
+* an episode ends in *success* (every target reached in order), *collision* (the safety shell
+  touched an obstacle or a wall) or *timeout* (``max_steps_per_target`` control steps without
+  reaching the active target);
+* distance is the length of the true trajectory of the vehicle's centre, sampled every control
+  step (0.5 s); time is control steps x 0.5 s; both are averaged over *successful* episodes
+  (as the paper's tables: "the distance that the AUV travels when it reaches all the targets");
+* the clearance is the hull's distance to the nearest obstacle or wall, its minimum over the
+  episode from the plant (checked every internal step, 0.02 s).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+
+OUTCOMES = ("success", "collision", "timeout")
+Z95 = 1.959963984540054
+
+
+@dataclass
+class EpisodeResult:
+    """One episode, as the runner records it."""
+
+    index: int
+    outcome: str  # "success", "collision" or "timeout"
+    steps: int
+    time_s: float
+    distance_m: float
+    targets_reached: int
+    n_targets: int
+    min_clearance_m: float
+    leg_time_s: list[float] = field(default_factory=list)  # per reached target, since the previous one
+    leg_distance_m: list[float] = field(default_factory=list)
+    start: tuple[float, float, float] = (0.0, 0.0, 0.0)  # north, east, heading_deg (after jitter)
+    targets: list[tuple[float, float]] = field(default_factory=list)
+    seed: int = 0
+    optimum_m: float | None = None  # map-aware optimum of this episode's route, when computed
+    trajectory: np.ndarray | None = None  # (steps + 1, 2) north, east, when recorded
+
+    def to_dict(self, with_trajectory: bool = False) -> dict:
+        d = {
+            "index": self.index,
+            "outcome": self.outcome,
+            "steps": self.steps,
+            "time_s": self.time_s,
+            "distance_m": self.distance_m,
+            "targets_reached": self.targets_reached,
+            "min_clearance_m": self.min_clearance_m,
+            "leg_time_s": list(self.leg_time_s),
+            "leg_distance_m": list(self.leg_distance_m),
+            "start": list(self.start),
+            "seed": self.seed,
+        }
+        if self.optimum_m is not None:
+            d["optimum_m"] = self.optimum_m
+        if with_trajectory and self.trajectory is not None:
+            d["trajectory"] = np.round(self.trajectory, 3).tolist()
+        return d
+
+
+def path_length(north: Sequence[float], east: Sequence[float]) -> float:
+    """Length of the polyline through the points (m)."""
+    n = np.asarray(north, dtype=float)
+    e = np.asarray(east, dtype=float)
+    if n.size < 2:
+        return 0.0
+    return float(np.sum(np.hypot(np.diff(n), np.diff(e))))
+
+
+def wilson_interval(k: int, n: int, z: float = Z95) -> tuple[float, float]:
+    """Wilson score interval for k successes in n trials (95 % by default); (0, 1) for n = 0."""
+    if n <= 0:
+        return 0.0, 1.0
+    if not 0 <= k <= n:
+        raise ValueError(f"need 0 <= k <= n, got k={k}, n={n}")
+    p = k / n
+    z2 = z * z
+    denom = 1.0 + z2 / n
+    centre = (p + z2 / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n)) / denom
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def _mean(xs) -> float | None:
+    xs = [float(x) for x in xs]
+    return float(np.mean(xs)) if xs else None
+
+
+def _std(xs) -> float | None:
+    xs = [float(x) for x in xs]
+    return float(np.std(xs, ddof=1)) if len(xs) > 1 else (0.0 if xs else None)
+
+
+def _rate(k: int, n: int) -> dict:
+    lo, hi = wilson_interval(k, n)
+    return {"count": k, "rate": (k / n) if n else None, "ci95": [lo, hi]}
+
+
+def summarize(results: Sequence[EpisodeResult], optimum_m: float | None = None, max_speed_mps: float | None = None) -> dict:
+    """The summary the JSON carries: the issue's keys at least.
+
+    `optimum_m`: the map-aware optimum of the route when it is the same for every episode
+    (fixed targets); otherwise the per-episode ``optimum_m`` fields are used when present.
+    `max_speed_mps`: the vehicle's top speed through the water, for the time lower bound.
+    """
+    n = len(results)
+    counts = {o: sum(1 for r in results if r.outcome == o) for o in OUTCOMES}
+    ok = [r for r in results if r.outcome == "success"]
+    n_targets = max((r.n_targets for r in results), default=0)
+    rates = {o: _rate(counts[o], n) for o in OUTCOMES}
+    out = {
+        "episodes": n,
+        "success_rate": rates["success"]["rate"],
+        "collision_rate": rates["collision"]["rate"],
+        "timeout_rate": rates["timeout"]["rate"],
+        "success_ci95": rates["success"]["ci95"],
+        "collision_ci95": rates["collision"]["ci95"],
+        "timeout_ci95": rates["timeout"]["ci95"],
+        "successes": counts["success"],
+        "collisions": counts["collision"],
+        "timeouts": counts["timeout"],
+        "mean_distance_m": _mean(r.distance_m for r in ok),
+        "std_distance_m": _std(r.distance_m for r in ok),
+        "mean_time_s": _mean(r.time_s for r in ok),
+        "std_time_s": _std(r.time_s for r in ok),
+        "min_clearance_m": min((r.min_clearance_m for r in results), default=None),
+        "mean_min_clearance_m": _mean(r.min_clearance_m for r in results),
+        "targets_reached_mean": _mean(r.targets_reached for r in results),
+        "n_targets": n_targets,
+    }
+    # the map-aware optimum and each episode's distance as a ratio to it
+    ratios = []
+    if optimum_m is not None and math.isfinite(optimum_m) and optimum_m > 0:
+        ratios = [r.distance_m / optimum_m for r in ok]
+        out["optimum_m"] = optimum_m
+    else:
+        per = [r for r in ok if r.optimum_m is not None and math.isfinite(r.optimum_m) and r.optimum_m > 0]
+        ratios = [r.distance_m / r.optimum_m for r in per]
+        opt = [r.optimum_m for r in results if r.optimum_m is not None and math.isfinite(r.optimum_m)]
+        out["optimum_m"] = _mean(opt)
+    out["distance_ratio_to_optimum"] = _mean(ratios)
+    if max_speed_mps and out["optimum_m"]:
+        out["optimum_time_s"] = out["optimum_m"] / max_speed_mps
+    # per target, for multi-target scenarios
+    if n_targets > 1:
+        per_target = []
+        for k in range(n_targets):
+            reached = [r for r in results if r.targets_reached > k]
+            first = results[0].targets[k] if results and len(results[0].targets) > k else None
+            fixed = first is not None and all(len(r.targets) > k and tuple(r.targets[k]) == tuple(first) for r in results)
+            row = {
+                "target": k + 1,
+                "reached": len(reached),
+                "reached_rate": (len(reached) / n) if n else None,
+                "reached_ci95": list(wilson_interval(len(reached), n)),
+                "mean_leg_distance_m": _mean(r.leg_distance_m[k] for r in reached),
+                "mean_leg_time_s": _mean(r.leg_time_s[k] for r in reached),
+                # of the episodes that got this target active, how they failed on it
+                "collisions_on_leg": sum(1 for r in results if r.targets_reached == k and r.outcome == "collision"),
+                "timeouts_on_leg": sum(1 for r in results if r.targets_reached == k and r.outcome == "timeout"),
+            }
+            if fixed:
+                row["position"] = [float(first[0]), float(first[1])]
+            per_target.append(row)
+        out["per_target"] = per_target
+    return out
+
+
+def format_summary(s: dict) -> str:
+    """The summary as a few human lines."""
+
+    def pct(key):
+        v, ci = s[key.replace("_ci95", "_rate")], s[key]
+        return "n/a" if v is None else f"{100 * v:.1f} % [{100 * ci[0]:.1f}, {100 * ci[1]:.1f}]"
+
+    def num(v, unit, fmt="{:.2f}"):
+        return "n/a" if v is None else fmt.format(v) + f" {unit}"
+
+    targets_unit = f"of {s['n_targets']} (mean)"
+    lines = [
+        f"episodes          {s['episodes']}",
+        f"success           {pct('success_ci95')}",
+        f"collision         {pct('collision_ci95')}",
+        f"timeout           {pct('timeout_ci95')}",
+        f"distance (succ.)  {num(s['mean_distance_m'], 'm')}" + (f" +- {s['std_distance_m']:.2f}" if s.get("std_distance_m") else ""),
+        f"time (succ.)      {num(s['mean_time_s'], 's')}" + (f" +- {s['std_time_s']:.2f}" if s.get("std_time_s") else ""),
+        f"min clearance     {num(s['min_clearance_m'], 'm', '{:.3f}')} (mean of episode minima {num(s['mean_min_clearance_m'], 'm', '{:.2f}')})",
+        f"targets reached   {num(s['targets_reached_mean'], targets_unit)}",
+    ]
+    if s.get("optimum_m"):
+        r = s.get("distance_ratio_to_optimum")
+        lines.append(f"optimum route     {s['optimum_m']:.2f} m (map-aware, clearance {s.get('optimum_clearance_m', 0.5):g} m)"
+                     + (f"; distance / optimum {r:.3f}" if r else ""))
+    for row in s.get("per_target", []):
+        lines.append(
+            f"  target {row['target']:2d}: reached {100 * (row['reached_rate'] or 0):5.1f} %"
+            + (f", leg {row['mean_leg_distance_m']:.1f} m / {row['mean_leg_time_s']:.1f} s" if row["mean_leg_distance_m"] is not None else "")
+        )
+    return "\n".join(lines)

@@ -1,0 +1,217 @@
+"""Controllers the evaluation runner can drive: the ONNX policy and classical reactive planners.
+
+Every controller sees exactly the observation of the contract (controller/contract.py): the ten
+sonar ranges, the target's position in the body frame, and u, v, r -- never the map. It maps a
+batch of observations (B, 15) to actions (B, 2) (surge in [-0.2, 1], yaw in [-1, 1]);
+``reset(lanes)`` clears the memory of lanes that start a new episode.
+
+Planners (``--planner NAME``):
+
+* ``vfh``: a VFH+-style planner. Candidate headings every 5 deg across the sonars' +-90 deg;
+  a candidate is blocked when a sonar whose cone, widened by the angle the safety distance
+  subtends, covers it reads closer than ``d_block``; the cost is the angle to the target plus
+  small terms for turning away from the bow and from the previous choice (hysteresis, as
+  VFH+). Yaw is a PD on the chosen heading; surge slows for close obstacles ahead, for large
+  heading errors, and for a target inside the turning circle.
+* ``apf``: an artificial potential field: a unit attraction to the target plus a repulsion
+  (1/d - 1/d0)/d^2 along each sonar beam closer than d0; yaw and surge as for ``vfh``.
+
+Their parameters were tuned on generated maps (random boxes, circles and polygons, random
+starts and targets; :mod:`mapless.evaluation.tuning`), never on the bundled scenarios; the
+values below are the result (docs/evaluation.md gives the command and the scores).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields, replace
+
+import numpy as np
+
+from mapless.controller import contract
+
+SONAR_BEARINGS_DEG = np.array([-90.0 + 20.0 * i for i in range(contract.N_SONARS)])  # clockwise from the bow
+SONAR_HALF_WIDTH_DEG = 10.0
+
+
+class Controller:
+    """Interface: act(obs (B, 15) float32) -> (B, 2) float32; reset(lanes)."""
+
+    name = "controller"
+
+    def act(self, obs: np.ndarray) -> np.ndarray:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def reset(self, lanes) -> None:
+        pass
+
+    def describe(self) -> str:
+        return self.name
+
+
+class OnnxController(Controller):
+    """The learned policy, run with onnxruntime on the whole batch (one thread per worker)."""
+
+    def __init__(self, path, threads: int = 1):
+        from mapless.controller.policy import load_policy
+
+        self.policy = load_policy(path, intra_threads=threads)
+        self.path = str(path)
+        self.name = f"policy:{self.path}"
+
+    def act(self, obs):
+        return contract.clip_action(self.policy.act_batch(np.asarray(obs, dtype=np.float32)))
+
+    def describe(self) -> str:
+        return self.policy.describe()
+
+
+@dataclass(frozen=True)
+class ReactiveParams:
+    """Parameters shared by the reactive planners (tuned; see the module docstring)."""
+
+    d_block: float = 7.0  # m: a candidate heading is blocked by a sonar closer than this
+    safety_m: float = 2.5  # m: cones are widened by atan(safety_m / range)
+    w_target: float = 1.0  # cost per rad away from the target bearing
+    w_bow: float = 0.15  # cost per rad away from the bow
+    w_prev: float = 0.3  # cost per rad away from the previous choice
+    kp: float = 2.0  # yaw command per rad of heading error
+    kd: float = 2.0  # yaw command per rad/s of yaw rate
+    d_slow: float = 12.0  # m: surge falls linearly when the front sonars read below this
+    d_stop: float = 3.0  # m: ... reaching min_surge here
+    min_surge: float = 0.2
+    near_target_m: float = 20.0  # m: target this close and off the bow: slow to turn tighter
+    apf_d0: float = 12.0  # m: repulsion range (apf)
+    apf_k: float = 60.0  # repulsion gain (apf)
+
+    def with_(self, **kw) -> "ReactiveParams":
+        return replace(self, **kw)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "ReactiveParams":
+        names = {f.name for f in fields(cls)}
+        unknown = set(d) - names
+        if unknown:
+            raise ValueError(f"unknown planner parameters: {', '.join(sorted(unknown))}")
+        return cls(**d)
+
+
+class _Reactive(Controller):
+    def __init__(self, params: ReactiveParams | None = None):
+        self.p = params or ReactiveParams()
+        self._prev = None
+
+    def reset(self, lanes) -> None:
+        if self._prev is not None:
+            self._prev[np.asarray(lanes, dtype=int)] = 0.0
+
+    def _prev_for(self, b: int) -> np.ndarray:
+        if self._prev is None or self._prev.shape[0] != b:
+            self._prev = np.zeros(b)
+        return self._prev
+
+    def _command(self, obs: np.ndarray, heading: np.ndarray, blocked_all: np.ndarray) -> np.ndarray:
+        """Yaw PD on the chosen body-frame heading (rad, clockwise); surge from the sonars ahead."""
+        p = self.p
+        sonar = obs[:, : contract.N_SONARS]
+        r = obs[:, 14]
+        yaw = np.clip(p.kp * heading - p.kd * r, -1.0, 1.0)
+        front = np.min(sonar[:, 3:7], axis=1)  # sonars at -30 .. +30 deg
+        surge = np.clip((front - p.d_stop) / max(1e-6, p.d_slow - p.d_stop), 0.0, 1.0)
+        surge = p.min_surge + (1.0 - p.min_surge) * surge
+        surge *= np.clip(np.cos(heading), 0.35, 1.0)
+        # a target off the bow and inside about two turning radii: slow down to turn tighter
+        tx, ty = obs[:, 10], obs[:, 11]
+        dist = np.hypot(tx, ty)
+        bearing = np.arctan2(ty, tx)
+        close = (dist < p.near_target_m) & (np.abs(bearing) > math.radians(35))
+        surge = np.where(close, np.minimum(surge, p.min_surge + 0.2), surge)
+        surge = np.where(blocked_all, p.min_surge * 0.5, surge)
+        return np.stack([surge, yaw], axis=1).astype(np.float32)
+
+
+class VFHPlanner(_Reactive):
+    name = "vfh"
+    CANDIDATES_DEG = np.arange(-90.0, 90.0 + 1e-9, 5.0)
+
+    def act(self, obs):
+        obs = np.asarray(obs, dtype=np.float64)
+        p = self.p
+        b = obs.shape[0]
+        prev = self._prev_for(b)
+        sonar = obs[:, : contract.N_SONARS]  # (B, 10)
+        cand = np.radians(self.CANDIDATES_DEG)  # (K,)
+        # widened cones: sonar i covers candidate k if |bearing_i - cand_k| <= half width + atan(safety / range)
+        widen = np.degrees(np.arctan2(p.safety_m, np.maximum(sonar, 0.1)))  # (B, 10)
+        diff = np.abs(self.CANDIDATES_DEG[None, :, None] - SONAR_BEARINGS_DEG[None, None, :])  # (1, K, 10)
+        covers = diff <= (SONAR_HALF_WIDTH_DEG + widen[:, None, :])  # (B, K, 10)
+        ranges = np.where(covers, sonar[:, None, :], np.inf).min(axis=2)  # (B, K)
+        blocked = ranges < p.d_block
+        tx, ty = obs[:, 10], obs[:, 11]
+        bearing = np.arctan2(ty, tx)  # rad, clockwise from the bow, in (-pi, pi]
+        goal = np.clip(bearing, -math.pi / 2, math.pi / 2)
+        cost = (
+            p.w_target * np.abs(cand[None, :] - goal[:, None])
+            + p.w_bow * np.abs(cand[None, :])
+            + p.w_prev * np.abs(cand[None, :] - prev[:, None])
+        )
+        # prefer candidates with more room when costs tie closely
+        cost = cost - 0.02 * np.minimum(ranges, contract.SONAR_RANGE_M) / contract.SONAR_RANGE_M
+        cost = np.where(blocked, np.inf, cost)
+        blocked_all = ~np.isfinite(cost).any(axis=1)
+        best = cand[np.argmin(np.where(np.isfinite(cost), cost, 1e9), axis=1)]
+        # everything blocked: turn hard to the side whose sonars read farther
+        port, stbd = sonar[:, :5].sum(axis=1), sonar[:, 5:].sum(axis=1)
+        escape = np.where(stbd >= port, math.pi / 2, -math.pi / 2)
+        heading = np.where(blocked_all, escape, best)
+        self._prev = heading.copy()
+        return self._command(obs, heading, blocked_all)
+
+
+class APFPlanner(_Reactive):
+    name = "apf"
+
+    def act(self, obs):
+        obs = np.asarray(obs, dtype=np.float64)
+        p = self.p
+        b = obs.shape[0]
+        prev = self._prev_for(b)
+        sonar = obs[:, : contract.N_SONARS]
+        tx, ty = obs[:, 10], obs[:, 11]
+        dist = np.maximum(np.hypot(tx, ty), 1e-6)
+        fx, fy = tx / dist, ty / dist  # unit attraction
+        d = np.maximum(sonar, 0.2)
+        mag = np.where(d < p.apf_d0, p.apf_k * (1.0 / d - 1.0 / p.apf_d0) / (d * d), 0.0)
+        ang = np.radians(SONAR_BEARINGS_DEG)
+        fx = fx - (mag * np.cos(ang)[None, :]).sum(axis=1)
+        fy = fy - (mag * np.sin(ang)[None, :]).sum(axis=1)
+        heading = np.arctan2(fy, fx)
+        # hysteresis against flipping sides when the field points straight back
+        back = np.abs(heading) > math.radians(150)
+        heading = np.where(back & (prev != 0), np.sign(prev) * math.pi / 2, heading)
+        heading = np.clip(heading, -math.pi / 2, math.pi / 2)
+        self._prev = heading.copy()
+        return self._command(obs, heading, np.zeros(b, dtype=bool))
+
+
+PLANNERS = {"vfh": VFHPlanner, "apf": APFPlanner}
+
+
+def make_planner(name: str, params: dict | None = None) -> Controller:
+    from mapless.errors import UserError
+
+    key = name.lower()
+    if key not in PLANNERS:
+        raise UserError(f"--planner {name}: unknown planner (known: {', '.join(sorted(PLANNERS))})")
+    return PLANNERS[key](ReactiveParams.from_dict(params) if params else tuned_params(key))
+
+
+def tuned_params(name: str) -> ReactiveParams:
+    """The tuned parameters of a planner (see TUNED)."""
+    return ReactiveParams.from_dict(TUNED.get(name, {}))
+
+
+# Results of mapless.evaluation.tuning on generated maps (docs/evaluation.md); empty: defaults.
+TUNED: dict[str, dict] = {}

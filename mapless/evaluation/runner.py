@@ -1,0 +1,396 @@
+"""Batched evaluation episodes on the plant's batch path, with the ONNX policy or a planner.
+
+Reproducible: every episode's setup (start pose after jitter, targets, plant noise seed) is
+drawn up front from ``numpy.random.SeedSequence(seed).spawn(episodes)[k]``; episodes are then
+run in fixed blocks of BLOCK episodes on LANES vehicles each, handed to worker processes.
+Neither the setups nor the blocks depend on the number of workers, and the policy always sees
+a batch of the same shape, so a seed gives the same results every time, on any core count.
+
+Episode variation (defaults; docs/evaluation.md):
+* the start pose of the file jittered uniformly within ``jitter_m`` (1 m) of its position and
+  ``jitter_deg`` (5 deg) of its heading, re-drawn until the safety shell is clear (a
+  ``start.random`` scenario draws its start in free space instead);
+* sonar range noise of ``sonar_noise_std`` (0.1 m) with the plant's own seeded generator, and
+  the scenario's random targets (``targets.random``) drawn per episode;
+* the INS is exact unless ``ins_pos_std`` etc. are given.
+
+The observation is built as onboard (contract.build_observation from the INS outputs and the
+sonars) and the episode ends as in training: success when the last target is reached,
+collision when the safety shell touches, timeout after ``max_steps_per_target`` steps
+without reaching the active target.
+"""
+from __future__ import annotations
+
+import math
+import os
+from collections import deque
+from dataclasses import dataclass, field
+from functools import lru_cache
+from typing import Callable
+
+import numpy as np
+
+from mapless.controller import contract
+from mapless.evaluation.metrics import EpisodeResult, summarize
+
+BLOCK = 128  # episodes per work unit
+LANES = 32  # vehicles stepped together in a block
+
+
+@dataclass(frozen=True)
+class Setup:
+    index: int
+    pose: tuple[float, float, float]  # north, east, heading_deg
+    targets: tuple[tuple[float, float], ...]
+    seed: int  # plant noise seed
+
+
+@dataclass
+class EvalSpec:
+    """Everything that defines an evaluation (picklable: it travels to the workers)."""
+
+    scenario: object  # mapless.plant.scenario.Scenario
+    policy: str | None = None  # .onnx path (when planner is None)
+    planner: str | None = None  # "vfh", "apf"
+    planner_params: dict | None = None
+    episodes: int = 100
+    seed: int = 0
+    jitter_m: float = 1.0
+    jitter_deg: float = 5.0
+    sonar_noise_std: float = 0.1
+    ins_pos_std: float = 0.0
+    ins_psi_std: float = 0.0
+    ins_vel_std: float = 0.0
+    ins_r_std: float = 0.0
+    record: int = 0  # keep the trajectories of the first `record` episodes
+    optimum: bool = True  # compute the map-aware optimum
+    optimum_episodes: int = 50  # per-episode optimum (random starts/targets): for this many episodes
+    clearance_m: float | None = None  # optimum clearance (default: the shell radius)
+
+    def controller_name(self) -> str:
+        return f"planner:{self.planner}" if self.planner else f"policy:{self.policy}"
+
+
+# ------------------------------------------------------------------------------ setups ---
+def episode_setups(spec: EvalSpec) -> list[Setup]:
+    """The setups of all episodes, from the seed alone."""
+    scn = spec.scenario
+    out = []
+    for k, ss in enumerate(np.random.SeedSequence(int(spec.seed)).spawn(int(spec.episodes))):
+        rng = np.random.default_rng(ss)
+        plant_seed = int(rng.integers(0, 2**31 - 1))
+        if scn.start_random or scn.start_north is None:
+            pose = scn.sample_start(rng)
+        else:
+            pose = _jittered(scn, rng, spec.jitter_m, spec.jitter_deg)
+        if scn.target_points is not None:
+            targets = tuple((float(n), float(e)) for n, e in scn.target_points)
+        else:
+            targets = tuple(scn.sample_targets(rng, scn.target_random))
+        out.append(Setup(k, tuple(float(x) for x in pose), targets, plant_seed))
+    return out
+
+
+def _jittered(scn, rng, jitter_m: float, jitter_deg: float) -> tuple[float, float, float]:
+    base = (float(scn.start_north), float(scn.start_east), float(scn.start_heading_deg))
+    if jitter_m <= 0 and jitter_deg <= 0:
+        return base
+    for _ in range(100):
+        rad = jitter_m * math.sqrt(rng.uniform())
+        ang = rng.uniform(0.0, 2 * math.pi)
+        pose = (base[0] + rad * math.cos(ang), base[1] + rad * math.sin(ang), base[2] + rng.uniform(-jitter_deg, jitter_deg))
+        if scn.pose_is_clear(*pose):
+            return pose
+    return base
+
+
+# ----------------------------------------------------------------------------- helpers ---
+@lru_cache(maxsize=1)
+def max_speed_mps() -> float:
+    """The vehicle's top surge speed through the water (full thrust, steady state), from the plant."""
+    from mapless.plant.batch import BatchPlant, substeps_per
+
+    with BatchPlant(1, {"walls": False, "obstacles": "", "world_north": 1e4, "world_east": 1e4}) as p:
+        p.init()
+        p.reset(np.array([0]), np.array([[5e3, 5e3, 0.0]]), np.array([0]))
+        x = np.array([[1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]])
+        for _ in range(120):
+            out = p.step(x, substeps_per(contract.CONTROL_PERIOD_S))
+        return float(out[0, p.index["u"]])
+
+
+def make_controller(spec: EvalSpec):
+    from mapless.evaluation.planners import OnnxController, make_planner
+
+    if spec.planner:
+        return make_planner(spec.planner, spec.planner_params)
+    return OnnxController(spec.policy)
+
+
+def _plant_parameters(spec: EvalSpec) -> dict:
+    scn = spec.scenario
+    return {
+        "world_north": scn.world_north,
+        "world_east": scn.world_east,
+        "walls": scn.walls,
+        "obstacles": scn.obstacles_string(),
+        "sonar_noise_std": spec.sonar_noise_std,
+        "ins_pos_std": spec.ins_pos_std,
+        "ins_psi_std": spec.ins_psi_std,
+        "ins_vel_std": spec.ins_vel_std,
+        "ins_r_std": spec.ins_r_std,
+    }
+
+
+@dataclass
+class _Lane:
+    setup: Setup
+    target_index: int = 0
+    steps: int = 0
+    steps_on_target: int = 0
+    distance: float = 0.0
+    leg_start_step: int = 0
+    leg_start_dist: float = 0.0
+    leg_time: list = field(default_factory=list)
+    leg_dist: list = field(default_factory=list)
+    traj: list | None = None
+
+
+# ---------------------------------------------------------------------------- one block ---
+def run_block(spec: EvalSpec, setups: list[Setup], progress: Callable[[int], None] | None = None) -> list[EpisodeResult]:
+    """Run `setups` on min(LANES, len) vehicles; a lane whose episode ends takes the next one."""
+    from mapless.plant.batch import INPUT_NAMES, BatchPlant, substeps_per
+
+    scn = spec.scenario
+    ctrl = make_controller(spec)
+    lanes = min(LANES, len(setups))
+    queue = deque(setups)
+    plant = BatchPlant(lanes, _plant_parameters(spec))
+    plant.init()
+    ix = plant.index
+    c_ins = [ix[k] for k in ("ins_north", "ins_east", "ins_psi", "ins_u", "ins_v", "ins_r")]
+    c_n, c_e = ix["north"], ix["east"]
+    c_col, c_reach, c_minc = ix["collided"], ix["target_reached"], ix["min_clearance"]
+    sonar_cols = plant.sonar_columns
+    substeps = substeps_per(contract.CONTROL_PERIOD_S)
+    inputs = np.zeros((lanes, len(INPUT_NAMES)))
+    state: list[_Lane | None] = [None] * lanes
+    results: list[EpisodeResult] = []
+    max_steps = int(scn.max_steps_per_target)
+
+    def start(idx: list[int]) -> None:
+        poses, seeds = [], []
+        for i in idx:
+            s = queue.popleft()
+            lane = _Lane(s)
+            if s.index < spec.record:
+                lane.traj = []
+            state[i] = lane
+            tn, te = s.targets[0]
+            inputs[i] = (0.0, 0.0, scn.current_north, scn.current_east, tn, te, scn.target_radius)
+            poses.append((s.pose[0], s.pose[1], math.radians(s.pose[2])))
+            seeds.append(s.seed)
+        plant.reset(np.asarray(idx), np.asarray(poses), np.asarray(seeds))
+        ctrl.reset(idx)
+
+    start(list(range(lanes)))
+    out = plant.outputs(inputs).copy()
+    for i in range(lanes):
+        if state[i].traj is not None:
+            state[i].traj.append((out[i, c_n], out[i, c_e]))
+    while any(s is not None for s in state):
+        n, e, psi, u, v, r = (out[:, c] for c in c_ins)
+        obs = contract.build_observation(out[:, sonar_cols], n, e, psi, u, v, r, inputs[:, 4], inputs[:, 5])
+        act = ctrl.act(obs)
+        inputs[:, 0:2] = contract.clip_action(act)
+        for i, s in enumerate(state):
+            if s is None:
+                inputs[i, 0:2] = 0.0
+        prev = out[:, [c_n, c_e]].copy()
+        out = plant.step(inputs, substeps).copy()
+        step_len = np.hypot(out[:, c_n] - prev[:, 0], out[:, c_e] - prev[:, 1])
+        ended = []
+        for i, s in enumerate(state):
+            if s is None:
+                continue
+            s.steps += 1
+            s.steps_on_target += 1
+            s.distance += float(step_len[i])
+            if s.traj is not None:
+                s.traj.append((out[i, c_n], out[i, c_e]))
+            collided = out[i, c_col] > 0.5
+            outcome = None
+            if collided:
+                outcome = "collision"
+            elif out[i, c_reach] > 0.5:
+                s.leg_time.append((s.steps - s.leg_start_step) * contract.CONTROL_PERIOD_S)
+                s.leg_dist.append(s.distance - s.leg_start_dist)
+                s.leg_start_step, s.leg_start_dist = s.steps, s.distance
+                s.target_index += 1
+                s.steps_on_target = 0
+                if s.target_index >= len(s.setup.targets):
+                    outcome = "success"
+                else:
+                    inputs[i, 4:6] = s.setup.targets[s.target_index]
+            if outcome is None and s.steps_on_target >= max_steps:
+                outcome = "timeout"
+            if outcome is not None:
+                results.append(_result(spec, s, outcome, float(out[i, c_minc])))
+                ended.append(i)
+        if ended:
+            if progress:
+                progress(len(ended))
+            for i in ended:
+                state[i] = None
+            refill = ended[: len(queue)]
+            if refill:
+                start(refill)
+                out = plant.outputs(inputs).copy()
+                for i in refill:
+                    if state[i].traj is not None:
+                        state[i].traj.append((out[i, c_n], out[i, c_e]))
+    plant.close()
+    results.sort(key=lambda r: r.index)
+    return results
+
+
+def _result(spec: EvalSpec, s: _Lane, outcome: str, min_clearance: float) -> EpisodeResult:
+    setup = s.setup
+    res = EpisodeResult(
+        index=setup.index,
+        outcome=outcome,
+        steps=s.steps,
+        time_s=s.steps * contract.CONTROL_PERIOD_S,
+        distance_m=s.distance,
+        targets_reached=s.target_index if outcome != "success" else len(setup.targets),
+        n_targets=len(setup.targets),
+        min_clearance_m=min_clearance,
+        leg_time_s=s.leg_time,
+        leg_distance_m=s.leg_dist,
+        start=setup.pose,
+        targets=[tuple(t) for t in setup.targets],
+        seed=setup.seed,
+        trajectory=np.asarray(s.traj) if s.traj is not None else None,
+    )
+    if spec.optimum and _per_episode_optimum(spec) and setup.index < spec.optimum_episodes:
+        from mapless.plant.shortest_path import route
+
+        res.optimum_m = route(spec.scenario, spec.clearance_m, targets=setup.targets, start=setup.pose[:2]).length_m
+    return res
+
+
+def _per_episode_optimum(spec: EvalSpec) -> bool:
+    scn = spec.scenario
+    return scn.target_points is None or scn.start_random or scn.start_north is None
+
+
+# --------------------------------------------------------------------------- the whole run ---
+_PROGRESS_QUEUE = None
+
+
+def _init_worker(queue) -> None:
+    global _PROGRESS_QUEUE
+    _PROGRESS_QUEUE = queue
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+
+def _worker_block(spec: EvalSpec, setups: list[Setup]) -> list[EpisodeResult]:
+    q = _PROGRESS_QUEUE
+    return run_block(spec, setups, (lambda k: q.put(k)) if q is not None else None)
+
+
+def default_workers() -> int:
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def evaluate(spec: EvalSpec, workers: int | None = None, progress: bool = False) -> tuple[dict, list[EpisodeResult]]:
+    """Run the evaluation; returns (summary dict, per-episode results in episode order)."""
+    setups = episode_setups(spec)
+    blocks = [setups[i : i + BLOCK] for i in range(0, len(setups), BLOCK)]
+    workers = default_workers() if workers is None else max(1, int(workers))
+    workers = min(workers, len(blocks)) if blocks else 1
+    make_controller(spec)  # a bad policy file or planner fails here, before any worker starts
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(setups), unit="ep", desc=f"eval {spec.scenario.name}", leave=False)
+    results: list[EpisodeResult] = []
+    try:
+        if workers == 1:
+            for b in blocks:
+                results += run_block(spec, b, bar.update if bar else None)
+        else:
+            import multiprocessing as mp
+            import queue as queue_mod
+            from concurrent.futures import ProcessPoolExecutor, wait
+
+            ctx = mp.get_context("spawn")
+            q = ctx.Queue()
+            with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker, initargs=(q,)) as pool:
+                futures = [pool.submit(_worker_block, spec, b) for b in blocks]
+                pending = set(futures)
+                while pending:
+                    done, pending = wait(pending, timeout=0.2)
+                    try:
+                        while True:
+                            k = q.get_nowait()
+                            if bar:
+                                bar.update(k)
+                    except queue_mod.Empty:
+                        pass
+                for f in futures:
+                    results += f.result()
+    finally:
+        if bar:
+            bar.close()
+    results.sort(key=lambda r: r.index)
+    summary = summarize_run(spec, results)
+    return summary, results
+
+
+def fixed_optimum(spec: EvalSpec):
+    """The map-aware optimum from the file's start through its fixed targets (None if random)."""
+    if not spec.optimum or _per_episode_optimum(spec):
+        return None
+    from mapless.plant.shortest_path import route
+
+    return route(spec.scenario, spec.clearance_m)
+
+
+def summarize_run(spec: EvalSpec, results: list[EpisodeResult]) -> dict:
+    from mapless.plant.native import variable
+    from mapless.plant.scenario import vehicle_dimensions
+
+    scn = spec.scenario
+    opt = fixed_optimum(spec)
+    speed = max_speed_mps()
+    summary = summarize(results, optimum_m=opt.length_m if opt else None,
+                        max_speed_mps=speed + math.hypot(scn.current_north, scn.current_east))
+    clearance = spec.clearance_m if spec.clearance_m is not None else float(variable("shell_radius").start)
+    if summary.get("optimum_m") is not None:
+        summary["optimum_clearance_m"] = clearance
+        # a rigorous lower bound: the hull touches a target when its centre is within r + L/2
+        rho = scn.target_radius + vehicle_dimensions()["length"] / 2
+        n_t = max(1, summary["n_targets"])
+        summary["optimum_lower_bound_m"] = max(0.0, summary["optimum_m"] - (2 * n_t - 1) * rho)
+        if opt is not None:
+            summary["optimum_legs_m"] = [float(x) for x in opt.legs_m]
+    summary.update(
+        {
+            "scenario": scn.name,
+            "scenario_file": str(scn.path) if scn.path else None,
+            "controller": spec.controller_name(),
+            "seed": spec.seed,
+            "current": [scn.current_north, scn.current_east],
+            "jitter_m": spec.jitter_m,
+            "jitter_deg": spec.jitter_deg,
+            "sonar_noise_std_m": spec.sonar_noise_std,
+            "max_steps_per_target": scn.max_steps_per_target,
+            "max_speed_mps": speed,
+        }
+    )
+    return summary

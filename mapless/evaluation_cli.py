@@ -1,0 +1,205 @@
+"""`mapless eval` and `mapless report`. numpy/onnxruntime only: no torch, nothing of training/.
+
+Heavy imports happen inside the handlers; bad arguments raise UserError (one line, status 2).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import re
+import sys
+from pathlib import Path
+
+from mapless.errors import UserError
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "eval",
+        help="evaluate a policy or a planner over N seeded episodes of a scenario",
+        description="Run N episodes of a scenario on the plant (batch path, all cores) with the ONNX policy "
+        "(default: the shipped one) or a classical reactive planner, and print the paper's indicators with "
+        "95%% Wilson intervals and the map-aware optimum; --json writes them with every episode.",
+    )
+    p.add_argument("--scenario", required=True, help="bundled scenario name (training, single-target, multi-target) or a .toml file")
+    who = p.add_mutually_exclusive_group()
+    who.add_argument("--policy", metavar="FILE.onnx", help="ONNX policy (default: the shipped controller/policies/default.onnx)")
+    who.add_argument("--planner", metavar="NAME", help="classical reactive planner instead of a policy: vfh or apf")
+    p.add_argument("--episodes", type=_positive_int, default=100, help="episodes (default 100; the paper uses 1000)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the episodes' jitter, targets and sensor noise (default 0)")
+    p.add_argument("--current", metavar="NORTH,EAST", help="constant current in m/s, e.g. -0.25,0 (default: the scenario's)")
+    p.add_argument("--json", metavar="OUT.json", help="write the summary and every episode as JSON")
+    p.add_argument("--workers", type=_positive_int, default=None, help="worker processes (default: all cores)")
+    p.add_argument("--sonar-noise", type=_nonneg_float, default=0.1, metavar="M", help="sonar range noise, 1 sigma (default 0.1 m)")
+    p.add_argument("--jitter-m", type=_nonneg_float, default=1.0, metavar="M", help="start position jitter radius (default 1 m)")
+    p.add_argument("--jitter-deg", type=_nonneg_float, default=5.0, metavar="DEG", help="start heading jitter (default +-5 deg)")
+    p.add_argument("--record", type=_nonneg_int, default=0, metavar="K", help="keep the trajectories of the first K episodes in the JSON")
+    p.add_argument("--plot", metavar="OUT.png", help="draw the map with the recorded trajectories (implies --record 1 at least)")
+    p.add_argument("--no-optimum", action="store_true", help="skip the map-aware optimum (shortest path with clearance)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_eval)
+    # `--current -0.25,0` must read as a value, not as an option: widen argparse's idea of a
+    # negative number to "-digits with commas" (this parser has no option that looks like one)
+    p._negative_number_matcher = re.compile(r"^-\d*\.?\d+(?:[eE][-+]?\d+)?(?:,\s*-?\d*\.?\d+(?:[eE][-+]?\d+)?)*$")
+
+    r = sub.add_parser(
+        "report",
+        help="write the Markdown report: Tables 2-5, Figs. 7-10, baselines and the optimum",
+        description="Evaluate the shipped Models 1-4 policies and the reactive baseline on the bundled scenarios, "
+        "with and without the 0.25 m/s current, and write report.md with PNG figures (trains nothing).",
+    )
+    r.add_argument("--out", required=True, help="output directory, e.g. report/")
+    r.add_argument("--episodes", type=_positive_int, default=1000, help="episodes per table cell (default 1000, the paper's)")
+    r.add_argument("--seed", type=int, default=0, help="seed (default 0)")
+    r.add_argument("--policies", metavar="DIR", help="directory with model1.onnx .. model4.onnx and their training CSVs "
+                   "(default: controller/policies)")
+    r.add_argument("--planner", default="vfh", help="reactive baseline (default vfh)")
+    r.add_argument("--workers", type=_positive_int, default=None, help="worker processes (default: all cores)")
+    r.add_argument("--no-progress", action="store_true", help="no progress bar")
+    r.set_defaults(func=_report)
+
+
+# ------------------------------------------------------------------------- arg parsing ---
+def _positive_int(text: str) -> int:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not v.is_integer() or v < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive whole number, got {text!r}")
+    return int(v)
+
+
+def _nonneg_int(text: str) -> int:
+    if text.strip() == "0":
+        return 0
+    return _positive_int(text)
+
+
+def _nonneg_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not math.isfinite(v) or v < 0:
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text!r}")
+    return v
+
+
+def parse_current(text: str) -> tuple[float, float]:
+    """'NORTH,EAST' in m/s -> (north, east); refuses anything else with one line."""
+    parts = [t.strip() for t in str(text).split(",")]
+    if len(parts) != 2:
+        raise UserError(f"--current {text}: expected NORTH,EAST in m/s, e.g. -0.25,0")
+    try:
+        n, e = float(parts[0]), float(parts[1])
+    except ValueError:
+        raise UserError(f"--current {text}: expected two numbers NORTH,EAST in m/s, e.g. -0.25,0") from None
+    if not (math.isfinite(n) and math.isfinite(e)):
+        raise UserError(f"--current {text}: components must be finite")
+    if math.hypot(n, e) > 2.0:
+        raise UserError(f"--current {text}: {math.hypot(n, e):.3g} m/s is faster than the vehicle (max 2 m/s)")
+    return n, e
+
+
+def resolve_controller(policy: str | None, planner: str | None) -> tuple[str | None, str | None]:
+    """(policy path, planner name); the shipped policy when neither is given."""
+    from mapless.evaluation.planners import PLANNERS
+
+    if planner:
+        if planner.lower() not in PLANNERS:
+            raise UserError(f"--planner {planner}: unknown planner (known: {', '.join(sorted(PLANNERS))})")
+        return None, planner.lower()
+    if policy:
+        path = Path(policy)
+        if not path.is_file():
+            raise UserError(f"--policy {policy}: no such file")
+        return str(path), None
+    from mapless.controller.policy import DEFAULT_POLICY
+
+    if not DEFAULT_POLICY.is_file():
+        raise UserError(
+            f"the shipped policy {DEFAULT_POLICY} is not there (not trained or exported yet): pass --policy FILE.onnx "
+            "or --planner vfh"
+        )
+    return str(DEFAULT_POLICY), None
+
+
+# ------------------------------------------------------------------------------ eval ---
+def _eval(args) -> int:
+    from mapless.evaluation.metrics import format_summary
+    from mapless.evaluation.runner import EvalSpec, evaluate
+    from mapless.plant.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario)  # ScenarioError (a UserError) on a bad name or file
+    if args.current is not None:
+        scenario = scenario.with_current(*parse_current(args.current))
+    policy, planner = resolve_controller(args.policy, args.planner)
+    out_json = Path(args.json) if args.json else None
+    if out_json is not None and out_json.is_dir():
+        raise UserError(f"--json {args.json}: is a directory; give a file name")
+    out_png = Path(args.plot) if args.plot else None
+    record = max(args.record, 1 if out_png else 0)
+    spec = EvalSpec(
+        scenario=scenario, policy=policy, planner=planner, episodes=args.episodes, seed=args.seed,
+        jitter_m=args.jitter_m, jitter_deg=args.jitter_deg, sonar_noise_std=args.sonar_noise, record=record,
+        optimum=not args.no_optimum,
+    )
+    summary, results = evaluate(spec, workers=args.workers, progress=not args.no_progress and sys.stderr.isatty())
+    print(f"{scenario.name} ({scenario.source}), {spec.controller_name()}, seed {args.seed}, current "
+          f"{scenario.current_north:g},{scenario.current_east:g} m/s")
+    print(format_summary(summary))
+    if out_json is not None:
+        write_json(out_json, summary, results, record)
+        print(f"wrote {out_json}")
+    if out_png is not None:
+        from mapless.plant.plot import plot_scenario
+
+        trajs = [(f"episode {r.index} ({r.outcome})", r.trajectory[:, 0], r.trajectory[:, 1])
+                 for r in results if r.trajectory is not None]
+        out_png.parent.mkdir(parents=True, exist_ok=True)
+        plot_scenario(scenario, out_png, trajectories=trajs)
+        print(f"wrote {out_png}")
+    return 0
+
+
+def write_json(path: Path, summary: dict, results, record: int = 0) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    doc = dict(summary)
+    doc["episode_results"] = [r.to_dict(with_trajectory=r.index < record) for r in results]
+    path.write_text(json.dumps(_finite(doc), indent=1, default=_jsonable, allow_nan=False) + "\n")
+
+
+def _finite(x):
+    """Non-finite floats (an unreachable optimum) as null: the JSON stays strict."""
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_finite(v) for v in x]
+    return x
+
+
+def _jsonable(x):
+    import numpy as np
+
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    raise TypeError(f"not JSON serialisable: {type(x).__name__}")
+
+
+# ---------------------------------------------------------------------------- report ---
+def _report(args) -> int:
+    from mapless.evaluation.report import write_report
+
+    path = write_report(
+        Path(args.out), episodes=args.episodes, seed=args.seed,
+        policies_dir=Path(args.policies) if args.policies else None, planner=args.planner,
+        workers=args.workers, progress=not args.no_progress and sys.stderr.isatty(),
+    )
+    print(f"wrote {path}")
+    return 0
