@@ -104,6 +104,13 @@ def bar(center, length: float, width: float, heading_deg: float) -> Obstacle:
     return box(center, (length, width), heading_deg)
 
 
+def shore_box(n_base: float, sign: float, length: float, east: float, width: float) -> Obstacle:
+    """A box along north from the shore at n_base (sign +1: north of it, -1: south of it),
+    touching the shore exactly: its length is rounded to 2 cm so its half is whole cm."""
+    length = max(0.02, round(length / 0.02) * 0.02)
+    return box((n_base + sign * length / 2, east), (length, width))
+
+
 def circle(center, radius: float) -> Obstacle:
     return Obstacle("circle", center=(r2(center[0]), r2(center[1])), radius=max(GRID, r2(radius)))
 
@@ -179,7 +186,7 @@ def piers(rng: np.random.Generator, region: Region) -> Layout:
         south = rng.random() < 0.5
         n_base = region.n0 if south else region.n1
         sign = 1.0 if south else -1.0
-        out.append(box((n_base + sign * length / 2, e), (length, width)))
+        out.append(shore_box(n_base, sign, length, e, width))
         if rng.random() < 0.3:  # a T-head at the tip
             head = rng.uniform(10.0, 20.0)
             out.append(box((n_base + sign * (length - 1.5), e), (3.0, head)))
@@ -202,7 +209,7 @@ def slalom(rng: np.random.Generator, region: Region) -> Layout:
         length = rng.uniform(0.65, 0.80) * h
         n_base = region.n0 if south else region.n1
         sign = 1.0 if south else -1.0
-        out.append(box((n_base + sign * length / 2, e), (length, rng.uniform(3.0, 4.0))))
+        out.append(shore_box(n_base, sign, length, e, rng.uniform(3.0, 4.0)))
         xs.append(e)
         south = not south
     west = Region(region.n0 + 6.0, region.n1 - 6.0, region.e0 + 6.0, xs[0] - 8.0)

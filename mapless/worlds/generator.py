@@ -70,7 +70,7 @@ def feasibility_clearance() -> float:
     return d["shell_radius"] + 0.5 * d["length"] - d["hull_radius"]
 
 
-def families() -> list[str]:
+def family_names() -> list[str]:
     """Names of the world families."""
     return list(FAMILIES)
 
