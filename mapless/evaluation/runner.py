@@ -66,8 +66,11 @@ class EvalSpec:
     optimum: bool = True  # compute the map-aware optimum
     optimum_episodes: int = 50  # per-episode optimum (random starts/targets): for this many episodes
     clearance_m: float | None = None  # optimum clearance (default: the shell radius)
+    controller: object | None = None  # a ready Controller object (in-process runs only: tests, tuning)
 
     def controller_name(self) -> str:
+        if self.controller is not None:
+            return getattr(self.controller, "name", type(self.controller).__name__)
         return f"planner:{self.planner}" if self.planner else f"policy:{self.policy}"
 
 
@@ -122,6 +125,8 @@ def max_speed_mps() -> float:
 def make_controller(spec: EvalSpec):
     from mapless.evaluation.planners import OnnxController, make_planner
 
+    if spec.controller is not None:
+        return spec.controller
     if spec.planner:
         return make_planner(spec.planner, spec.planner_params)
     return OnnxController(spec.policy)
@@ -312,6 +317,8 @@ def evaluate(spec: EvalSpec, workers: int | None = None, progress: bool = False)
     blocks = [setups[i : i + BLOCK] for i in range(0, len(setups), BLOCK)]
     workers = default_workers() if workers is None else max(1, int(workers))
     workers = min(workers, len(blocks)) if blocks else 1
+    if spec.controller is not None:
+        workers = 1  # an object cannot travel to the workers
     make_controller(spec)  # a bad policy file or planner fails here, before any worker starts
     bar = None
     if progress:
