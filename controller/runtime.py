@@ -126,6 +126,7 @@ class Controller:
         self._pending_acks = {}
         self.commanded_current = None
         self._mission_rx = None  # collects mission-protocol replies while downloading
+        self._filter_s = 0.0  # filter time spent on INS samples since the last tick
 
     # -- logging ----------------------------------------------------------------------------
     def now(self) -> float:
@@ -177,22 +178,19 @@ class Controller:
                 self.tlog.write(msg.get_msgbuf())
 
         mav.send = send
+        self.batch = link.Batch(self.conn)  # the tag and MANUAL_CONTROL in one datagram
 
     def pump(self, timeout: float = 0.0) -> int:
         from mapless.mavlink import link
 
         if timeout > 0:
             link.wait_readable([self.conn, self.gcs], timeout)
-        n = 0
-        while True:
-            msg = self.conn.recv_msg()
-            if msg is None:
-                break
-            n += 1
+        msgs = link.recv_messages(self.conn)
+        for msg in msgs:
             self._handle(msg)
+        n = len(msgs)
         if self.gcs is not None:
-            while self.gcs.recv_msg() is not None:  # drain (ground stations send heartbeats, requests)
-                pass
+            link.recv_messages(self.gcs)  # drain (ground stations send heartbeats, requests)
         self._periodic()
         return n
 
@@ -320,7 +318,9 @@ class Controller:
         v.ins_t = ms / 1000.0
         v.ins_rx = wall
         v.ins_z = z
+        t0 = time.perf_counter()
         self.filter.update(v.ins_t, z)
+        self._filter_s += time.perf_counter() - t0
 
     # -- commands ---------------------------------------------------------------------------
     def command(self, cmd: int, params=(0, 0, 0, 0, 0, 0, 0), timeout: float = 1.0, tries: int = 3) -> int | None:
@@ -421,9 +421,10 @@ class Controller:
 
         x = int(max(-1000, min(1000, round(surge * 1000.0))))
         r = int(max(-1000, min(1000, round(yaw * 1000.0))))
-        if self.cfg.lockstep and self.v.frame_ms is not None:
-            self.conn.mav.named_value_int_send(self.v.frame_ms & 0xFFFFFFFF, b"lockstep", int(self.v.frame_ms))
-        self.conn.mav.manual_control_send(self.cfg.target_system, x, 0, 500, r, 0)
+        with self.batch:
+            if self.cfg.lockstep and self.v.frame_ms is not None:
+                self.conn.mav.named_value_int_send(self.v.frame_ms & 0xFFFFFFFF, b"lockstep", int(self.v.frame_ms))
+            self.conn.mav.manual_control_send(self.cfg.target_system, x, 0, 500, r, 0)
         self.last_cmd = (x, r)
         self.last_cmd_wall = time.monotonic()
 
@@ -454,7 +455,8 @@ class Controller:
             est = self.filter.estimate(t_vehicle)
         else:
             est = None
-        filter_s = time.perf_counter() - t_f0
+        filter_s = time.perf_counter() - t_f0 + self._filter_s
+        self._filter_s = 0.0
 
         if self.mission.active and self.armed_by_us and not v.armed and v.heartbeat_wall is not None:
             self.log(self.mission.abort("the vehicle is disarmed"), status=True)

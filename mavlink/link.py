@@ -314,3 +314,62 @@ def statustext(conn, text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> No
     sid = (hash(text) & 0xFFFF) or 1
     for i in range(0, min(len(data), 50 * 8), 50):
         conn.mav.statustext_send(severity, data[i:i + 50], sid, i // 50)
+
+
+# -- fast paths ----------------------------------------------------------------------------------
+def recv_messages(conn, max_datagrams: int = 256) -> list:
+    """Every message waiting on `conn`. UDP: whole datagrams parsed at once (a datagram may hold
+    several messages), without mavutil's per-message bookkeeping; other links: recv_msg()."""
+    out = []
+    if isinstance(conn, mavutil.mavudp):
+        for _ in range(max_datagrams):
+            data = conn.recv()
+            if not data:
+                break
+            msgs = conn.mav.parse_buffer(data)
+            if msgs:
+                out.extend(msgs)
+        return out
+    for _ in range(max_datagrams * 16):
+        m = conn.recv_msg()
+        if m is None:
+            break
+        out.append(m)
+    return out
+
+
+class Batch:
+    """Collects what `conn.mav` sends while active and writes it as one datagram on flush():
+    a telemetry frame of 14 messages costs one sendto instead of 14 (UDP carries several
+    MAVLink messages per datagram; pymavlink, MAVProxy and QGroundControl parse them)."""
+
+    def __init__(self, conn, limit: int = 1400):
+        self.conn = conn
+        self.parts: list[bytes] = []
+        self.size = 0
+        self.limit = limit
+        self.active = False
+        conn.mav.file = self
+
+    def write(self, buf) -> None:
+        if not self.active:
+            self.conn.write(buf)
+            return
+        b = bytes(buf)
+        if self.size + len(b) > self.limit:
+            self.flush()
+        self.parts.append(b)
+        self.size += len(b)
+
+    def __enter__(self):
+        self.active = True
+        return self
+
+    def __exit__(self, *exc):
+        self.flush()
+        self.active = False
+
+    def flush(self) -> None:
+        if self.parts:
+            self.conn.write(b"".join(self.parts))
+            self.parts, self.size = [], 0

@@ -88,6 +88,7 @@ class PlantServer:
         self.plant = FmuPlant(fmu_path, parameters=params)
         self.conn = link.connect(config.connect, config.sysid, config.compid)
         self.signing = link.enable_signing(self.conn, config.signing_key) if config.signing_key else None
+        self.batch = link.Batch(self.conn)  # a frame's messages go out as one datagram
         self.t = 0.0  # simulated time, s
         self.t_unix0 = time.time()
         self.armed = False
@@ -124,6 +125,8 @@ class PlantServer:
         self.steps = 0
         self.frames = 0
         self.last_rx_wall = time.monotonic()
+        self._armed_wall = None
+        self._armed_t = None
         self._next_hb = 0.0
         self._next_slow = 0.0
         self._next_home = 0.0
@@ -250,17 +253,15 @@ class PlantServer:
     # -- input ----------------------------------------------------------------------------
     def pump(self) -> int:
         """Handle every message waiting on the link; returns how many."""
-        n = 0
-        while True:
-            msg = self.conn.recv_msg()
-            if msg is None:
-                return n
-            n += 1
+        msgs = link.recv_messages(self.conn)
+        if msgs:
             self.last_rx_wall = time.monotonic()
+        for msg in msgs:
             try:
                 self.handle(msg)
             except UserError as exc:
                 self.log(f"refused {msg.get_type()}: {exc}")
+        return len(msgs)
 
     def _for_me(self, msg, field_sys="target_system", field_comp="target_component") -> bool:
         ts = getattr(msg, field_sys, self.cfg.sysid)
@@ -322,6 +323,11 @@ class PlantServer:
                 self.armed = arm
                 if arm:
                     self.was_armed = True
+                    if self._armed_t is None:
+                        self._armed_t = self.t
+                else:
+                    self._disarmed_wall = time.monotonic()
+                    self._disarmed_t = self.t
                 self.surge = self.yaw = 0.0
                 self.status("ARMED" if arm else "DISARMED")
             self.ack(msg, R.MAV_RESULT_ACCEPTED)
@@ -464,6 +470,8 @@ class PlantServer:
     # -- plant ------------------------------------------------------------------------------
     def advance(self, h: float):
         """Step the FMU by h with the current command; check reach and collision."""
+        if self.armed and self._armed_wall is None:
+            self._armed_wall = time.monotonic()  # the flight starts: the realtime factor counts from here
         surge, yaw = (self.surge, self.yaw) if self.armed and not self.pilot_failsafe else (0.0, 0.0)
         self.plant.set_inputs(surge_cmd=surge, yaw_cmd=yaw)
         self.plant.step(h)
@@ -540,10 +548,11 @@ class PlantServer:
         return False
 
     def _send_frame(self, out):
-        self.send_periodic(self.t)
-        self.send_nav(out)
-        self.send_sonar_and_global(out)
-        self.send_frame_end()
+        with self.batch:
+            self.send_periodic(self.t)
+            self.send_nav(out)
+            self.send_sonar_and_global(out)
+            self.send_frame_end()
 
     def _run_lockstep(self):
         out = self.plant.outputs()
@@ -562,13 +571,14 @@ class PlantServer:
                 continue
             now = time.monotonic()
             if now - last_send > self.cfg.wait_timeout:  # nobody commanded this frame: send it again
-                if now - last_hb_wall > 1.0:
-                    self.send_heartbeat()
-                    self.send_slow()
-                    last_hb_wall = now
-                self.send_nav(out)
-                self.send_sonar_and_global(out)
-                self.send_frame_end()
+                with self.batch:
+                    if now - last_hb_wall > 1.0:
+                        self.send_heartbeat()
+                        self.send_slow()
+                        last_hb_wall = now
+                    self.send_nav(out)
+                    self.send_sonar_and_global(out)
+                    self.send_frame_end()
                 last_send = now
 
     def _run_realtime(self):
@@ -591,18 +601,27 @@ class PlantServer:
             self._check_upload_timeout()
             self.check_pilot_timeout(time.monotonic())
             out = self.advance(dt)
-            self.send_periodic(self.t)
-            self.send_nav(out)
-            if k % n_sub == 0:
-                self.send_sonar_and_global(out)
-            self.send_frame_end()
+            with self.batch:
+                self.send_periodic(self.t)
+                self.send_nav(out)
+                if k % n_sub == 0:
+                    self.send_sonar_and_global(out)
+                self.send_frame_end()
             behind = time.monotonic() - (t0 + k * dt)
             if behind > 5 * dt:  # far behind (suspended?): do not catch up in a burst
                 t0 += behind
         return
 
     def result(self, wall: float) -> dict:
+        flight_wall = flight_t = None
+        if self._armed_wall is not None:
+            end_wall = getattr(self, "_disarmed_wall", None) or time.monotonic()
+            flight_wall = end_wall - self._armed_wall
+            flight_t = (getattr(self, "_disarmed_t", None) or self.t) - (self._armed_t or 0.0)
         return {
+            "flight_s": flight_t,
+            "flight_wall_s": flight_wall,
+            "flight_realtime_factor": flight_t / flight_wall if flight_wall else None,
             "scenario": self.scenario.name,
             "time_s": self.t,
             "wall_s": wall,

@@ -191,7 +191,7 @@ def run_sitl(scenario, policy_path=None, realtime: bool = False, gcs: str | None
         "distance_m": p.get("distance_m"),
         "time_s": p.get("time_s"),
         "wall_s": wall,
-        "realtime_factor": (p.get("time_s") or 0) / p["wall_s"] if p.get("wall_s") else None,
+        "realtime_factor": p.get("flight_realtime_factor"),
         "loop_rate_hz": c.get("loop_rate_hz"),
         "ticks": c.get("ticks"),
         "overruns": c.get("overruns"),
