@@ -190,7 +190,18 @@ class Controller:
             self._handle(msg)
         n = len(msgs)
         if self.gcs is not None:
-            link.recv_messages(self.gcs)  # drain (ground stations send heartbeats, requests)
+            # the ground station's messages go on to the vehicle (as a companion computer's router
+            # does: mission upload, commands, parameter requests), except the pilot input, which is ours
+            for msg in link.recv_messages(self.gcs):
+                kind = msg.get_type()
+                if kind in ("BAD_DATA", "MANUAL_CONTROL", "RC_CHANNELS_OVERRIDE"):
+                    continue
+                if getattr(msg, "target_system", None) == self.cfg.sysid and kind != "HEARTBEAT":
+                    continue  # addressed to us
+                buf = msg.get_msgbuf()
+                self.conn.write(buf)
+                if self.tlog is not None:
+                    self.tlog.write(buf)
         self._periodic()
         return n
 

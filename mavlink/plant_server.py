@@ -575,6 +575,7 @@ class PlantServer:
                     if now - last_hb_wall > 1.0:
                         self.send_heartbeat()
                         self.send_slow()
+                        self.send_home()
                         last_hb_wall = now
                     self.send_nav(out)
                     self.send_sonar_and_global(out)

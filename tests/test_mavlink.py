@@ -1,0 +1,218 @@
+"""The plant-server as a MAVLink vehicle, driven by a pymavlink ground-station script (in-process)."""
+from __future__ import annotations
+
+import math
+import threading
+import time
+
+import pytest
+
+from mapless.mavlink import link
+from mapless.mavlink.link import LocalOrigin, mavlink
+from mapless.mavlink.plant_server import PlantServer, PlantServerConfig
+from mapless.plant.scenario import load_scenario
+
+
+def _server(port, scenario="single-target", **kw):
+    kw.setdefault("quiet", True)
+    kw.setdefault("idle_timeout", 20.0)
+    srv = PlantServer(load_scenario(scenario), PlantServerConfig(connect=f"udpout:127.0.0.1:{port}", **kw))
+    th = threading.Thread(target=srv.run, daemon=True)
+    th.start()
+    return srv, th
+
+
+def _stop(srv, th):
+    srv.stop()
+    th.join(timeout=10)
+    assert not th.is_alive()
+
+
+def _recv(conn, kind, timeout=5.0, cond=None):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        m = conn.recv_match(type=kind, blocking=True, timeout=0.2)
+        if m is not None and (cond is None or cond(m)):
+            return m
+    return None
+
+
+def _command(conn, cmd, *params, timeout=3.0):
+    p = list(params) + [0] * (7 - len(params))
+    conn.mav.command_long_send(1, 1, cmd, 0, *p)
+    return _recv(conn, "COMMAND_ACK", timeout, lambda m: m.command == cmd)
+
+
+@pytest.fixture
+def vehicle():
+    port = link.free_udp_port()
+    gcs = link.connect(f"udpin:127.0.0.1:{port}", 255, 190)
+    srv, th = _server(port)
+    yield srv, gcs
+    _stop(srv, th)
+    gcs.close()
+
+
+def test_vehicle_identity_and_telemetry(vehicle):
+    srv, gcs = vehicle
+    hb = _recv(gcs, "HEARTBEAT")
+    assert hb is not None and hb.get_srcSystem() == 1 and hb.get_srcComponent() == 1
+    assert hb.type == mavlink.MAV_TYPE_SUBMARINE and hb.autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
+    assert hb.custom_mode == 19 and not hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    for kind in ("ATTITUDE", "LOCAL_POSITION_NED", "SYS_STATUS", "HOME_POSITION", "GPS_GLOBAL_ORIGIN",
+                 "MISSION_CURRENT", "SYSTEM_TIME"):
+        assert _recv(gcs, kind) is not None, kind
+    scn = load_scenario("single-target")
+    gp = _recv(gcs, "GLOBAL_POSITION_INT")
+    lat, lon = LocalOrigin().to_global(scn.start_north, scn.start_east)
+    assert abs(gp.lat / 1e7 - lat) < 1e-5 and abs(gp.lon / 1e7 - lon) < 1e-5
+    assert gp.hdg == pytest.approx(scn.start_heading_deg * 100, abs=5)
+    sonars = {}
+    end = time.monotonic() + 5
+    while len(sonars) < 10 and time.monotonic() < end:
+        m = _recv(gcs, "DISTANCE_SENSOR")
+        sonars[m.id] = m
+    assert sorted(sonars) == list(range(1, 11))
+    yaws = [round(math.degrees(2 * math.atan2(m.quaternion[3], m.quaternion[0]))) for _, m in sorted(sonars.items())]
+    assert yaws == [-90, -70, -50, -30, -10, 10, 30, 50, 70, 90]  # distinct orientations, port to starboard
+    assert all(m.orientation == mavlink.MAV_SENSOR_ROTATION_CUSTOM and m.max_distance == 2000 for m in sonars.values())
+    assert all(0 <= m.current_distance <= 2000 for m in sonars.values())
+
+
+def test_every_command_is_acknowledged_and_arming_works(vehicle):
+    srv, gcs = vehicle
+    assert _recv(gcs, "HEARTBEAT") is not None
+    ack = _command(gcs, 31337)  # not a command the vehicle knows
+    assert ack is not None and ack.result == mavlink.MAV_RESULT_UNSUPPORTED
+    ack = _command(gcs, mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 3)  # AUTO
+    assert ack.result == mavlink.MAV_RESULT_UNSUPPORTED
+    ack = _command(gcs, mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 19)
+    assert ack.result == mavlink.MAV_RESULT_ACCEPTED
+    ack = _command(gcs, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    assert ack.result == mavlink.MAV_RESULT_ACCEPTED and ack.target_system == 255
+    hb = _recv(gcs, "HEARTBEAT", cond=lambda m: m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+    assert hb is not None
+    # MANUAL_CONTROL as ArduSub takes it: x = surge, r = yaw, -1000..1000; from the GCS system id only
+    t_before = srv.t
+    for _ in range(6):
+        gcs.mav.manual_control_send(1, 800, 0, 500, -300, 0)
+        time.sleep(0.05)
+    end = time.monotonic() + 3
+    while srv.t < t_before + 1.0 and time.monotonic() < end:
+        time.sleep(0.02)
+    assert srv.surge == pytest.approx(0.8) and srv.yaw == pytest.approx(-0.3)
+    vehicle_port = next(iter(gcs.clients))[1]
+    other = link.connect(f"udpout:127.0.0.1:{vehicle_port}", 42, 1)  # not SYSID_MYGCS: ignored
+    ignored = srv.manual_ignored
+    other.mav.manual_control_send(1, 1000, 0, 500, 1000, 0)
+    end = time.monotonic() + 3
+    while srv.manual_ignored == ignored and time.monotonic() < end:
+        time.sleep(0.02)
+    other.close()
+    assert srv.manual_ignored == ignored + 1 and srv.surge == pytest.approx(0.8)
+    ack = _command(gcs, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0)
+    assert ack.result == mavlink.MAV_RESULT_ACCEPTED
+    assert _command(gcs, mavlink.MAV_CMD_GET_HOME_POSITION).result == mavlink.MAV_RESULT_ACCEPTED
+    assert _recv(gcs, "HOME_POSITION") is not None
+
+
+def test_mission_upload_and_download(vehicle):
+    srv, gcs = vehicle
+    assert _recv(gcs, "HEARTBEAT") is not None
+    origin = LocalOrigin()
+    pts = [(100.0, 200.0, 4.0), (60.0, 150.0, 3.0)]
+    gcs.mav.mission_count_send(1, 1, len(pts), 0)
+    for seq, (n, e, r) in enumerate(pts):
+        req = _recv(gcs, "MISSION_REQUEST_INT", cond=lambda m, s=seq: m.seq == s)
+        assert req is not None, seq
+        gcs.mav.send(link.waypoint_item(seq, n, e, r, origin, 1, 1, global_frame=(seq == 0)))
+    ack = _recv(gcs, "MISSION_ACK")
+    assert ack.type == mavlink.MAV_MISSION_ACCEPTED
+    assert [tuple(round(x, 2) for x in m) for m in srv.mission] == [tuple(p) for p in pts]
+    cur = _recv(gcs, "MISSION_CURRENT", cond=lambda m: m.total == 2)
+    assert cur is not None and cur.seq == 0
+    # download it again
+    gcs.mav.mission_request_list_send(1, 1, 0)
+    assert _recv(gcs, "MISSION_COUNT").count == 2
+    gcs.mav.mission_request_int_send(1, 1, 1, 0)
+    item = _recv(gcs, "MISSION_ITEM_INT", cond=lambda m: m.seq == 1)
+    assert link.item_to_local(item, origin) == pytest.approx((60.0, 150.0)) and item.param2 == 3.0
+    # unsupported items are refused
+    gcs.mav.mission_count_send(1, 1, 1, 0)
+    assert _recv(gcs, "MISSION_REQUEST_INT") is not None
+    bad = link.waypoint_item(0, 1, 1, 1, origin, 1, 1)
+    bad.command = mavlink.MAV_CMD_NAV_LAND
+    gcs.mav.send(bad)
+    assert _recv(gcs, "MISSION_ACK").type == mavlink.MAV_MISSION_UNSUPPORTED
+    assert len(srv.mission) == 2
+
+
+def test_signing_rejects_unsigned_and_wrongly_signed_commands(tmp_path):
+    keyfile = tmp_path / "key"
+    keyfile.write_text("correct horse battery staple\n")
+    key = link.load_signing_key(keyfile)
+    assert len(key) == 32
+    port = link.free_udp_port()
+    gcs = link.connect(f"udpin:127.0.0.1:{port}", 255, 190)
+    srv, th = _server(port, signing_key=key)
+    try:
+        hb = _recv(gcs, "HEARTBEAT")
+        assert hb is not None and hb.get_msgbuf()[2] & mavlink.MAVLINK_IFLAG_SIGNED  # the vehicle signs what it sends
+        # unsigned: no answer, counted
+        gcs.mav.command_long_send(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+        gcs.mav.manual_control_send(1, 1000, 0, 500, 0, 0)
+        assert _recv(gcs, "COMMAND_ACK", timeout=1.0) is None
+        time.sleep(0.3)
+        assert srv.signing.by_type.get("MANUAL_CONTROL", 0) >= 1
+        assert srv.signing.by_type.get("COMMAND_LONG", 0) >= 1
+        assert not srv.armed and srv.manual_count == 0
+        # wrongly signed: rejected too
+        gcs.setup_signing(b"\x01" * 32, sign_outgoing=True)
+        gcs.mav.manual_control_send(1, 1000, 0, 500, 0, 0)
+        time.sleep(0.3)
+        assert srv.manual_count == 0 and srv.signing.rejected >= 3
+        # signed with the key: accepted
+        gcs.setup_signing(key, sign_outgoing=True)
+        ack = _command(gcs, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        assert ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED
+        gcs.mav.manual_control_send(1, 500, 0, 500, 0, 0)
+        end = time.monotonic() + 2
+        while srv.manual_count == 0 and time.monotonic() < end:
+            time.sleep(0.02)
+        assert srv.manual_count >= 1 and srv.surge == pytest.approx(0.5)
+        stats = srv.signing.as_dict(srv.conn)
+        assert stats["bad_signature"] >= 1 and stats["rejected_by_type"]["MANUAL_CONTROL"] >= 2
+    finally:
+        _stop(srv, th)
+        gcs.close()
+
+
+def test_urls_and_keys_are_checked(tmp_path):
+    from mapless.errors import UserError
+
+    assert link.parse_url("/dev/ttyACM0:921600") == ("/dev/ttyACM0", 921600)
+    assert link.parse_url("udpin:0.0.0.0:14550") == ("udpin:0.0.0.0:14550", None)
+    with pytest.raises(UserError, match="not a pymavlink URL"):
+        link.parse_url("http://example.com")
+    with pytest.raises(UserError, match="KIND:HOST:PORT"):
+        link.parse_url("udpin:14550")
+    (tmp_path / "hex").write_text("ab" * 32)
+    assert link.load_signing_key(tmp_path / "hex") == bytes.fromhex("ab" * 32)
+    (tmp_path / "empty").write_text("")
+    with pytest.raises(UserError, match="empty"):
+        link.load_signing_key(tmp_path / "empty")
+
+
+def test_tlog_is_readable_by_pymavlink(tmp_path):
+    from pymavlink import mavutil
+
+    path = tmp_path / "run.tlog"
+    log = link.Tlog(path, clock=lambda: 1.7e9)
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    log.write(mavlink.MAVLink_heartbeat_message(12, 3, 0, 19, 3, 3).pack(mav))
+    log.write(mavlink.MAVLink_attitude_message(500, 0, 0, 1.0, 0, 0, 0.1).pack(mav), t=1.7e9 + 0.5)
+    log.close()
+    m = mavutil.mavlink_connection(str(path))
+    hb = m.recv_match(type="HEARTBEAT")
+    att = m.recv_match(type="ATTITUDE")
+    assert hb.type == 12 and att.yaw == pytest.approx(1.0) and att._timestamp == pytest.approx(1.7e9 + 0.5)
