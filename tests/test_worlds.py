@@ -92,7 +92,7 @@ def test_family_character():
     # the first target lies behind a dead end: the straight line from the start is blocked
     straight = math.dist((traps.start_north, traps.start_east), traps.target_points[0])
     f = check_feasible(traps)
-    assert f.feasible and f.legs_m[0] > straight + 5.0
+    assert f.feasible and f.legs_m[0] > straight + 1.0
 
     kinds = {o.kind for o in generate_world("rocks", 4, n_targets=1).obstacles}
     assert kinds == {"circle", "polygon"}

@@ -18,10 +18,12 @@ Families
 - ``slalom``: long walls from alternate shores; the start lies before the first wall, the
   last target beyond the last one.
 - ``traps``: U- and L-shaped dead ends built from boxes, deeper than the sonar range sees
-  round; the first one is aimed: the start lies in front of its opening and the first
-  target behind its base.
+  round; the first three are aimed in a chain: the start lies in front of the first one's
+  opening and target 1 behind its base, the second opens towards target 1 with target 2
+  behind it, and so on.
 - ``mixed``: the world split into 2 or 3 strips along east, each filled by one of the other
-  families.
+  families; 60 % of the time the start and targets follow one strip's zones (its slalom, its
+  chain of traps), otherwise they are drawn anywhere.
 
 All numbers are rounded to centimetres (GRID) so a written file loads back to the same world.
 """
@@ -229,50 +231,74 @@ def _trap_boxes(kind: str, c, axis_deg: float, width: float, depth: float, t: fl
     return [base, side_a, side_b] if kind == "U" else [base, side_a]
 
 
+AIMED_TRAPS = 3  # traps whose dead end lies on a leg: start -> target 1 -> target 2 -> target 3
+
+
 def traps(rng: np.random.Generator, region: Region) -> Layout:
-    """3-6 U- (60 %) and L-shaped dead ends, inside 14-30 m wide and 22-45 m deep, walls
-    2-3 m thick, any orientation, apart from each other. The first is aimed: the start in
-    front of its opening, the first target behind its base (the dead end of the issue)."""
-    n = max(1, int(round(region.area / 13000.0 * rng.uniform(0.8, 1.25))))
-    placed: list[tuple[tuple[float, float], float]] = []  # centre, bounding radius
+    """U- and L-shaped dead ends (about one per 11000 m^2), inside 14-30 m wide and 22-45 m
+    deep (deeper than a 20 m sonar sees round), walls 2-3 m thick, 10 m apart at least.
+
+    The first AIMED_TRAPS are aimed, in a chain: the start lies 15-35 m in front of the first
+    one's opening, facing into it, and target 1 9-18 m behind its base; trap k+1 opens
+    towards target k, 15-45 m from it, with target k+1 behind its base. So on every leg the
+    straight line to the target runs into a dead end (75 % of aimed traps are U, 25 % L).
+    The others (half U, half L) lie anywhere in any orientation."""
+    n = max(1, int(round(region.area / 11000.0 * rng.uniform(0.8, 1.25))))
+    traps_at: list[tuple[tuple[float, float], float]] = []  # centre, bounding radius
+    points: list[tuple[float, float]] = []  # start and aimed targets: later traps keep off them
     layout = Layout()
+    prev = None  # the previous aimed target: the next aimed trap opens towards it
+    prev_away = None  # heading from the previous trap to its target (continue away from it)
+    chain = True  # still building the aimed chain
     for k in range(n):
-        for _ in range(60):
-            kind = "U" if (k == 0 or rng.random() < 0.6) else "L"
+        aimed = chain and k < AIMED_TRAPS
+        for _ in range(80):
+            kind = "U" if rng.random() < (0.75 if aimed else 0.5) else "L"
             width = rng.uniform(14.0, 30.0)
             depth = rng.uniform(22.0, 45.0)
             t = rng.uniform(2.0, 3.0)
-            axis = rng.uniform(0.0, 360.0)
             reach = 0.5 * math.hypot(width + t, depth) + 2.0
-            u = _unit(axis)
-            if k == 0:
-                ahead = rng.uniform(15.0, 35.0)  # start distance in front of the opening
-                behind = rng.uniform(9.0, 18.0)  # target distance behind the base
-                start = _add((0.0, 0.0), u, depth / 2 + ahead)
-                target = _add((0.0, 0.0), u, -(depth / 2 + behind))
-                need = max(reach, depth / 2 + ahead + 6.0, depth / 2 + behind + 6.0)
+            if aimed and prev is not None:
+                bearing = prev_away + rng.uniform(-70.0, 70.0)
+                c = _add(prev, _unit(bearing), depth / 2 + rng.uniform(15.0, 45.0))
+                axis = bearing + 180.0  # the opening faces the previous target
+                front = prev
             else:
-                need = reach
-            if region.height < 2 * need + 2 or region.width < 2 * need + 2:
+                axis = rng.uniform(0.0, 360.0)
+                c = (rng.uniform(region.n0 + reach, region.n1 - reach), rng.uniform(region.e0 + reach, region.e1 - reach))
+                front = _add(c, _unit(axis), depth / 2 + rng.uniform(15.0, 35.0))
+            u = _unit(axis)
+            target = _add(c, u, -(depth / 2 + rng.uniform(9.0, 18.0)))
+            if not region.contains(c, reach):
                 continue
-            c = (rng.uniform(region.n0 + need, region.n1 - need), rng.uniform(region.e0 + need, region.e1 - need))
-            extent = need if k == 0 else reach
-            if any(math.dist(c, pc) < extent + pr + 10.0 for pc, pr in placed):
+            if aimed and not (region.contains(front, 6.0) and region.contains(target, 6.0)):
+                continue
+            if any(math.dist(c, pc) < reach + pr + 10.0 for pc, pr in traps_at):
+                continue
+            if any(math.dist(c, p) < reach + 6.0 for p in points):
+                continue
+            if aimed and any(math.dist(target, pc) < pr + 6.0 for pc, pr in traps_at):
                 continue
             layout.obstacles += _trap_boxes(kind, c, axis, width, depth, t)
-            placed.append((c, extent))
-            if k == 0:
-                s, g = _add(c, start), _add(c, target)
-                layout.start_zone = Region(s[0] - 2.0, s[0] + 2.0, s[1] - 2.0, s[1] + 2.0)
-                layout.start_heading = ((axis + 180.0) % 360.0, 30.0)  # facing into the trap
-                layout.target_zones[0] = Region(g[0] - 2.0, g[0] + 2.0, g[1] - 2.0, g[1] + 2.0)
+            traps_at.append((c, reach))
+            if aimed:
+                if prev is None:
+                    layout.start_zone = Region(front[0] - 2.0, front[0] + 2.0, front[1] - 2.0, front[1] + 2.0)
+                    layout.start_heading = ((axis + 180.0) % 360.0, 30.0)  # facing into the trap
+                    points.append(front)
+                layout.target_zones[k] = Region(target[0] - 2.0, target[0] + 2.0, target[1] - 2.0, target[1] + 2.0)
+                points.append(target)
+                prev, prev_away = target, (axis + 180.0) % 360.0
             break
+        else:
+            chain = False  # no room for the next aimed trap: the rest are free
     return layout
 
 
 def mixed(rng: np.random.Generator, region: Region) -> Layout:
     """The region split along east into 2 or 3 strips (each at least 100 m wide when the
-    region allows), each filled by a different one of the other families."""
+    region allows), each filled by a different one of the other families; with probability
+    0.6 the zones of one strip that has them (slalom, traps) become the world's."""
     k = int(rng.integers(2, 4))
     k = max(1, min(k, int(region.width // 100.0)))
     cuts = np.sort(rng.uniform(0.0, 1.0, size=k - 1))
@@ -282,9 +308,15 @@ def mixed(rng: np.random.Generator, region: Region) -> Layout:
     edges = [region.e0] + [region.e0 + (i + 1) * min_w + free * c for i, c in enumerate(cuts)] + [region.e1]
     names = list(rng.permutation([n for n in FAMILIES if n != "mixed"]))[:k]
     out = Layout()
+    zoned = []
     for name, a, b in zip(names, edges[:-1], edges[1:]):
         sub = FAMILIES[name](rng, Region(region.n0, region.n1, a, b))
         out.obstacles += sub.obstacles
+        if sub.start_zone is not None:
+            zoned.append(sub)
+    if zoned and rng.random() < 0.6:  # often pose one strip's problem (its slalom, its traps)
+        z = zoned[int(rng.integers(len(zoned)))]
+        out.start_zone, out.start_heading, out.target_zones = z.start_zone, z.start_heading, z.target_zones
     return out
 
 
