@@ -185,6 +185,7 @@ class PlantServer:
     def send_slow(self):
         """Once a second: SYS_STATUS, MISSION_CURRENT, GPS_GLOBAL_ORIGIN."""
         health = SENSORS if not self.collided else SENSORS & ~mavlink.MAV_SYS_STATUS_SENSOR_LASER_POSITION
+        health |= mavlink.MAV_SYS_STATUS_GEOFENCE  # no fence: healthy, as ArduPilot reports it
         rejected = self.signing.rejected if self.signing else 0
         self.conn.mav.sys_status_send(SENSORS, SENSORS, health, 100, 16000, -1, -1, 0, 0,
                                       min(rejected, 65535), 0, 0, 0, 0)

@@ -1,0 +1,243 @@
+"""End to end over UDP loopback: the plant-server and the controller as two processes."""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from mapless.mavlink import link
+from mapless.mavlink.link import LocalOrigin, mavlink
+from mapless.mavlink.sitl import controller_command, plant_server_command, run_sitl, start_process, stop_process
+from mapless.plant.scenario import load_scenario
+
+sys.path.insert(0, os.path.dirname(__file__))
+from test_controller_support import save, steer_model  # noqa: E402
+
+REPO = Path(__file__).resolve().parent.parent
+SHIPPED = REPO / "controller" / "policies" / "default.onnx"
+
+OPEN_WATER = """
+format = 1
+name = "{name}"
+description = "test: open water"
+
+[world]
+north = 180.0
+east = 360.0
+walls = true
+
+[start]
+north = 90.0
+east = 100.0
+heading_deg = 90.0
+random = false
+
+[targets]
+radius = 3.0
+points = {points}
+
+[episode]
+max_steps_per_target = 300
+"""
+
+
+def _scenario(tmp_path, points, name="open-water"):
+    p = tmp_path / f"{name}.toml"
+    p.write_text(OPEN_WATER.format(name=name, points=json.dumps(points)))
+    return load_scenario(p)
+
+
+@pytest.fixture
+def steer(tmp_path):
+    return save(steer_model(), tmp_path / "steer.onnx")
+
+
+def _wait_for_line(path: Path, text: str, timeout: float) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if path.exists() and text in path.read_text():
+            return True
+        time.sleep(0.05)
+    return False
+
+
+@pytest.mark.skipif(not SHIPPED.exists(), reason="controller/policies/default.onnx is not there yet (trained by `mapless train`)")
+def test_shipped_policy_completes_multi_target_through_mavlink(tmp_path):
+    s = run_sitl(load_scenario("multi-target"), str(SHIPPED), out_dir=str(tmp_path / "sitl"),
+                 json_out=str(tmp_path / "sitl.json"), show_progress=False)
+    assert s["targets_reached"] == s["targets_total"] == 10, s
+    assert not s["collided"]
+    assert s["loop_rate_hz"] == pytest.approx(2.0, rel=0.02) and s["overruns"] == 0
+    assert Path(s["tlog"]).stat().st_size > 0 and Path(s["png"]).exists()
+
+
+def test_sitl_flies_a_mission_with_summary_tlog_and_png(tmp_path, steer):
+    scn = _scenario(tmp_path, [[90.0, 130.0], [110.0, 150.0]])
+    s = run_sitl(scn, steer, out_dir=str(tmp_path / "out"), json_out=str(tmp_path / "s.json"), show_progress=False)
+    assert s["targets_reached"] == s["targets_total"] == 2 and not s["collided"], s
+    for key in ("targets_total", "targets_reached", "collided", "distance_m", "time_s", "loop_rate_hz", "overruns",
+                "inference_p99_ms"):
+        assert key in json.loads((tmp_path / "s.json").read_text())
+    assert 30 < s["distance_m"] < 200 and s["time_s"] > 10
+    assert s["loop_rate_hz"] == pytest.approx(2.0, rel=0.02) and s["overruns"] == 0
+    assert s["realtime_factor"] > 20  # lockstep: far faster than real time (>=200x on an idle machine)
+    assert Path(s["png"]).exists()
+    # the tlog holds both directions
+    from pymavlink import mavutil
+
+    m = mavutil.mavlink_connection(s["tlog"])
+    kinds = set()
+    while True:
+        msg = m.recv_match()
+        if msg is None:
+            break
+        kinds.add(msg.get_type())
+    assert {"HEARTBEAT", "ATTITUDE", "DISTANCE_SENSOR", "MANUAL_CONTROL", "MISSION_ITEM_REACHED"} <= kinds
+
+
+def test_signed_sitl(tmp_path, steer):
+    key = tmp_path / "key"
+    key.write_text("a shared secret for both ends")
+    scn = _scenario(tmp_path, [[90.0, 130.0]])
+    s = run_sitl(scn, steer, out_dir=str(tmp_path / "out"), signing_key=str(key), show_progress=False)
+    assert s["targets_reached"] == 1
+    assert s["signing"]["vehicle"]["good"] > 50 and s["signing"]["vehicle"]["rejected"] == 0
+    assert s["signing"]["controller"]["good"] > 50
+
+
+def test_mission_uploaded_by_a_ground_station_script_is_flown(tmp_path, steer):
+    """A pymavlink script uploads two waypoints through the controller's --gcs link; it is flown."""
+    scn = _scenario(tmp_path, [[50.0, 50.0]])  # the scenario's own targets are not used (--no-mission)
+    port, gcs_port = link.free_udp_port(), link.free_udp_port()
+    gcs = link.connect(f"udpin:127.0.0.1:{gcs_port}", 250, 190)
+    out = tmp_path / "out"
+    out.mkdir()
+    ctrl = start_process(controller_command(f"udpin:127.0.0.1:{port}", steer, lockstep=True, json_out=str(out / "c.json"),
+                                            gcs=f"udpout:127.0.0.1:{gcs_port}"), out / "controller.log")
+    srv = start_process(plant_server_command(scn, f"udpout:127.0.0.1:{port}", result_json=str(out / "p.json"),
+                                             extra=["--no-mission"]), out / "plant.log")
+    try:
+        hb = None
+        end = time.monotonic() + 60
+        while time.monotonic() < end and hb is None:
+            hb = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=0.5,
+                                condition="HEARTBEAT.get_srcSystem() == 1")
+        assert hb is not None and hb.type == mavlink.MAV_TYPE_SUBMARINE
+        assert _wait_for_line(out / "controller.log", "no mission", 30)
+        origin = LocalOrigin()
+        pts = [(90.0, 125.0), (105.0, 140.0)]
+        gcs.mav.mission_count_send(1, 1, len(pts), 0)
+        for seq, (n, e) in enumerate(pts):
+            req = gcs.recv_match(type="MISSION_REQUEST_INT", blocking=True, timeout=10,
+                                 condition=f"MISSION_REQUEST_INT.seq == {seq}")
+            assert req is not None and req.target_system == 250
+            gcs.mav.send(link.waypoint_item(seq, n, e, 3.0, origin, 1, 1))
+        ack = gcs.recv_match(type="MISSION_ACK", blocking=True, timeout=10)
+        assert ack is not None and ack.type == mavlink.MAV_MISSION_ACCEPTED
+        reached = set()
+        end = time.monotonic() + 90
+        while len(reached) < 2 and time.monotonic() < end:
+            m = gcs.recv_match(type="MISSION_ITEM_REACHED", blocking=True, timeout=0.5)
+            if m is not None:
+                reached.add(m.seq)
+        assert reached == {0, 1}
+        ctrl.wait(30)
+        srv.wait(30)
+    finally:
+        stop_process(ctrl)
+        stop_process(srv)
+        gcs.close()
+    p = json.loads((out / "p.json").read_text())
+    assert p["targets_reached"] == 2 and not p["collided"]
+    c = json.loads((out / "c.json").read_text())
+    assert c["mission_state"] == "complete" and c["targets_total"] == 2
+
+
+def test_link_cut_triggers_failsafe_within_1_5_s_and_recovers(tmp_path, steer):
+    """Real time: the link is cut for 3 s mid-run; thrust goes to zero in time and the run goes on."""
+    scn = _scenario(tmp_path, [[90.0, 300.0]])  # far: the run does not end during the test
+    port = link.free_udp_port()
+    relay = link.UdpRelay(target_port=port)
+    out = tmp_path / "out"
+    out.mkdir()
+    ctrl = start_process(controller_command(f"udpin:127.0.0.1:{port}", steer, lockstep=False,
+                                            json_out=str(out / "c.json"), extra=["--max-time", "10"]),
+                         out / "controller.log")
+    srv = start_process(plant_server_command(scn, f"udpout:127.0.0.1:{relay.listen_port}", realtime=True,
+                                             result_json=str(out / "p.json")), out / "plant.log")
+    try:
+        assert _wait_for_line(out / "controller.log", "armed;", 60)
+        time.sleep(3.0)
+        t_cut = time.time()
+        relay.cut()
+        time.sleep(3.0)
+        t_restore = time.time()
+        relay.restore()
+        ctrl.wait(40)
+        srv.wait(20)
+    finally:
+        relay.close()
+        stop_process(ctrl)
+        stop_process(srv)
+    c = json.loads((out / "c.json").read_text())
+    events = c["events"]
+    lost = [e for e in events if "FAILSAFE link lost" in e["text"]]
+    assert lost, [e["text"] for e in events]
+    assert 0.5 < lost[0]["wall"] - t_cut < 1.5, lost[0]["wall"] - t_cut
+    back = [e for e in events if "all clear, resuming" in e["text"] and e["wall"] > t_restore]
+    assert back and back[0]["wall"] - t_restore < 2.0, [e["text"] for e in events]
+    assert relay.dropped > 10
+    plant_log = (out / "plant.log").read_text()
+    assert "pilot input failsafe" in plant_log and "pilot input restored" in plant_log
+    p = json.loads((out / "p.json").read_text())
+    east = p["trajectory"]["east"]
+    assert east[-1] - east[len(east) * 2 // 3] > 1.0  # moving again after the link came back
+    assert c["loop_rate_hz"] == pytest.approx(2.0, rel=0.05)
+
+
+@pytest.mark.skipif(shutil.which("mavproxy.py", path=os.path.dirname(sys.executable)) is None
+                    and shutil.which("mavproxy.py") is None, reason="MAVProxy is not installed (pip install mavproxy)")
+def test_mavproxy_sees_the_vehicle_through_gcs(tmp_path, steer):
+    exe = shutil.which("mavproxy.py", path=os.path.dirname(sys.executable)) or shutil.which("mavproxy.py")
+    gcs_port = link.free_udp_port()
+    state = tmp_path / "mavproxy"
+    state.mkdir()
+    mp = subprocess.Popen([sys.executable, exe, f"--master=udpin:127.0.0.1:{gcs_port}", "--daemon", "--non-interactive",
+                           f"--state-basedir={state}", f"--logfile={state / 'mav.tlog'}"],
+                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=state)
+    try:
+        time.sleep(2.0)
+        scn = _scenario(tmp_path, [[90.0, 130.0], [110.0, 150.0]])
+        s = run_sitl(scn, steer, out_dir=str(tmp_path / "out"), gcs=f"udpout:127.0.0.1:{gcs_port}",
+                     show_progress=False)
+        assert s["targets_reached"] == 2
+        time.sleep(1.0)
+    finally:
+        mp.terminate()
+        try:
+            text, _ = mp.communicate(timeout=10)
+        except subprocess.TimeoutExpired:
+            mp.kill()
+            text, _ = mp.communicate()
+    assert "Detected vehicle 1:1" in text, text[-2000:]
+    assert "ARMED" in text and "Mode MANUAL" in text
+    # MAVProxy's own log holds the vehicle's telemetry and the controller's status
+    from pymavlink import mavutil
+
+    m = mavutil.mavlink_connection(str(state / "mav.tlog"))
+    names, kinds = set(), set()
+    while True:
+        msg = m.recv_match()
+        if msg is None:
+            break
+        kinds.add(msg.get_type())
+        if msg.get_type() == "NAMED_VALUE_FLOAT":
+            names.add(msg.name)
+    assert {"GLOBAL_POSITION_INT", "DISTANCE_SENSOR", "MISSION_ITEM_REACHED"} <= kinds
+    assert {"loop_hz", "infer_ms", "target"} <= names
