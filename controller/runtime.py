@@ -66,6 +66,18 @@ class ControllerConfig:
     status_period: float = 1.0  # wall seconds between status messages to the ground station
 
 
+def _rss_mb() -> float | None:
+    """Peak resident memory of this process (MB)."""
+    try:
+        import resource
+        import sys
+
+        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+        return peak / (1024.0 * 1024.0) if sys.platform == "darwin" else peak / 1024.0
+    except Exception:
+        return None
+
+
 class VehicleState:
     """What the controller knows from the vehicle's messages."""
 
@@ -659,6 +671,7 @@ class Controller:
             "signing": self.signing.as_dict(self.conn) if self.signing else None,
             "tlog": self.cfg.tlog,
             "policy": self.policy.path,
+            "rss_mb": _rss_mb(),
         }
 
     def close(self) -> None:
