@@ -80,6 +80,10 @@ class ReactiveParams:
     d_stop: float = 3.0  # m: ... reaching min_surge here
     min_surge: float = 0.2
     near_target_m: float = 20.0  # m: target this close and off the bow: slow to turn tighter
+    d_follow: float = 5.0  # m: vfh wall following: the block distance while following
+    stall_steps: int = 40  # vfh: steps without 1 m of progress to the target before following a wall
+    follow_max_steps: int = 300  # vfh: give up a wall-follow after this many steps (and try the other side)
+    leave_margin_m: float = 2.0  # vfh: leave the wall when this much closer than where it was met
     apf_d0: float = 12.0  # m: repulsion range (apf)
     apf_k: float = 60.0  # repulsion gain (apf)
 
@@ -133,14 +137,41 @@ class _Reactive(Controller):
 
 
 class VFHPlanner(_Reactive):
+    """VFH+ with a Bug-style escape: when the distance to the target stops falling (a dead end,
+    a pier, a trap), follow the obstacle's boundary on one side -- the free candidate heading
+    nearest that side -- until the target is `leave_margin_m` closer than where the wall was met
+    and its bearing is free; a follow that lasts too long is abandoned and the next one tries
+    the other side. Memory per lane: the mode, the best distance so far, the side."""
+
     name = "vfh"
     CANDIDATES_DEG = np.arange(-90.0, 90.0 + 1e-9, 5.0)
+
+    def reset(self, lanes) -> None:
+        super().reset(lanes)
+        if getattr(self, "_mode", None) is not None:
+            lanes = np.asarray(lanes, dtype=int)
+            self._mode[lanes] = 0
+            self._best[lanes] = np.inf
+            self._stall[lanes] = 0
+            self._last_d[lanes] = np.inf
+            self._side[lanes] = 0
+
+    def _memory(self, b: int) -> None:
+        if getattr(self, "_mode", None) is None or self._mode.shape[0] != b:
+            self._mode = np.zeros(b, dtype=int)  # 0: to the target; +1/-1: wall on starboard/port
+            self._best = np.full(b, np.inf)
+            self._stall = np.zeros(b, dtype=int)
+            self._last_d = np.full(b, np.inf)
+            self._side = np.zeros(b, dtype=int)  # side of the next follow (0: choose by free space)
+            self._hit = np.zeros(b)
+            self._fsteps = np.zeros(b, dtype=int)
 
     def act(self, obs):
         obs = np.asarray(obs, dtype=np.float64)
         p = self.p
         b = obs.shape[0]
         prev = self._prev_for(b)
+        self._memory(b)
         sonar = obs[:, : contract.N_SONARS]  # (B, 10)
         cand = np.radians(self.CANDIDATES_DEG)  # (K,)
         # widened cones: sonar i covers candidate k if |bearing_i - cand_k| <= half width + atan(safety / range)
@@ -150,8 +181,41 @@ class VFHPlanner(_Reactive):
         ranges = np.where(covers, sonar[:, None, :], np.inf).min(axis=2)  # (B, K)
         blocked = ranges < p.d_block
         tx, ty = obs[:, 10], obs[:, 11]
+        dist = np.hypot(tx, ty)
         bearing = np.arctan2(ty, tx)  # rad, clockwise from the bow, in (-pi, pi]
         goal = np.clip(bearing, -math.pi / 2, math.pi / 2)
+
+        # -- memory: a new target (the distance jumps) clears it; progress; stalls -------------
+        new_target = dist > self._last_d + 3.0
+        self._mode[new_target] = 0
+        self._best[new_target] = np.inf
+        self._stall[new_target] = 0
+        self._side[new_target] = 0
+        self._last_d = dist.copy()
+        progress = dist < self._best - 1.0
+        self._best = np.where(progress, dist, self._best)
+        self._stall = np.where(progress, 0, self._stall + 1)
+        k_goal = np.clip(np.round((np.degrees(goal) + 90.0) / 5.0).astype(int), 0, len(cand) - 1)
+        goal_free = ~blocked[np.arange(b), k_goal] & (np.abs(bearing) < math.pi / 2)
+        following = self._mode != 0
+        self._fsteps = np.where(following, self._fsteps + 1, 0)
+        leave = following & (((dist < self._hit - p.leave_margin_m) & goal_free) | (self._fsteps > p.follow_max_steps))
+        gave_up = leave & (self._fsteps > p.follow_max_steps)
+        self._side = np.where(gave_up, -self._mode, self._side)
+        self._mode = np.where(leave, 0, self._mode)
+        self._best = np.where(leave, dist, self._best)
+        self._stall = np.where(leave, 0, self._stall)
+        enter = (self._mode == 0) & (self._stall > p.stall_steps)
+        if enter.any():
+            port, stbd = sonar[:, :5].sum(axis=1), sonar[:, 5:].sum(axis=1)
+            # turn towards the freer side: the wall stays on the other one
+            side = np.where(self._side != 0, self._side, np.where(stbd >= port, -1, 1))
+            self._mode = np.where(enter, side, self._mode)
+            self._hit = np.where(enter, dist, self._hit)
+            self._fsteps = np.where(enter, 0, self._fsteps)
+            self._side = np.where(enter, -side, self._side)  # the next follow tries the other side
+
+        # -- VFH+ cost to the target -------------------------------------------------------
         cost = (
             p.w_target * np.abs(cand[None, :] - goal[:, None])
             + p.w_bow * np.abs(cand[None, :])
@@ -159,6 +223,10 @@ class VFHPlanner(_Reactive):
         )
         # prefer candidates with more room when costs tie closely
         cost = cost - 0.02 * np.minimum(ranges, contract.SONAR_RANGE_M) / contract.SONAR_RANGE_M
+        # wall following: the free candidate nearest the wall's side
+        follow_cost = -self._mode[:, None] * cand[None, :]
+        cost = np.where(self._mode[:, None] != 0, follow_cost, cost)
+        blocked = np.where(self._mode[:, None] != 0, ranges < p.d_follow, blocked)
         cost = np.where(blocked, np.inf, cost)
         blocked_all = ~np.isfinite(cost).any(axis=1)
         best = cand[np.argmin(np.where(np.isfinite(cost), cost, 1e9), axis=1)]

@@ -277,11 +277,28 @@ def _result(spec: EvalSpec, s: _Lane, outcome: str, min_clearance: float) -> Epi
         seed=setup.seed,
         trajectory=np.asarray(s.traj) if s.traj is not None else None,
     )
-    if spec.optimum and _per_episode_optimum(spec) and setup.index < spec.optimum_episodes:
-        from mapless.plant.shortest_path import route
-
-        res.optimum_m = route(spec.scenario, spec.clearance_m, targets=setup.targets, start=setup.pose[:2]).length_m
     return res
+
+
+def episode_optimum(scn, targets, start, clearance_m=None) -> float:
+    """The optimum of one episode's route (cached on the geometry: the same setups of another
+    controller or another current cost nothing)."""
+    return _episode_optimum(scn.world_north, scn.world_east, scn.walls, scn.obstacles_string(),
+                            tuple(tuple(float(x) for x in t) for t in targets), (float(start[0]), float(start[1])),
+                            clearance_m)
+
+
+@lru_cache(maxsize=4096)
+def _episode_optimum(world_north, world_east, walls, obstacles, targets, start, clearance_m) -> float:
+    from mapless.plant.shortest_path import shortest_path
+
+    params = {"world_north": world_north, "world_east": world_east, "walls": walls, "obstacles": obstacles}
+    total, here = 0.0, start
+    for t in targets:
+        length, _ = shortest_path(params, here, t, clearance_m)
+        total += length
+        here = t
+    return total
 
 
 def _per_episode_optimum(spec: EvalSpec) -> bool:
@@ -355,6 +372,9 @@ def evaluate(spec: EvalSpec, workers: int | None = None, progress: bool = False)
         if bar:
             bar.close()
     results.sort(key=lambda r: r.index)
+    if spec.optimum and _per_episode_optimum(spec):
+        for r in results[: spec.optimum_episodes]:
+            r.optimum_m = episode_optimum(spec.scenario, r.targets, r.start[:2], spec.clearance_m)
     summary = summarize_run(spec, results)
     return summary, results
 
@@ -363,9 +383,24 @@ def fixed_optimum(spec: EvalSpec):
     """The map-aware optimum from the file's start through its fixed targets (None if random)."""
     if not spec.optimum or _per_episode_optimum(spec):
         return None
-    from mapless.plant.shortest_path import route
+    scn = spec.scenario
+    return _fixed_route(scn.world_north, scn.world_east, scn.walls, scn.obstacles_string(), scn.target_points,
+                        (scn.start_north, scn.start_east), spec.clearance_m)
 
-    return route(spec.scenario, spec.clearance_m)
+
+@lru_cache(maxsize=64)
+def _fixed_route(world_north, world_east, walls, obstacles, targets, start, clearance_m):
+    from mapless.plant.shortest_path import Route, shortest_path
+
+    params = {"world_north": world_north, "world_east": world_east, "walls": walls, "obstacles": obstacles}
+    legs, pts, here = [], [np.asarray([start], dtype=float)], start
+    for t in targets:
+        length, p = shortest_path(params, here, t, clearance_m)
+        legs.append(length)
+        pts = None if (p is None or pts is None) else pts + [p[1:]]
+        here = t
+    return Route(float(sum(legs)), legs, np.concatenate(pts) if pts is not None else None,
+                 clearance_m if clearance_m is not None else 0.0)
 
 
 def summarize_run(spec: EvalSpec, results: list[EpisodeResult]) -> dict:

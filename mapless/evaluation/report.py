@@ -1,0 +1,337 @@
+"""`mapless report`: the paper's Tables 2-5 and Figs. 7-10 from the shipped policies, side by
+side with the reactive baseline and the map-aware optimum, as one Markdown file with PNGs.
+
+It trains nothing. Policies are looked up in the policies directory (default
+controller/policies): ``model1.onnx`` .. ``model4.onnx`` (or an ONNX whose metadata
+``mapless.curriculum`` names the model, e.g. default.onnx), and their training curves as
+``model1.csv`` / ``model1_progress.csv`` / ``model1/progress.csv`` (the progress.csv that
+``mapless train`` writes: global_step, episode_return, ...). Whatever is missing is said so
+in the report, never filled in.
+"""
+from __future__ import annotations
+
+import csv
+import datetime as _dt
+import math
+import subprocess
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from mapless.errors import UserError
+
+MODELS = ("model1", "model2", "model3", "model4")
+ENVIRONMENTS = ("training", "single-target", "multi-target")
+PAPER_CURRENT = (-0.25, 0.0)  # "facing the bottom of the map": south, 0.25 m/s
+
+# The paper's numbers (distance m, time s, collision frequency as printed); Table 2 prints no
+# time heading but its second column is the time.
+PAPER = {
+    ("training", False): {"model2": (99.61, 66.67, "< 0.01"), "model3": (97.43, 64.01, "< 0.01"),
+                          "model4": (100.91, 70.23, "< 0.01")},
+    ("single-target", False): {"model2": (272.73, 160.25, "< 0.001"), "model3": (275.48, 163.48, "< 0.001"),
+                               "model4": (273.70, 173.33, "< 0.001")},
+    ("multi-target", False): {"model2": (830.17, 539.76, "< 0.001"), "model3": (768.24, 488.96, "< 0.001"),
+                              "model4": (916.37, 615.65, "< 0.001")},
+    ("training", True): {"model2": (159.07, 108.02, "< 0.1"), "model3": (123.79, 83.39, "< 0.1"),
+                         "model4": (161.72, 118.02, "< 0.1")},
+    ("single-target", True): {"model2": (466.84, 285.92, "< 0.1"), "model3": (376.01, 236.16, "< 0.1"),
+                              "model4": (458.79, 343.82, "< 0.1")},
+    ("multi-target", True): {"model2": (1447.50, 979.41, "< 0.1"), "model3": (1202.42, 806.47, "< 0.1"),
+                             "model4": (1350.05, 998.22, "< 0.1")},
+}
+TABLE_OF = {("training", False): 2, ("single-target", False): 3, ("multi-target", False): 4}
+
+
+@dataclass
+class Controllers:
+    policies: dict  # model name -> onnx path
+    curves: dict  # model name -> csv path
+    planners: list  # planner names
+    missing: list  # lines about what is absent
+
+
+def find_controllers(policies_dir: Path, planner: str) -> Controllers:
+    policies, curves, missing = {}, {}, []
+    for m in MODELS:
+        p = policies_dir / f"{m}.onnx"
+        if p.is_file():
+            policies[m] = p
+    # an ONNX naming its curriculum (e.g. the shipped default.onnx) stands for that model
+    for p in sorted(policies_dir.glob("*.onnx")):
+        m = _curriculum_of(p)
+        if m in MODELS and m not in policies:
+            policies[m] = p
+    for m in MODELS:
+        for cand in (policies_dir / f"{m}.csv", policies_dir / f"{m}_progress.csv", policies_dir / m / "progress.csv"):
+            if cand.is_file():
+                curves[m] = cand
+                break
+    for m in MODELS:
+        if m not in policies:
+            missing.append(f"{_label(m)}: no policy ({policies_dir}/{m}.onnx not found): its rows are left out")
+        if m not in curves:
+            missing.append(f"{_label(m)}: no training curve ({policies_dir}/{m}.csv or {m}_progress.csv not found)")
+    return Controllers(policies, curves, [planner], missing)
+
+
+def _curriculum_of(path: Path) -> str | None:
+    try:
+        import onnxruntime as ort
+
+        opts = ort.SessionOptions()
+        opts.log_severity_level = 3
+        s = ort.InferenceSession(str(path), sess_options=opts, providers=["CPUExecutionProvider"])
+        return s.get_modelmeta().custom_metadata_map.get("mapless.curriculum")
+    except Exception:
+        return None
+
+
+def _label(name: str) -> str:
+    return f"Model {name[-1]}" if name.startswith("model") else name
+
+
+# ------------------------------------------------------------------------ evaluations ---
+def _run_cell(scn, controller: tuple[str, str], episodes: int, seed: int, workers, progress, record: int):
+    from mapless.evaluation.runner import EvalSpec, evaluate
+
+    kind, what = controller
+    spec = EvalSpec(scn, policy=str(what) if kind == "policy" else None, planner=what if kind == "planner" else None,
+                    episodes=episodes, seed=seed, record=record)
+    return evaluate(spec, workers=workers, progress=progress)
+
+
+def _fmt(v, nd=2, unit=""):
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "n/a"
+    return f"{v:.{nd}f}{unit}"
+
+
+def _rate_cell(s, key):
+    v, ci = s[f"{key}_rate"], s[f"{key}_ci95"]
+    if v is None:
+        return "n/a"
+    return f"{v:.3f} [{ci[0]:.3f}, {ci[1]:.3f}]"
+
+
+def _table(env: str, current: bool, rows: list[tuple[str, dict]], optimum: dict | None) -> list[str]:
+    paper = PAPER[(env, current)]
+    out = [
+        "| Controller | Distance (m) | Time (s) | Collision freq. [95 % CI] | Success [95 % CI] | Timeout | "
+        "Distance / optimum | Min clearance (m) | Paper distance | Paper time | Paper collision |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for name, s in rows:
+        p = paper.get(name)
+        out.append(
+            f"| {_label(name)} | {_fmt(s['mean_distance_m'])} | {_fmt(s['mean_time_s'])} | {_rate_cell(s, 'collision')} | "
+            f"{_rate_cell(s, 'success')} | {_fmt(s['timeout_rate'], 3)} | {_fmt(s.get('distance_ratio_to_optimum'), 3)} | "
+            f"{_fmt(s['min_clearance_m'], 3)} | {p[0] if p else ''} | {p[1] if p else ''} | {p[2] if p else ''} |"
+        )
+    if optimum and optimum.get("optimum_m"):
+        t = optimum.get("optimum_time_s")
+        what = "Map-aware optimum" if env != "training" else "Map-aware optimum (mean of the first 50 episodes)"
+        out.append(f"| {what} | {_fmt(optimum['optimum_m'])} | {_fmt(t)} | 0 | 1 | 0 | 1.000 | "
+                   f"{_fmt(optimum.get('optimum_clearance_m'), 2)} (centre) | | | |")
+    for m in ("model2", "model3", "model4"):
+        if m not in dict(rows):
+            p = paper[m]
+            out.append(f"| {_label(m)} (not evaluated: no policy) | | | | | | | | {p[0]} | {p[1]} | {p[2]} |")
+    return out
+
+
+# ----------------------------------------------------------------------------- figures ---
+def _read_curve(path: Path):
+    steps, ret = [], []
+    with open(path, newline="") as fp:
+        for row in csv.DictReader(fp):
+            try:
+                s, r = float(row["global_step"]), float(row["episode_return"])
+            except (KeyError, ValueError, TypeError):
+                continue
+            if math.isfinite(s) and math.isfinite(r):
+                steps.append(s)
+                ret.append(r)
+    return np.asarray(steps), np.asarray(ret)
+
+
+def _plot_curves(curves: dict, models: tuple, title: str, out_png: Path) -> bool:
+    have = [m for m in models if m in curves]
+    if not have:
+        return False
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(8, 4.5), dpi=110)
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 1, 1)
+    for m in have:
+        x, y = _read_curve(curves[m])
+        if len(x) == 0:
+            continue
+        k = max(1, len(y) // 50)  # a moving average over about 2 % of the run
+        smooth = np.convolve(y, np.ones(k) / k, mode="valid")
+        ax.plot(x[k - 1 :], smooth, label=_label(m))
+    ax.set_xlabel("training steps")
+    ax.set_ylabel("rewards per episode")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out_png)
+    return True
+
+
+# ------------------------------------------------------------------------------ report ---
+def _git_commit() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                              cwd=Path(__file__).resolve().parent, timeout=5).stdout.strip() or "unknown"
+    except Exception:
+        return "unknown"
+
+
+def write_report(out_dir: Path, episodes: int = 1000, seed: int = 0, policies_dir: Path | None = None,
+                 planner: str = "vfh", workers=None, progress: bool = False) -> Path:
+    from mapless.controller.policy import DEFAULT_POLICY
+    from mapless.evaluation.planners import PLANNERS
+    from mapless.plant.plot import plot_scenario
+    from mapless.plant.scenario import load_scenario
+
+    if planner.lower() not in PLANNERS:
+        raise UserError(f"--planner {planner}: unknown planner (known: {', '.join(sorted(PLANNERS))})")
+    policies_dir = Path(policies_dir) if policies_dir is not None else DEFAULT_POLICY.parent
+    if not policies_dir.is_dir():
+        raise UserError(f"--policies {policies_dir}: not a directory")
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise UserError(f"--out {out_dir}: exists and is not a directory")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    ctl = find_controllers(policies_dir, planner.lower())
+    controllers = [(m, ("policy", p)) for m, p in sorted(ctl.policies.items())]
+    controllers += [(f"{pl} (reactive baseline)", ("planner", pl)) for pl in ctl.planners]
+
+    lines = [
+        "# Evaluation report: the paper's Tables 2-5 and Figs. 7-10, reproduced",
+        "",
+        f"Generated {_dt.datetime.now(_dt.timezone.utc).strftime('%Y-%m-%d %H:%M UTC')} by `mapless report` at commit "
+        f"{_git_commit()}; {episodes} episodes per cell, seed {seed}. Every number below can be regenerated with "
+        f"`mapless report --out {out_dir} --episodes {episodes} --seed {seed}` (and one cell with `mapless eval`).",
+        "",
+        "## Read this first: what differs from the paper",
+        "",
+        "- **The maps are ours, not the paper's.** The paper does not publish its maps; `training`, `single-target` and "
+        "`multi-target` are our own layouts in the spirit of its Figs. 2 and 3 (same 360 m x 180 m extent, walls, "
+        "start and target arrangement). Absolute distances and times are therefore not comparable cell by cell with "
+        "the paper's columns: compare the *ordering* of the models, the collision frequencies, the effect of the "
+        "current, and each controller's distance as a ratio to the map-aware optimum of *our* map.",
+        "- The paper's numbers are copied into the adjacent columns as printed (its collision frequencies are given "
+        "only as bounds, e.g. `< 0.001`).",
+        "- Episodes differ by a start-pose jitter (uniform within 1 m and +-5 deg), sonar noise (0.1 m, 1 sigma) and, "
+        "in `training`, the random target of each episode; distance and time are over successful episodes.",
+        "- The current is the paper's: constant 0.25 m/s towards the bottom of the map (south), `--current -0.25,0`.",
+        "- The map-aware optimum is the shortest path of the vehicle's centre keeping the safety-shell radius from every "
+        "obstacle (plant/shortest_path.py), centre to centre through the targets, with the time at top speed (plus the "
+        "current's speed): a lower bound no controller that cannot see the map should reach (a ratio a little below 1 "
+        "is possible because a target counts as reached when the hull touches its 3 m circle).",
+        "",
+    ]
+    if ctl.missing:
+        lines += ["## Missing inputs (reported, not filled in)", ""] + [f"- {m}" for m in ctl.missing] + [""]
+
+    results = {}
+    trajectories = {}
+    for current in (False, True):
+        for env in ENVIRONMENTS:
+            scn = load_scenario(env)
+            if current:
+                scn = scn.with_current(*PAPER_CURRENT)
+            rows = []
+            optimum = None
+            for name, c in controllers:
+                record = 1 if env != "training" else 0
+                s, res = _run_cell(scn, c, episodes, seed, workers, progress, record)
+                rows.append((name, s))
+                optimum = s
+                if record and res and res[0].trajectory is not None:
+                    trajectories[(env, current, name)] = (res[0].outcome, res[0].trajectory)
+            results[(env, current)] = rows
+            if not current:
+                lines += [f"## Table {TABLE_OF[(env, False)]}: {env} environment, no current", ""]
+            else:
+                if env == "training":
+                    lines += ["## Table 5: under the 0.25 m/s current (south), all three environments", ""]
+                lines += [f"### {env}, current 0.25 m/s south", ""]
+            lines += _table(env, current, rows, optimum) + [""]
+            if env == "multi-target" and rows:
+                lines += _per_target_lines(rows) + [""]
+
+    # Figs. 7 and 8: training curves
+    lines += ["## Figs. 7 and 8: rewards per episode during training", ""]
+    for fig, models, title in (("fig7", ("model1", "model2"), "Fig. 7: without (Model 1) and with (Model 2) the intermediate reward"),
+                               ("fig8", ("model2", "model3", "model4"), "Fig. 8: Models 2, 3 and 4")):
+        png = out_dir / f"{fig}_training_curves.png"
+        if _plot_curves(ctl.curves, models, title, png):
+            lines += [f"![{title}]({png.name})", ""]
+        else:
+            lines += [f"*{title}: no training curves found for {', '.join(_label(m) for m in models)}.*", ""]
+
+    # Figs. 9 and 10: trajectories
+    lines += ["## Figs. 9 and 10: trajectories (episode 0 of each controller; dashed: the map-aware optimum)", ""]
+    for fig, env in (("fig9", "single-target"), ("fig10", "multi-target")):
+        for current in (False, True):
+            scn = load_scenario(env)
+            if current:
+                scn = scn.with_current(*PAPER_CURRENT)
+            trajs = []
+            for name, _ in controllers:
+                t = trajectories.get((env, current, name))
+                if t is not None:
+                    trajs.append((f"{_label(name)} ({t[0]})", t[1][:, 0], t[1][:, 1]))
+            from mapless.evaluation.runner import EvalSpec, fixed_optimum
+
+            opt = fixed_optimum(EvalSpec(scn))
+            if opt is not None and opt.points is not None:
+                trajs.append(("map-aware optimum", opt.points[:, 0], opt.points[:, 1]))
+            png = out_dir / f"{fig}_{env}{'_current' if current else ''}.png"
+            plot_scenario(scn, png, trajectories=trajs)
+            what = "Fig. 9" if fig == "fig9" else "Fig. 10"
+            lines += [f"![{what}: {env}{' with the current' if current else ''}]({png.name})", ""]
+
+    lines += _reading(results)
+    path = out_dir / "report.md"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def _per_target_lines(rows) -> list[str]:
+    out = ["Per target (multi-target): reached rate, and mean leg distance (m) / time (s) of the episodes that reached it.", "",
+           "| Controller | " + " | ".join(f"T{k}" for k in range(1, 11)) + " |", "|---|" + "---|" * 10]
+    for name, s in rows:
+        cells = []
+        for row in s.get("per_target", []):
+            if row["mean_leg_distance_m"] is None:
+                cells.append(f"{row['reached_rate']:.2f}")
+            else:
+                cells.append(f"{row['reached_rate']:.2f}<br>{row['mean_leg_distance_m']:.0f} m / {row['mean_leg_time_s']:.0f} s")
+        out.append(f"| {_label(name)} | " + " | ".join(cells) + " |")
+    return out
+
+
+def _reading(results) -> list[str]:
+    """A few sentences generated from the numbers (no claims the numbers do not support)."""
+    out = ["## Reading the numbers", ""]
+    for (env, current), rows in results.items():
+        for name, s in rows:
+            if s["episodes"] == 0:
+                continue
+            col = s["collision_rate"]
+            out.append(
+                f"- {env}{' (current)' if current else ''}, {_label(name)}: success {s['success_rate']:.3f}, "
+                f"collisions {s['collisions']} of {s['episodes']} (95 % CI up to {s['collision_ci95'][1]:.3f})"
+                + (f", distance {s['distance_ratio_to_optimum']:.2f} x the optimum" if s.get("distance_ratio_to_optimum") else "")
+                + ("." if col is not None else "")
+            )
+    out.append("")
+    return out
