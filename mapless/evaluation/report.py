@@ -278,7 +278,7 @@ def write_report(out_dir: Path, episodes: int = 1000, seed: int = 0, policies_di
             lines += [f"*{title}: no training curves found for {', '.join(_label(m) for m in models)}.*", ""]
 
     # Figs. 9 and 10: trajectories
-    lines += ["## Figs. 9 and 10: trajectories (episode 0 of each controller; dashed: the map-aware optimum)", ""]
+    lines += ["## Figs. 9 and 10: trajectories (episode 0 of each controller, and the map-aware optimum)", ""]
     for fig, env in (("fig9", "single-target"), ("fig10", "multi-target")):
         for current in (False, True):
             scn = load_scenario(env)
