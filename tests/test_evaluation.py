@@ -253,3 +253,23 @@ def test_unknown_planner_object_refused():
 
     with pytest.raises(UserError, match="unknown planner"):
         make_planner("bug2")
+
+
+def test_report_with_one_policy_and_a_curve(tmp_path, capsys):
+    pol = tmp_path / "policies"
+    pol.mkdir()
+    _write_onnx(pol / "model3.onnx")
+    (pol / "model3.csv").write_text("update,global_step,episode_return\n" + "".join(
+        f"{k},{k * 1000},{-1 + k / 10}\n" for k in range(1, 30)))
+    out = tmp_path / "rep"
+    rc, stdout, err = _cli(["report", "--out", str(out), "--episodes", "2", "--policies", str(pol), "--workers", "1",
+                            "--no-progress"], capsys)
+    assert rc == 0, err
+    md = (out / "report.md").read_text()
+    for text in ("Table 2", "Table 3", "Table 4", "Table 5", "Model 3 |", "vfh (reactive baseline)", "97.43",
+                 "1202.42", "Map-aware optimum", "our own layouts", "Model 2: no policy", "Model 1: no training curve"):
+        assert text in md, text
+    assert (out / "fig8_training_curves.png").is_file() and not (out / "fig7_training_curves.png").exists()
+    assert (out / "fig10_multi-target_current.png").is_file() and (out / "fig9_single-target.png").is_file()
+    rc, _, err = _cli(["report", "--out", str(out), "--policies", str(tmp_path / "none"), "--no-progress"], capsys)
+    assert rc == 2 and "not a directory" in err
