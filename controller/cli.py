@@ -33,6 +33,10 @@ def add_controller_arguments(p) -> None:
                    help="SITL only: tick on the simulated vehicle's frames instead of the clock")
     p.add_argument("--heartbeat-wait", type=float, default=30.0, metavar="S")
     p.add_argument("--no-collision-abort", action="store_true", help="keep flying when the vehicle reports a collision")
+    p.add_argument("--sonar-id-base", type=int, default=1, metavar="N",
+                   help="DISTANCE_SENSOR id of sonar 1 (default 1, the plant-server; ArduSub's rangefinder instances: 0)")
+    p.add_argument("--no-stream-requests", action="store_true",
+                   help="do not ask the autopilot for ATTITUDE/LOCAL_POSITION_NED/DISTANCE_SENSOR rates")
     p.add_argument("--quiet", action="store_true")
 
 
@@ -60,7 +64,8 @@ def config_from_args(args):
         target_component=args.target_component, signing_key=key, gcs=args.gcs, tlog=tlog, lockstep=args.lockstep,
         sensor_timeout=args.sensor_timeout, link_timeout=args.link_timeout, exit_when_done=args.exit_when_done,
         max_time=args.max_time, heartbeat_wait=args.heartbeat_wait, max_steps_per_target=args.max_steps_per_target,
-        abort_on_collision=not args.no_collision_abort, json_out=args.json_out, quiet=args.quiet)
+        abort_on_collision=not args.no_collision_abort, json_out=args.json_out, quiet=args.quiet,
+        sonar_id_base=args.sonar_id_base, request_streams=not args.no_stream_requests)
 
 
 def _run(args) -> int:

@@ -63,6 +63,8 @@ class ControllerConfig:
     json_out: str | None = None
     quiet: bool = False
     filter: NavFilterConfig = field(default_factory=NavFilterConfig)
+    sonar_id_base: int = 1  # DISTANCE_SENSOR.id of sonar 1 (the plant-server: 1; ArduSub: rangefinder instance, 0)
+    request_streams: bool = True  # SET_MESSAGE_INTERVAL for what the loop needs (ArduSub streams)
     status_period: float = 1.0  # wall seconds between status messages to the ground station
 
 
@@ -286,12 +288,11 @@ class Controller:
             v.mode = msg.custom_mode
         elif kind == "ATTITUDE":
             v.att = (msg.time_boot_ms, msg.yaw, msg.yawspeed)
-            self._ins_sample(wall)
         elif kind == "LOCAL_POSITION_NED":
             v.pos = (msg.time_boot_ms, msg.x, msg.y, msg.vx, msg.vy)
             self._ins_sample(wall)
         elif kind == "DISTANCE_SENSOR":
-            i = msg.id - 1
+            i = msg.id - self.cfg.sonar_id_base
             if 0 <= i < N_SONARS:
                 rng = msg.current_distance / 100.0
                 if msg.current_distance >= msg.max_distance or msg.current_distance == 65535:
@@ -329,11 +330,18 @@ class Controller:
                 self._mission_rx.append(msg)
 
     def _ins_sample(self, wall: float) -> None:
+        """One INS sample per LOCAL_POSITION_NED, with the latest ATTITUDE (the plant-server sends
+        both with the same timestamp; ArduSub streams them separately: the heading is carried
+        over to the position's time with the yaw rate when they are up to 250 ms apart)."""
         v = self.v
-        if v.att is None or v.pos is None or v.att[0] != v.pos[0] or v.att[0] == v.last_ins_ms:
+        if v.att is None or v.pos is None or v.pos[0] == v.last_ins_ms:
             return
-        ms, yaw, r = v.att
-        _, x, y, vx, vy = v.pos
+        ms, x, y, vx, vy = v.pos
+        att_ms, yaw, r = v.att
+        gap = (ms - att_ms) / 1000.0
+        if abs(gap) > 0.25:
+            return
+        yaw = yaw + r * gap
         c, s = math.cos(yaw), math.sin(yaw)
         u, vv = vx * c + vy * s, -vx * s + vy * c
         z = [x, y, yaw, u, vv, r]
@@ -545,6 +553,12 @@ class Controller:
                     self.log("the vehicle has no mission: waiting for one (upload it from the ground station)")
         if not self.mission.active:
             return False
+        if self.cfg.request_streams and not getattr(self, "_streams_requested", False):
+            self._streams_requested = True
+            for mid, hz in ((mavlink.MAVLINK_MSG_ID_ATTITUDE, 10), (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 10),
+                            (mavlink.MAVLINK_MSG_ID_DISTANCE_SENSOR, 4), (mavlink.MAVLINK_MSG_ID_SYSTEM_TIME, 2),
+                            (mavlink.MAVLINK_MSG_ID_MISSION_CURRENT, 1)):
+                self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, (mid, 1e6 / hz, 0, 0, 0, 0, 0), timeout=0.3, tries=1)
         if not self.armed_by_us or not self.v.armed:
             res = self.command(mavlink.MAV_CMD_DO_SET_MODE,
                                (mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, ARDUSUB_MODES["MANUAL"], 0, 0, 0, 0, 0))
