@@ -54,7 +54,7 @@ def register(sub) -> None:
     r.add_argument("--seed", type=int, default=0, help="seed (default 0)")
     r.add_argument("--policies", metavar="DIR", help="directory with model1.onnx .. model4.onnx and their training CSVs "
                    "(default: controller/policies)")
-    r.add_argument("--planner", default="vfh", help="reactive baseline (default vfh)")
+    r.add_argument("--planner", default="vfh", help="reactive baseline(s), comma-separated (default vfh; e.g. vfh,apf)")
     r.add_argument("--workers", type=_positive_int, default=None, help="worker processes (default: all cores)")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     r.set_defaults(func=_report)

@@ -52,7 +52,7 @@ class Controllers:
     missing: list  # lines about what is absent
 
 
-def find_controllers(policies_dir: Path, planner: str) -> Controllers:
+def find_controllers(policies_dir: Path, planners: list) -> Controllers:
     policies, curves, missing = {}, {}, []
     for m in MODELS:
         p = policies_dir / f"{m}.onnx"
@@ -73,7 +73,7 @@ def find_controllers(policies_dir: Path, planner: str) -> Controllers:
             missing.append(f"{_label(m)}: no policy ({policies_dir}/{m}.onnx not found): its rows are left out")
         if m not in curves:
             missing.append(f"{_label(m)}: no training curve ({policies_dir}/{m}.csv or {m}_progress.csv not found)")
-    return Controllers(policies, curves, [planner], missing)
+    return Controllers(policies, curves, list(planners), missing)
 
 
 def _curriculum_of(path: Path) -> str | None:
@@ -199,8 +199,10 @@ def write_report(out_dir: Path, episodes: int = 1000, seed: int = 0, policies_di
     from mapless.plant.plot import plot_scenario
     from mapless.plant.scenario import load_scenario
 
-    if planner.lower() not in PLANNERS:
-        raise UserError(f"--planner {planner}: unknown planner (known: {', '.join(sorted(PLANNERS))})")
+    planners = [p.strip().lower() for p in str(planner).split(",") if p.strip()]
+    for p in planners:
+        if p not in PLANNERS:
+            raise UserError(f"--planner {planner}: unknown planner {p!r} (known: {', '.join(sorted(PLANNERS))})")
     policies_dir = Path(policies_dir) if policies_dir is not None else DEFAULT_POLICY.parent
     if not policies_dir.is_dir():
         raise UserError(f"--policies {policies_dir}: not a directory")
@@ -208,7 +210,7 @@ def write_report(out_dir: Path, episodes: int = 1000, seed: int = 0, policies_di
     if out_dir.exists() and not out_dir.is_dir():
         raise UserError(f"--out {out_dir}: exists and is not a directory")
     out_dir.mkdir(parents=True, exist_ok=True)
-    ctl = find_controllers(policies_dir, planner.lower())
+    ctl = find_controllers(policies_dir, planners)
     controllers = [(m, ("policy", p)) for m, p in sorted(ctl.policies.items())]
     controllers += [(f"{pl} (reactive baseline)", ("planner", pl)) for pl in ctl.planners]
 
