@@ -14,7 +14,8 @@ Families
   ``training`` map.
 - ``rocks``: circles and star-shaped polygons, of mixed size (radius 1.5 m to 14 m).
 - ``piers``: long boxes from the north and south shore (30 % to 65 % of the world's depth,
-  always longer than 1.5 x the 20 m sonar range), some with a T-head.
+  always longer than 1.5 x the 20 m sonar range), some with a T-head; the start and the
+  targets lie in slips between piers, two slips apart at least.
 - ``slalom``: long walls from alternate shores; the start lies before the first wall, the
   last target beyond the last one.
 - ``traps``: U- and L-shaped dead ends built from boxes, deeper than the sonar range sees
@@ -178,9 +179,14 @@ def rocks(rng: np.random.Generator, region: Region) -> Layout:
 
 
 def piers(rng: np.random.Generator, region: Region) -> Layout:
-    """Long boxes from the region's north and south edges (the shore), 25-55 m apart."""
+    """Long boxes (3-6 m wide) from the region's north or south edge (the shore), 25-55 m
+    apart, 30-65 % of the depth and never under 1.5 x the sonar range; 30 % with a T-head.
+    The start lies in one slip (the water between two neighbouring piers) and the first three
+    targets each in a slip at least two slips away from the previous point's, so legs go
+    round pier heads."""
     h = region.height
     out = []
+    xs = []
     e = region.e0 + rng.uniform(15.0, 35.0)
     while e < region.e1 - 15.0:
         width = rng.uniform(3.0, 6.0)
@@ -192,8 +198,19 @@ def piers(rng: np.random.Generator, region: Region) -> Layout:
         if rng.random() < 0.3:  # a T-head at the tip
             head = rng.uniform(10.0, 20.0)
             out.append(box((n_base + sign * (length - 1.5), e), (3.0, head)))
+        xs.append(e)
         e += rng.uniform(25.0, 55.0)
-    return Layout(out)
+    edges = [region.e0] + xs + [region.e1]
+    slips = [Region(region.n0 + 6.0, region.n1 - 6.0, a + 6.0, b - 6.0) for a, b in zip(edges[:-1], edges[1:]) if b - a > 14.0]
+    layout = Layout(out)
+    if len(slips) >= 3:
+        k = int(rng.integers(len(slips)))
+        layout.start_zone = slips[k]
+        for j in range(3):
+            far = [i for i in range(len(slips)) if abs(i - k) >= 2] or [i for i in range(len(slips)) if i != k]
+            k = int(far[int(rng.integers(len(far)))])
+            layout.target_zones[j] = slips[k]
+    return layout
 
 
 def slalom(rng: np.random.Generator, region: Region) -> Layout:
