@@ -87,6 +87,48 @@ def _check(args) -> int:
     return 0
 
 
+def _health(args) -> int:
+    """Listen where the controller's --gcs points; healthy = its heartbeat, loop rate, no failsafe."""
+    import time
+
+    from mapless.errors import UserError
+    from mapless.mavlink import link
+    from mapless.mavlink.link import mavlink
+
+    conn = link.connect(args.listen, 254, 190)
+    values, hb, vehicle = {}, None, None
+    end = time.monotonic() + args.timeout
+    try:
+        while time.monotonic() < end and not (hb and vehicle and {"loop_hz", "failsafe", "overruns"} <= set(values)):
+            link.wait_readable([conn], 0.2)
+            for m in link.recv_messages(conn):
+                kind = m.get_type()
+                if kind == "HEARTBEAT" and m.type == mavlink.MAV_TYPE_ONBOARD_CONTROLLER:
+                    hb = m
+                elif kind == "HEARTBEAT" and m.get_srcComponent() == 1:
+                    vehicle = m
+                elif kind == "NAMED_VALUE_FLOAT" and m.get_srcSystem() == args.sysid:
+                    values[m.name] = m.value
+    finally:
+        conn.close()
+    if hb is None:
+        raise UserError(f"no controller heartbeat on {args.listen} within {args.timeout:.0f} s "
+                        "(is `mapless controller --gcs` pointed here?)")
+    problems = []
+    if vehicle is None:
+        problems.append("no vehicle heartbeat forwarded")
+    rate = values.get("loop_hz")
+    if rate is None or abs(rate - args.rate) > 0.2 * args.rate:
+        problems.append(f"loop rate {rate if rate is not None else '?'} Hz, expected {args.rate}")
+    if values.get("failsafe", 0) > 0:
+        problems.append(f"{int(values['failsafe'])} failsafe(s) active")
+    if hb.system_status == mavlink.MAV_STATE_CRITICAL:
+        problems.append("controller state CRITICAL")
+    shown = ", ".join(f"{k}={v:.3g}" for k, v in sorted(values.items()))
+    print(f"{'healthy' if not problems else 'UNHEALTHY: ' + '; '.join(problems)} ({shown})")
+    return 0 if not problems else 1
+
+
 def register(sub) -> None:
     p = sub.add_parser("controller", help="the onboard controller: ONNX policy at 2 Hz over MAVLink (no torch)")
     add_controller_arguments(p)
@@ -94,3 +136,10 @@ def register(sub) -> None:
     c = sub.add_parser("check-policy", help="load and check an ONNX policy as the controller does at start")
     c.add_argument("policy", nargs="?", help="FILE.onnx (default: the shipped policy)")
     c.set_defaults(func=_check)
+    h = sub.add_parser("controller-health", help="check a running controller through its --gcs telemetry")
+    h.add_argument("--listen", default="udpin:127.0.0.1:14550", metavar="URL",
+                   help="where the controller's --gcs sends (default udpin:127.0.0.1:14550)")
+    h.add_argument("--rate", type=float, default=2.0, help="the loop rate expected (Hz)")
+    h.add_argument("--sysid", type=int, default=255, help="the controller's system id")
+    h.add_argument("--timeout", type=float, default=5.0, metavar="S")
+    h.set_defaults(func=_health)

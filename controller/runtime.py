@@ -246,7 +246,7 @@ class Controller:
         recs = s.records[-20:]
         ms = int(self.clock_since_start() * 1000) & 0xFFFFFFFF
         values = {
-            "loop_hz": (len(s.records) / max(self.clock_since_start(), 1e-9)) if s.records else 0.0,
+            "loop_hz": ((len(recs) - 1) / (recs[-1].t - recs[0].t)) if len(recs) > 1 and recs[-1].t > recs[0].t else 0.0,
             "overruns": float(s.overruns),
             "infer_ms": float(np.median([r.inference_s for r in recs]) * 1000) if recs else 0.0,
             "target": float(self.mission.index + 1 if self.mission.active else 0),

@@ -162,18 +162,24 @@ def test_mission_uploaded_by_a_ground_station_script_is_flown(tmp_path, steer):
 def test_link_cut_triggers_failsafe_within_1_5_s_and_recovers(tmp_path, steer):
     """Real time: the link is cut for 3 s mid-run; thrust goes to zero in time and the run goes on."""
     scn = _scenario(tmp_path, [[90.0, 300.0]])  # far: the run does not end during the test
-    port = link.free_udp_port()
+    port, gcs_port = link.free_udp_port(), link.free_udp_port()
     relay = link.UdpRelay(target_port=port)
     out = tmp_path / "out"
     out.mkdir()
     ctrl = start_process(controller_command(f"udpin:127.0.0.1:{port}", steer, lockstep=False,
-                                            json_out=str(out / "c.json"), extra=["--max-time", "10"]),
+                                            json_out=str(out / "c.json"), gcs=f"udpout:127.0.0.1:{gcs_port}",
+                                            extra=["--max-time", "13"]),
                          out / "controller.log")
     srv = start_process(plant_server_command(scn, f"udpout:127.0.0.1:{relay.listen_port}", realtime=True,
                                              result_json=str(out / "p.json")), out / "plant.log")
     try:
         assert _wait_for_line(out / "controller.log", "armed;", 60)
-        time.sleep(3.0)
+        time.sleep(1.0)
+        # the health check a vehicle operator runs, on the --gcs telemetry
+        health = subprocess.run([sys.executable, "-m", "mapless.cli", "controller-health", "--listen",
+                                 f"udpin:127.0.0.1:{gcs_port}", "--timeout", "4"], capture_output=True, text=True,
+                                timeout=60)
+        assert health.returncode == 0 and health.stdout.startswith("healthy"), health.stdout + health.stderr
         t_cut = time.time()
         relay.cut()
         time.sleep(3.0)
