@@ -357,17 +357,21 @@ def evaluate(spec: EvalSpec, workers: int | None = None, progress: bool = False)
             with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker, initargs=(q,)) as pool:
                 futures = [pool.submit(_worker_block, spec, b) for b in blocks]
                 pending = set(futures)
-                while pending:
-                    done, pending = wait(pending, timeout=0.2)
-                    try:
-                        while True:
-                            k = q.get_nowait()
-                            if bar:
-                                bar.update(k)
-                    except queue_mod.Empty:
-                        pass
-                for f in futures:
-                    results += f.result()
+                try:
+                    while pending:
+                        done, pending = wait(pending, timeout=0.2)
+                        try:
+                            while True:
+                                k = q.get_nowait()
+                                if bar:
+                                    bar.update(k)
+                        except queue_mod.Empty:
+                            pass
+                    for f in futures:
+                        results += f.result()
+                except BaseException:  # Ctrl-C or a failed block: do not start the remaining blocks
+                    pool.shutdown(wait=False, cancel_futures=True)
+                    raise
     finally:
         if bar:
             bar.close()
@@ -413,6 +417,9 @@ def summarize_run(spec: EvalSpec, results: list[EpisodeResult]) -> dict:
     summary = summarize(results, optimum_m=opt.length_m if opt else None,
                         max_speed_mps=speed + math.hypot(scn.current_north, scn.current_east))
     clearance = spec.clearance_m if spec.clearance_m is not None else float(variable("shell_radius").start)
+    if opt is not None and not opt.feasible:
+        summary["optimum_m"] = None
+        summary["optimum_feasible"] = False  # a leg has no path with the clearance: no lower bound
     if summary.get("optimum_m") is not None:
         summary["optimum_clearance_m"] = clearance
         # a rigorous lower bound: the hull touches a target when its centre is within r + L/2

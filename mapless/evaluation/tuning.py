@@ -103,7 +103,10 @@ def main(argv=None) -> int:
               f"best {best['score']:.3f} / {best['ratio']:.3f}", flush=True)
         if a.out:
             Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-            Path(a.out).write_text(json.dumps({"planner": a.planner, "worlds": [w.name for w in worlds],
+            from mapless.worlds import GENERATOR_VERSION
+
+            Path(a.out).write_text(json.dumps({"planner": a.planner, "generator_version": GENERATOR_VERSION,
+                                               "worlds": [w.name for w in worlds],
                                                "best": best, "trials": trials}, indent=1))
     print(json.dumps(best["params"], indent=1))
     return 0
