@@ -273,3 +273,15 @@ def test_report_with_one_policy_and_a_curve(tmp_path, capsys):
     assert (out / "fig10_multi-target_current.png").is_file() and (out / "fig9_single-target.png").is_file()
     rc, _, err = _cli(["report", "--out", str(out), "--policies", str(tmp_path / "none"), "--no-progress"], capsys)
     assert rc == 2 and "not a directory" in err
+
+
+def test_eval_runs_without_torch():
+    import subprocess
+    import sys
+
+    code = ("import sys; from mapless.cli import main; "
+            "main(['eval', '--scenario', 'training', '--planner', 'vfh', '--episodes', '1', '--no-progress', "
+            "'--workers', '1', '--no-optimum']); print('TORCH', 'torch' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert "TORCH False" in out.stdout
