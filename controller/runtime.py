@@ -179,6 +179,7 @@ class Controller:
             self.signing = link.enable_signing(self.conn, self.cfg.signing_key)
         if self.cfg.gcs:
             self.gcs = link.connect(self.cfg.gcs, self.cfg.sysid, self.cfg.compid)
+            self.gcs_batch = link.Batch(self.gcs)
         if self.cfg.tlog:
             self.tlog = link.Tlog(self.cfg.tlog, clock=self._tlog_time)
         # every message we send goes to the tlog too
@@ -200,8 +201,13 @@ class Controller:
         if timeout > 0:
             link.wait_readable([self.conn, self.gcs], timeout)
         msgs = link.recv_messages(self.conn)
-        for msg in msgs:
-            self._handle(msg)
+        if self.gcs is not None and msgs:
+            with self.gcs_batch:  # the forwarded telemetry in as few datagrams as it fits
+                for msg in msgs:
+                    self._handle(msg)
+        else:
+            for msg in msgs:
+                self._handle(msg)
         n = len(msgs)
         if self.gcs is not None:
             # the ground station's messages go on to the vehicle (as a companion computer's router
@@ -276,7 +282,7 @@ class Controller:
         if self.tlog is not None:
             self.tlog.write(buf)
         if self.gcs is not None:
-            self.gcs.write(buf)
+            self.gcs_batch.write(buf)
         v = self.v
         if kind == "HEARTBEAT":
             if msg.get_srcComponent() != self.cfg.target_component:
