@@ -13,7 +13,9 @@ def test_frame_sizes_are_what_pymavlink_packs():
     def full(name):  # every field non-zero in every byte, so MAVLink 2 truncates nothing
         cls = getattr(m, f"MAVLink_{name.lower()}_message")
         vals = []
-        for t, n in zip(cls.fieldtypes, cls.array_lengths):
+        lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths))  # array_lengths is in wire order
+        for fname, t in zip(cls.fieldnames, cls.fieldtypes):
+            n = lengths[fname]
             v = {"float": 1.5, "double": 1.5, "char": b"x"}.get(t, 0x0101 if "16" in t else 0x01010101 if "32" in t
                                                               else 0x0101010101010101 if "64" in t else 1)
             vals.append([v] * n if n else v)
