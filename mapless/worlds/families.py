@@ -168,7 +168,7 @@ def rocks(rng: np.random.Generator, region: Region) -> Layout:
     n = max(1, int(round(region.area / 2000.0 * rng.uniform(0.8, 1.2))))
     out = []
     for _ in range(n):
-        r = math.exp(rng.uniform(math.log(1.5), math.log(14.0)))
+        r = min(math.exp(rng.uniform(math.log(1.5), math.log(14.0))), 0.25 * min(region.height, region.width))
         c = (rng.uniform(region.n0 + r, region.n1 - r), rng.uniform(region.e0 + r, region.e1 - r))
         if rng.random() < 0.5:
             out.append(circle(c, r))
@@ -180,7 +180,8 @@ def rocks(rng: np.random.Generator, region: Region) -> Layout:
 
 def piers(rng: np.random.Generator, region: Region) -> Layout:
     """Long boxes (3-6 m wide) from the region's north or south edge (the shore), 25-55 m
-    apart, 30-65 % of the depth and never under 1.5 x the sonar range; 30 % with a T-head.
+    apart, 30-65 % of the depth and never under 1.5 x the sonar range (nor over 70 % of the
+    depth, in a shallow world); 30 % with a T-head.
     The start lies in one slip (the water between two neighbouring piers) and the first three
     targets each in a slip at least two slips away from the previous point's, so legs go
     round pier heads."""
@@ -190,7 +191,7 @@ def piers(rng: np.random.Generator, region: Region) -> Layout:
     e = region.e0 + rng.uniform(15.0, 35.0)
     while e < region.e1 - 15.0:
         width = rng.uniform(3.0, 6.0)
-        length = max(1.5 * SONAR_RANGE_M, rng.uniform(0.30, 0.65) * h)
+        length = min(max(1.5 * SONAR_RANGE_M, rng.uniform(0.30, 0.65) * h), 0.7 * h)
         south = rng.random() < 0.5
         n_base = region.n0 if south else region.n1
         sign = 1.0 if south else -1.0
@@ -282,6 +283,8 @@ def traps(rng: np.random.Generator, region: Region) -> Layout:
                 front = prev
             else:
                 axis = rng.uniform(0.0, 360.0)
+                if region.height <= 2 * reach or region.width <= 2 * reach:
+                    continue  # no room for this one in the region
                 c = (rng.uniform(region.n0 + reach, region.n1 - reach), rng.uniform(region.e0 + reach, region.e1 - reach))
                 front = _add(c, _unit(axis), depth / 2 + rng.uniform(15.0, 35.0))
             u = _unit(axis)

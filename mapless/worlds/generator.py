@@ -280,6 +280,9 @@ def generate_world(
     why = ""
     for attempt in range(1, max_tries + 1):
         layout = FAMILIES[family](rng, world)
+        if not layout.obstacles:
+            why = f"the family placed no obstacle in a {north:g} m x {east:g} m world (too small for it?)"
+            continue
         d = _place(rng, layout, world, walls, n_targets, start_clearance, min_clearance, min_leg_m)
         if d.why:
             why = d.why
