@@ -54,6 +54,24 @@ def test_same_seed_same_world_other_seed_other_world():
     assert (d.start_north, d.start_east) != (a.start_north, a.start_east)
 
 
+# Pinned worlds: a seed named in a report must keep naming the same world. If a family or the
+# placement changed on purpose, bump GENERATOR_VERSION (mapless/worlds/generator.py) and update.
+PINNED = {("bars", 0): "384ee0044779a04d", ("traps", 0): "f3020e0c8fb9277f"}
+
+
+def test_pinned_worlds_unchanged():
+    import hashlib
+
+    from mapless.worlds import GENERATOR_VERSION
+
+    assert GENERATOR_VERSION == 1
+    for (family, seed), digest in PINNED.items():
+        text = scenario_toml(generate_world(family, seed, n_targets=1))
+        assert hashlib.sha256(text.encode()).hexdigest()[:16] == digest, (
+            f"{family} seed {seed} draws another world than generator version 1 did: bump GENERATOR_VERSION"
+        )
+
+
 # ------------------------------------------------------------------ families: feasible ---
 @pytest.mark.parametrize("family", family_names())
 def test_every_family_feasible_and_loads(family, tmp_path):
