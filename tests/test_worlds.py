@@ -234,6 +234,9 @@ def test_sampler_deterministic_and_order_free():
         assert d.targets.shape == (1, 2) and d.plant_parameters["obstacles"] == d.scenario.obstacles_string()
         assert d.plant_parameters["initial_north"] == d.start[0]
         assert d.plant_parameters["initial_psi"] == pytest.approx(math.radians(d.start[2]))
+    from mapless.worlds import HELD_OUT_SEEDS
+
+    assert d0.seed >= HELD_OUT_SEEDS and d1.seed >= HELD_OUT_SEEDS  # evaluation seeds stay unseen
     c = WorldSampler({"piers": 1, "traps": 1}, seed=6, n_targets=1)
     assert c.draw(0).scenario != d0.scenario
     a.load_state_dict({"index": 1})

@@ -4,6 +4,7 @@ See docs/worlds.md."""
 from mapless.worlds.families import FAMILIES
 from mapless.worlds.generator import (
     GENERATOR_VERSION,
+    HELD_OUT_SEEDS,
     Feasibility,
     WorldDraw,
     WorldError,
@@ -20,6 +21,7 @@ from mapless.worlds.generator import (
 __all__ = [
     "FAMILIES",
     "GENERATOR_VERSION",
+    "HELD_OUT_SEEDS",
     "Feasibility",
     "WorldDraw",
     "WorldError",

@@ -40,6 +40,10 @@ from mapless.plant.scenario import (
 from mapless.worlds.families import DEFAULT_EXTENT, FAMILIES, Layout, Region, r2
 
 GENERATOR_VERSION = 1  # bump when a family or the placement changes what a seed draws
+# World seeds below this are never drawn by a WorldSampler: they are for named worlds
+# (`mapless world generate --seed S`) and held-out evaluation suites, which so never meet a
+# world seen in training.
+HELD_OUT_SEEDS = 1_000_000
 DEFAULT_N_TARGETS = 3
 DEFAULT_MAX_TRIES = 50
 DEFAULT_START_CLEARANCE = 3.0  # m from the start point to any obstacle or wall: room to turn
@@ -421,6 +425,8 @@ class WorldSampler:
     parallel environments can take disjoint indices, and a resumed run replays them). Draw i
     picks its family by weight, a world seed, and a current (uniform direction, speed uniform
     in [0, current_max] m/s) from SeedSequence(seed, i); generate_world() does the rest.
+    World seeds are drawn at or above HELD_OUT_SEEDS, so no sampler ever trains on a world
+    whose seed is below it (those are for evaluation).
 
     >>> sampler = WorldSampler("bars,rocks,piers,slalom,traps", seed=1, n_targets=1, current_max=0.3)
     >>> d = sampler.sample(); plant.set_parameters(d.plant_parameters); d.targets, d.current
@@ -449,7 +455,7 @@ class WorldSampler:
             return self._cache[index]
         rng = np.random.default_rng(np.random.SeedSequence(entropy=self.seed, spawn_key=(int(index),)))
         family = self._names[int(rng.choice(len(self._names), p=self._p))]
-        world_seed = int(rng.integers(0, 2**31 - 1))
+        world_seed = int(rng.integers(HELD_OUT_SEEDS, 2**31 - 1))
         speed = rng.uniform(0.0, self.current_max) if self.current_max > 0 else 0.0
         direction = rng.uniform(0.0, 2 * math.pi)
         current = (r2(speed * math.cos(direction)), r2(speed * math.sin(direction)))
