@@ -6,6 +6,8 @@
   warm-up; median and p99 in ms. Goal: p99 < 0.5 ms.
 * jitter: the fixed-rate loop at --rate (2 Hz) doing a real tick (filter estimate, observation,
   inference, MANUAL_CONTROL over loopback UDP); p99 of (wake-up - deadline) in ms. Goal < 2 ms.
+  Measured with default scheduling, then (where permitted) with SCHED_FIFO, the vehicle setting
+  of controller/README.md; jitter_p99_ms is the latter when it ran (jitter_sched says which).
 * SITL: `mapless sitl` in lockstep (two processes, UDP loopback), simulated flight time over
   wall time. Goal >= 200x real time.
 * controller_rss_mb: the controller process's peak resident memory in that SITL run.
@@ -36,6 +38,7 @@ def add_arguments(p) -> None:
     p.add_argument("--sitl-max-time", type=float, default=600.0, help="simulated seconds of the SITL run at most")
     p.add_argument("--repeats", type=int, default=3, help="SITL runs (median)")
     p.add_argument("--no-sitl", action="store_true")
+    p.add_argument("--no-fifo", action="store_true", help="jitter with default scheduling only (no SCHED_FIFO run)")
     p.add_argument("--json")
 
 
@@ -84,6 +87,23 @@ def _inference(policy, runs: int) -> dict:
         times[i] = time.perf_counter() - t0
     return {"inference_p50_ms": float(np.median(times) * 1e3), "inference_p99_ms": float(np.percentile(times, 99) * 1e3),
             "inference_max_ms": float(times.max() * 1e3)}
+
+
+def set_realtime_priority(priority: int) -> str:
+    """SCHED_FIFO for this process (as the systemd unit in controller/README.md sets it);
+    returns the policy in force ("fifo" or "default")."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        return "fifo"
+    except (AttributeError, PermissionError, OSError):
+        return "default"
+
+
+def reset_priority() -> None:
+    try:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (AttributeError, PermissionError, OSError):
+        pass
 
 
 def _jitter(policy, rate: float, ticks: int) -> dict:
@@ -160,7 +180,20 @@ def bench_controller(args) -> dict:
     policy = load_policy(policy_path)
     result = {"benchmark": "controller", "policy": policy_path if note is None else "stand-in", "policy_note": note}
     result.update(_inference(policy, getattr(args, "inference_runs", 5000)))
-    result.update(_jitter(policy, getattr(args, "rate", 2.0), getattr(args, "ticks", 40)))
+    rate, ticks = getattr(args, "rate", 2.0), getattr(args, "ticks", 40)
+    default = _jitter(policy, rate, ticks)
+    result.update(default)
+    result["jitter_sched"] = "default"
+    if not getattr(args, "no_fifo", False) and set_realtime_priority(20) == "fifo":
+        # the deployment setting (systemd CPUSchedulingPolicy=fifo): the figure the goal is for
+        try:
+            fifo = _jitter(policy, rate, ticks)
+        finally:
+            reset_priority()
+        result.update(fifo)
+        result["jitter_sched"] = "fifo"
+        result["jitter_p99_ms_default_sched"] = default["jitter_p99_ms"]
+        result["jitter_max_ms_default_sched"] = default["jitter_max_ms"]
     if not getattr(args, "no_sitl", False):
         result.update(_sitl(policy_path, getattr(args, "sitl_scenario", "multi-target"),
                             getattr(args, "sitl_max_time", 600.0), getattr(args, "repeats", 3)))

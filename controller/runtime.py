@@ -103,6 +103,7 @@ class VehicleState:
         self.frame_new = False
         self.mission_total = None
         self.mission_seq = None
+        self.mission_state = None
         self.reached = []
         self.collision = None
 
@@ -131,6 +132,7 @@ class Controller:
         self.armed_by_us = False
         self.need_download = not self.mission_from_file
         self._last_download_try = -1e9
+        self._last_arm_try = -1e9
         self._next_hb = 0.0
         self._next_status = 0.0
         self.reasons = {}
@@ -313,11 +315,15 @@ class Controller:
         elif kind == "GPS_GLOBAL_ORIGIN":
             v.origin = (msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1000.0)
         elif kind == "MISSION_CURRENT":
-            if v.mission_total is not None and msg.total != v.mission_total and not self.mission_from_file:
-                self.need_download = True
+            if not self.mission_from_file and v.mission_total is not None:
+                changed = (msg.total != v.mission_total  # a new mission on the vehicle
+                           or (msg.seq == 0 and v.mission_seq not in (None, 0))  # restarted
+                           or (v.mission_state == 5 and msg.mission_state in (2, 3)))  # complete -> new
+                if changed:
+                    self.need_download = True
             if self.mission.state == "idle" and msg.total > 0 and not self.mission_from_file:
                 self.need_download = True
-            v.mission_total, v.mission_seq = msg.total, msg.seq
+            v.mission_total, v.mission_seq, v.mission_state = msg.total, msg.seq, msg.mission_state
         elif kind == "MISSION_ITEM_REACHED":
             v.reached.append(msg.seq)
             text = self.mission.mark_reached(msg.seq, by="vehicle")
@@ -566,6 +572,9 @@ class Controller:
                             (mavlink.MAVLINK_MSG_ID_MISSION_CURRENT, 1)):
                 self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, (mid, 1e6 / hz, 0, 0, 0, 0, 0), timeout=0.3, tries=1)
         if not self.armed_by_us or not self.v.armed:
+            if time.monotonic() - self._last_arm_try < 5.0:
+                return False  # refused a moment ago: try again in a while, the loop keeps ticking
+            self._last_arm_try = time.monotonic()
             res = self.command(mavlink.MAV_CMD_DO_SET_MODE,
                                (mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, ARDUSUB_MODES["MANUAL"], 0, 0, 0, 0, 0))
             if res != mavlink.MAV_RESULT_ACCEPTED:
