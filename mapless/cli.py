@@ -16,6 +16,7 @@ COMMAND_MODULES = (
     "mapless.mavlink.cli",
     "mapless.hil.cli",
     "mapless.evaluation_cli",
+    "mapless.worlds_cli",
     "mapless.bench",
     "mapless.demo",
 )
