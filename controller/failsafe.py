@@ -68,3 +68,23 @@ def check_ages(now: float, ins_t: float | None, sonar_t: float | None, link_rx_w
     elif now - sonar_t > cfg.sensor_timeout:
         reasons["sonar"] = f"sonar data {now - sonar_t:.1f} s old"
     return reasons
+
+
+_INS_NAMES = ("north", "east", "heading", "u", "v", "r")
+
+
+def ins_problems(z) -> str:
+    """What is wrong with one INS sample [north, east, psi, u, v, r] (empty if nothing)."""
+    import math
+
+    from mapless.controller.contract import OBSERVATION_LIMITS
+
+    bad = [n for n, x in zip(_INS_NAMES, z) if not math.isfinite(x)]
+    if bad:
+        return "INS " + ", ".join(bad) + " not finite"
+    out = []
+    for i, key in ((3, "u"), (4, "v"), (5, "r")):
+        lo, hi = OBSERVATION_LIMITS[key]
+        if not lo <= z[i] <= hi:
+            out.append(f"{_INS_NAMES[i]} = {z[i]:.3g} outside [{lo}, {hi}]")
+    return ("INS " + "; ".join(out)) if out else ""

@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from mapless.controller.contract import CONTROL_PERIOD_S, N_SONARS, build_observation, observation_problems
-from mapless.controller.failsafe import Failsafe, FailsafeConfig, check_ages
+from mapless.controller.failsafe import Failsafe, FailsafeConfig, check_ages, ins_problems
 from mapless.controller.filter import NavFilter, NavFilterConfig
 from mapless.controller.loop import FixedRateLoop, LoopStats, TickRecord
 from mapless.controller.mission import Mission, load_mission_file
@@ -94,6 +94,7 @@ class VehicleState:
         self.ins_t = None  # vehicle time (s) of the last INS sample
         self.ins_rx = None  # monotonic time it arrived
         self.ins_z = None
+        self.ins_problem = None  # what was wrong with the last INS sample (NaN, out of range)
         self.sonar = np.full(N_SONARS, np.nan)
         self.sonar_ms = np.full(N_SONARS, -1, dtype=np.int64)
         self.sonar_rx = np.full(N_SONARS, np.nan)
@@ -358,6 +359,11 @@ class Controller:
         u, vv = vx * c + vy * s, -vx * s + vy * c
         z = [x, y, yaw, u, vv, r]
         v.last_ins_ms = ms
+        problem = ins_problems(z)
+        if problem:
+            v.ins_problem = problem  # not used: the failsafe holds thrust at zero until good data returns
+            return
+        v.ins_problem = None
         v.ins_t = ms / 1000.0
         v.ins_rx = wall
         v.ins_z = z
@@ -490,6 +496,8 @@ class Controller:
             ins_t = v.ins_rx
             sonar_t = float(np.nanmin(v.sonar_rx)) if not np.any(np.isnan(v.sonar_rx)) else None
         reasons = check_ages(now, ins_t, sonar_t, v.rx_wall, wall, self.failsafe.config)
+        if v.ins_problem:
+            reasons["ins_values"] = v.ins_problem
         sensor_age = now - ins_t if ins_t is not None else float("nan")
 
         t_f0 = time.perf_counter()

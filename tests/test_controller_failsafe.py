@@ -1,0 +1,112 @@
+"""The controller's failsafes against a scripted vehicle (pymavlink, in this process):
+NaN and out-of-range INS values and stale INS data zero the thrust, say so, and recover."""
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+import threading
+import time
+
+import pytest
+
+from mapless.controller.runtime import Controller, ControllerConfig
+from mapless.mavlink import link
+from mapless.mavlink.link import mavlink
+
+sys.path.insert(0, os.path.dirname(__file__))
+from test_controller_support import save, steer_model  # noqa: E402
+
+
+class ScriptedVehicle:
+    """Answers commands like ArduSub, streams INS and sonars at 10 Hz; `phase` spoils the data."""
+
+    def __init__(self, port):
+        self.conn = link.connect(f"udpout:127.0.0.1:{port}", 1, 1)
+        self.armed = False
+        self.phase = "ok"
+        self.manual = []  # (wall time, phase, x, r)
+        self.texts = []
+        self.t0 = time.monotonic()
+        self.stop = threading.Event()
+
+    def run(self):
+        k = 0
+        while not self.stop.is_set():
+            k += 1
+            ms = int((time.monotonic() - self.t0) * 1000)
+            if k % 10 == 1:
+                base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
+                self.conn.mav.heartbeat_send(mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, base, 19, 4)
+            if self.phase != "no_ins":
+                yaw = float("nan") if self.phase == "nan" else 1.5
+                vx = 0.0 if self.phase != "fast" else 50.0
+                self.conn.mav.attitude_send(ms, 0, 0, yaw, 0, 0, 0.0)
+                self.conn.mav.local_position_ned_send(ms, 90.0, 100.0, 2.0, vx, 1.0, 0.0)
+            for i in range(1, 11):
+                self.conn.mav.distance_sensor_send(ms, 10, 2000, 1500, 1, i, 100, 255, 0.3, 0.3, [1, 0, 0, 0], 0)
+            for m in link.recv_messages(self.conn):
+                kind = m.get_type()
+                if kind == "COMMAND_LONG":
+                    if m.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
+                        self.armed = m.param1 > 0.5
+                    self.conn.mav.command_ack_send(m.command, mavlink.MAV_RESULT_ACCEPTED, 0, 0, 255, 191)
+                elif kind == "MANUAL_CONTROL":
+                    self.manual.append((time.monotonic(), self.phase, m.x, m.r))
+                elif kind == "STATUSTEXT":
+                    self.texts.append(m.text)
+            time.sleep(0.1)
+
+
+def test_nan_out_of_range_and_stale_data_zero_the_thrust_and_recover(tmp_path):
+    policy = save(steer_model(surge=0.7), tmp_path / "steer.onnx")
+    mission = tmp_path / "m.json"
+    mission.write_text(json.dumps({"targets": [[90.0, 300.0]]}))
+    port = link.free_udp_port()
+    cfg = ControllerConfig(connect=f"udpin:127.0.0.1:{port}", policy=policy, mission=str(mission), rate=4.0,
+                           max_time=11.0, quiet=True, request_streams=False, json_out=str(tmp_path / "c.json"))
+    ctrl = Controller(cfg)
+    vehicle = ScriptedVehicle(port)
+    vt = threading.Thread(target=vehicle.run, daemon=True)
+    vt.start()
+    result = {}
+    ct = threading.Thread(target=lambda: result.update(ctrl.run()), daemon=True)
+    ct.start()
+    try:
+        end = time.monotonic() + 20
+        while not vehicle.armed and time.monotonic() < end:
+            time.sleep(0.05)
+        assert vehicle.armed
+        schedule = [("ok", 1.5), ("nan", 1.0), ("ok", 1.5), ("fast", 1.0), ("ok", 1.5), ("no_ins", 2.5), ("ok", 2.0)]
+        marks = []
+        for phase, dur in schedule:
+            vehicle.phase = phase
+            marks.append((phase, time.monotonic(), time.monotonic() + dur))
+            time.sleep(dur)
+        ct.join(timeout=20)
+    finally:
+        vehicle.stop.set()
+        vt.join(timeout=5)
+    assert not ct.is_alive()
+    texts = [e["text"] for e in result["events"]]
+    assert any("FAILSAFE INS heading, u, v not finite" in t for t in texts), texts
+    assert any("FAILSAFE INS v = -49.8 outside [-5.0, 5.0]" in t for t in texts), texts  # 50 m/s north, heading east
+    assert any("FAILSAFE INS data 1." in t and "s old" in t for t in texts), texts
+    assert sum("all clear, resuming" in t for t in texts) >= 3
+    assert any("FAILSAFE" in t for t in vehicle.texts)  # said to the vehicle too (STATUSTEXT)
+
+    def commands(phase, after):
+        return [(x, r) for (t, p, x, r) in vehicle.manual if p == phase and t > after]
+
+    for phase, t_start, t_end in marks:
+        if phase == "nan" or phase == "fast":
+            got = commands(phase, t_start + 0.35)  # from the first tick that saw the sample
+            assert got and all(c == (0, 0) for c in got), (phase, got)
+        if phase == "no_ins":
+            got = [c for (t, p, *c) in vehicle.manual if p == phase and t > t_start + 1.5 + 0.3]
+            assert got and all(tuple(c) == (0, 0) for c in got), got
+    last_ok = marks[-1]
+    flying = [c for (t, p, *c) in vehicle.manual if p == "ok" and t > last_ok[1] + 0.5]
+    assert sum(c[0] == 700 for c in flying) >= 3  # thrust back after recovery (then zero at the stop)
+    assert result["loop_rate_hz"] == pytest.approx(4.0, rel=0.1)
