@@ -24,6 +24,8 @@ def add_controller_arguments(p) -> None:
     p.add_argument("--tlog", metavar="FILE.tlog", help="log of every message (default: mapless-YYYYmmdd-HHMMSS.tlog "
                    "in the current directory; 'none' for none)")
     p.add_argument("--json", dest="json_out", metavar="OUT.json", help="write the run's summary")
+    p.add_argument("--timing-csv", metavar="FILE.csv", help="per-tick timing (jitter, sensor age, filter, "
+                   "inference, send) of the run")
     p.add_argument("--sensor-timeout", type=float, default=1.5, metavar="S")
     p.add_argument("--link-timeout", type=float, default=1.0, metavar="S")
     p.add_argument("--max-steps-per-target", type=int, metavar="N", help="abort when a target takes more ticks")
@@ -65,7 +67,7 @@ def config_from_args(args):
         sensor_timeout=args.sensor_timeout, link_timeout=args.link_timeout, exit_when_done=args.exit_when_done,
         max_time=args.max_time, heartbeat_wait=args.heartbeat_wait, max_steps_per_target=args.max_steps_per_target,
         abort_on_collision=not args.no_collision_abort, json_out=args.json_out, quiet=args.quiet,
-        sonar_id_base=args.sonar_id_base, request_streams=not args.no_stream_requests)
+        sonar_id_base=args.sonar_id_base, request_streams=not args.no_stream_requests, timing_csv=args.timing_csv)
 
 
 def _run(args) -> int:

@@ -64,6 +64,7 @@ class ControllerConfig:
     quiet: bool = False
     filter: NavFilterConfig = field(default_factory=NavFilterConfig)
     sonar_id_base: int = 1  # DISTANCE_SENSOR.id of sonar 1 (the plant-server: 1; ArduSub: rangefinder instance, 0)
+    timing_csv: str | None = None  # per-tick timing records, written at the end
     request_streams: bool = True  # SET_MESSAGE_INTERVAL for what the loop needs (ArduSub streams)
     status_period: float = 1.0  # wall seconds between status messages to the ground station
 
@@ -624,6 +625,8 @@ class Controller:
             if self.cfg.json_out:
                 Path(self.cfg.json_out).parent.mkdir(parents=True, exist_ok=True)
                 Path(self.cfg.json_out).write_text(json.dumps(summary, indent=1))
+            if self.cfg.timing_csv:
+                self.write_timing(self.cfg.timing_csv)
             self.close()
         return summary
 
@@ -710,6 +713,15 @@ class Controller:
             "policy": self.policy.path,
             "rss_mb": _rss_mb(),
         }
+
+    def write_timing(self, path) -> None:
+        """Per-tick timing: tick, clock, lateness (jitter), sensor age, filter, inference, send, work."""
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        with open(path, "w") as f:
+            f.write("k,t_s,lateness_ms,sensor_age_ms,filter_ms,inference_ms,send_ms,work_ms\n")
+            for r in self.loop_stats.records:
+                f.write(f"{r.k},{r.t:.3f},{r.lateness_s * 1e3:.4f},{r.sensor_age_s * 1e3:.2f},{r.filter_s * 1e3:.4f},"
+                        f"{r.inference_s * 1e3:.4f},{r.send_s * 1e3:.4f},{r.work_s * 1e3:.4f}\n")
 
     def close(self) -> None:
         for c in (self.conn, self.gcs):

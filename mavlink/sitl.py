@@ -6,7 +6,7 @@ Lockstep by default (the vehicle advances one control step per command, timestam
 simulated time: far faster than real time); --realtime runs both on the monotonic clock.
 Writes under out_dir: <scenario>.tlog (every message, from the controller's side),
 <scenario>.png (the true trajectory on the map), controller.json, plant.json (ground truth),
-and the two processes' logs; returns (and writes to json_out) the summary.
+timing.csv (the controller's per-tick timing) and the two processes' logs; returns (and writes to json_out) the summary.
 """
 from __future__ import annotations
 
@@ -138,7 +138,8 @@ def run_sitl(scenario, policy_path=None, realtime: bool = False, gcs: str | None
         timeout = sim * 1.2 + 60 if realtime else max(300.0, sim / 20.0)
     ctrl_cmd = controller_command(f"udpin:127.0.0.1:{port}", policy_path, lockstep=not realtime, tlog=str(tlog),
                                   json_out=str(ctrl_json), gcs=gcs, signing_key=signing_key,
-                                  max_steps_per_target=scenario.max_steps_per_target, extra=controller_extra)
+                                  max_steps_per_target=scenario.max_steps_per_target,
+                                  extra=["--timing-csv", str(out / "timing.csv"), *controller_extra])
     srv_cmd = plant_server_command(scenario, f"udpout:127.0.0.1:{port}", realtime=realtime,
                                    result_json=str(plant_json), signing_key=signing_key, ins_noise=noise,
                                    extra=server_extra)
