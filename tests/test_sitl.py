@@ -218,7 +218,10 @@ def test_mavproxy_sees_the_vehicle_through_gcs(tmp_path, steer):
                            f"--state-basedir={state}", f"--logfile={state / 'mav.tlog'}"],
                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=state)
     try:
-        time.sleep(2.0)
+        end = time.monotonic() + 60
+        while not (state / "mav.tlog").exists() and time.monotonic() < end:  # MAVProxy is up and listening
+            time.sleep(0.1)
+        time.sleep(0.5)
         scn = _scenario(tmp_path, [[90.0, 130.0], [110.0, 150.0]])
         s = run_sitl(scn, steer, out_dir=str(tmp_path / "out"), gcs=f"udpout:127.0.0.1:{gcs_port}",
                      show_progress=False)
