@@ -241,10 +241,16 @@ class Tlog:
 class UdpRelay:
     """Listens on listen_port (loopback); forwards datagrams to target_port and the replies back.
 
-    cut() drops everything both ways until restore(). Runs in a daemon thread.
+    cut() drops everything both ways until restore(); `loss` drops datagrams at random. Runs in
+    a daemon thread.
     """
 
-    def __init__(self, target_port: int, listen_port: int = 0, host: str = "127.0.0.1"):
+    def __init__(self, target_port: int, listen_port: int = 0, host: str = "127.0.0.1", loss: float = 0.0,
+                 seed: int = 0):
+        import random
+
+        self.loss = loss  # probability that a datagram is dropped (either way)
+        self._rng = random.Random(seed)
         self.host = host
         self.target = (host, target_port)
         self.front = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -277,7 +283,7 @@ class UdpRelay:
                     data, addr = s.recvfrom(65535)
                 except OSError:
                     continue
-                if self.cut_flag.is_set():
+                if self.cut_flag.is_set() or (self.loss and self._rng.random() < self.loss):
                     self.dropped += 1
                     continue
                 try:

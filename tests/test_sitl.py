@@ -250,3 +250,34 @@ def test_mavproxy_sees_the_vehicle_through_gcs(tmp_path, steer):
             names.add(msg.name)
     assert {"GLOBAL_POSITION_INT", "DISTANCE_SENSOR", "MISSION_ITEM_REACHED"} <= kinds
     assert {"loop_hz", "infer_ms", "target"} <= names
+
+
+def test_lockstep_survives_lost_datagrams_and_stays_deterministic(tmp_path, steer):
+    """10 % of the datagrams dropped both ways: frames and commands are resent, every command
+    still answers its own frame, and the flight is the same to the last bit as without loss."""
+    scn = _scenario(tmp_path, [[90.0, 130.0], [110.0, 150.0]])
+    results = []
+    for loss in (0.0, 0.1):
+        port = link.free_udp_port()
+        relay = link.UdpRelay(target_port=port, loss=loss, seed=3)
+        out = tmp_path / f"loss{loss}"
+        out.mkdir()
+        ctrl = start_process(controller_command(f"udpin:127.0.0.1:{port}", steer, json_out=str(out / "c.json")),
+                             out / "controller.log")
+        srv = start_process(plant_server_command(scn, f"udpout:127.0.0.1:{relay.listen_port}",
+                                                 result_json=str(out / "p.json")), out / "plant.log")
+        try:
+            ctrl.wait(120)
+            srv.wait(30)
+        finally:
+            stop_process(ctrl)
+            stop_process(srv)
+            relay.close()
+        p = json.loads((out / "p.json").read_text())
+        c = json.loads((out / "c.json").read_text())
+        results.append((p, c, relay.dropped))
+    (p0, c0, _), (p1, c1, dropped) = results
+    assert dropped > 5
+    assert p0["targets_reached"] == p1["targets_reached"] == 2
+    assert p1["trajectory"] == p0["trajectory"] and p1["distance_m"] == p0["distance_m"]
+    assert c1["mission_state"] == "complete"
