@@ -281,5 +281,14 @@ def tuned_params(name: str) -> ReactiveParams:
     return ReactiveParams.from_dict(TUNED.get(name, {}))
 
 
-# Results of mapless.evaluation.tuning on generated maps (docs/evaluation.md); empty: defaults.
-TUNED: dict[str, dict] = {}
+# Results of mapless.evaluation.tuning on generated maps (docs/evaluation.md); absent: defaults.
+# vfh: 40 random configurations scored on 12 worlds (6 families x seeds 2000-2001, 3 targets,
+# 2 episodes each); the 4 best re-scored on 18 fresh worlds (seeds 2100-2102) and the best
+# there kept: tuning score 0.944 (defaults 0.722), validation 0.731 (defaults 0.380).
+TUNED: dict[str, dict] = {
+    "vfh": {
+        "d_block": 9.288, "safety_m": 2.532, "w_target": 1.0, "w_bow": 0.172, "w_prev": 0.597, "kp": 1.948,
+        "kd": 0.731, "d_slow": 16.801, "d_stop": 4.249, "min_surge": 0.3, "near_target_m": 29.168,
+        "d_follow": 8.554, "stall_steps": 95, "follow_max_steps": 537, "leave_margin_m": 1.989,
+    },
+}
