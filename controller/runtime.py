@@ -326,6 +326,13 @@ class Controller:
             if self.mission.state == "idle" and msg.total > 0 and not self.mission_from_file:
                 self.need_download = True
             v.mission_total, v.mission_seq, v.mission_state = msg.total, msg.seq, msg.mission_state
+            # the vehicle moved past our target (it saw the arrival; its MISSION_ITEM_REACHED may be lost)
+            if self.mission.active and self.mission.source == "vehicle" and msg.total == self.mission.total:
+                passed = msg.total if msg.mission_state == 5 else msg.seq  # 5: MISSION_STATE_COMPLETE
+                while self.mission.active and passed > self.mission.index:
+                    text = self.mission.mark_reached(self.mission.index, by="vehicle")
+                    if text:
+                        self.log(text, status=True)
         elif kind == "MISSION_ITEM_REACHED":
             v.reached.append(msg.seq)
             text = self.mission.mark_reached(msg.seq, by="vehicle")

@@ -225,6 +225,7 @@ class PlantServer:
             self.conn.mav.distance_sensor_send(sonar_ms, 10, max_cm, cm, mavlink.MAV_DISTANCE_SENSOR_ULTRASOUND, i,
                                                mavlink.MAV_SENSOR_ROTATION_CUSTOM, 255, math.radians(20.0),
                                                math.radians(20.0), q, 0)
+        self.send_mission_current()  # with every sonar frame: a lost MISSION_ITEM_REACHED is made good
         o = self.cfg.origin
         lat, lon = o.to_global(out["ins_north"], out["ins_east"])
         c, s = math.cos(out["ins_psi"]), math.sin(out["ins_psi"])
@@ -235,6 +236,11 @@ class PlantServer:
                                                int(round((o.alt - self.cfg.depth) * 1000)),
                                                int(round(-self.cfg.depth * 1000)), int(round(vn * 100)),
                                                int(round(ve * 100)), 0, hdg)
+
+    def send_mission_current(self):
+        total = len(self.mission)
+        self.conn.mav.mission_current_send(min(self.mission_current, max(total - 1, 0)), total,
+                                           self._mission_state(), 0)
 
     def send_frame_end(self):
         self.conn.mav.system_time_send(int((self.t_unix0 + self.t) * 1e6), self._ms())
