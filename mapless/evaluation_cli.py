@@ -56,6 +56,8 @@ def register(sub) -> None:
                    "(default: controller/policies)")
     r.add_argument("--planner", default="vfh", help="reactive baseline(s), comma-separated (default vfh; e.g. vfh,apf)")
     r.add_argument("--workers", type=_positive_int, default=None, help="worker processes (default: all cores)")
+    r.add_argument("--worlds", type=_nonneg_int, default=5, metavar="K",
+                   help="also evaluate on K generated worlds per family (default 5; 0: skip)")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     r.set_defaults(func=_report)
 
@@ -199,7 +201,7 @@ def _report(args) -> int:
     path = write_report(
         Path(args.out), episodes=args.episodes, seed=args.seed,
         policies_dir=Path(args.policies) if args.policies else None, planner=args.planner,
-        workers=args.workers, progress=not args.no_progress and sys.stderr.isatty(),
+        workers=args.workers, progress=not args.no_progress and sys.stderr.isatty(), worlds_per_family=args.worlds,
     )
     print(f"wrote {path}")
     return 0

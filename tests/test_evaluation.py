@@ -263,7 +263,7 @@ def test_report_with_one_policy_and_a_curve(tmp_path, capsys):
         f"{k},{k * 1000},{-1 + k / 10}\n" for k in range(1, 30)))
     out = tmp_path / "rep"
     rc, stdout, err = _cli(["report", "--out", str(out), "--episodes", "2", "--policies", str(pol), "--workers", "1",
-                            "--no-progress"], capsys)
+                            "--worlds", "0", "--no-progress"], capsys)
     assert rc == 0, err
     md = (out / "report.md").read_text()
     for text in ("Table 2", "Table 3", "Table 4", "Table 5", "Model 3 |", "vfh (reactive baseline)", "97.43",

@@ -193,7 +193,7 @@ def _git_commit() -> str:
 
 
 def write_report(out_dir: Path, episodes: int = 1000, seed: int = 0, policies_dir: Path | None = None,
-                 planner: str = "vfh", workers=None, progress: bool = False) -> Path:
+                 planner: str = "vfh", workers=None, progress: bool = False, worlds_per_family: int = 5) -> Path:
     from mapless.controller.policy import DEFAULT_POLICY
     from mapless.evaluation.planners import PLANNERS
     from mapless.plant.plot import plot_scenario
@@ -301,10 +301,51 @@ def write_report(out_dir: Path, episodes: int = 1000, seed: int = 0, policies_di
             what = "Fig. 9" if fig == "fig9" else "Fig. 10"
             lines += [f"![{what}: {env}{' with the current' if current else ''}]({png.name})", ""]
 
+    if worlds_per_family > 0:
+        lines += _generalisation(controllers, worlds_per_family, min(episodes, 20), seed, workers, progress)
+
     lines += _reading(results)
     path = out_dir / "report.md"
     path.write_text("\n".join(lines) + "\n")
     return path
+
+
+GENERALISATION_SEED0 = 0  # world seeds 0.. : held out from training (samplers draw >= 1e6) and from the
+# baseline's tuning (seeds 2000-2102)
+
+
+def _generalisation(controllers, per_family: int, episodes: int, seed: int, workers, progress) -> list[str]:
+    """Every controller on generated worlds of every family (3 targets each)."""
+    from mapless.worlds import GENERATOR_VERSION, family_names, generate_world
+
+    out = ["## Beyond the paper: generated worlds", "",
+           f"{per_family} worlds per family of `mapless.worlds` (generator version {GENERATOR_VERSION}, world seeds "
+           f"{GENERALISATION_SEED0}-{GENERALISATION_SEED0 + per_family - 1}, three targets each, {episodes} episodes per "
+           "world); these seeds are never used for training (the samplers draw seeds >= 1e6) nor for tuning the "
+           "baseline (seeds 2000-2102). Success rate with its 95 % Wilson interval over all episodes of the family, "
+           "collision rate, and the mean distance / optimum of the successful episodes.", "",
+           "| Family | " + " | ".join(_label(n) for n, _ in controllers) + " |",
+           "|---|" + "---|" * len(controllers)]
+    from mapless.evaluation.metrics import wilson_interval
+
+    for fam in family_names():
+        worlds = [generate_world(fam, GENERALISATION_SEED0 + k, 3) for k in range(per_family)]
+        cells = []
+        for name, c in controllers:
+            succ = col = n = 0
+            ratios = []
+            for w in worlds:
+                s, _ = _run_cell(w, c, episodes, seed, workers, progress, 0)
+                succ += s["successes"]
+                col += s["collisions"]
+                n += s["episodes"]
+                if s.get("distance_ratio_to_optimum"):
+                    ratios.append(s["distance_ratio_to_optimum"])
+            lo, hi = wilson_interval(succ, n)
+            cells.append(f"{succ / n:.2f} [{lo:.2f}, {hi:.2f}]; coll. {col / n:.2f}"
+                         + (f"; x{np.mean(ratios):.2f}" if ratios else ""))
+        out.append(f"| {fam} | " + " | ".join(cells) + " |")
+    return out + [""]
 
 
 def _per_target_lines(rows) -> list[str]:
