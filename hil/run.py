@@ -39,7 +39,11 @@ os.environ.setdefault("MAVLINK20", "1")
 
 TIMING_COLUMNS = ("tick", "t_s", "interval_ms", "sonar_sample_ms", "sonar_taken_s", "sonar_delivered_s",
                   "sample_age_ms", "cmd_sent_s", "cmd_delivered_s", "cmd_applied_s", "downlink_ms", "uplink_ms",
-                  "plant_wait_ms", "latency_ms", "lost", "surge", "yaw")
+                  "plant_wait_ms", "latency_ms", "lost", "surge", "yaw", "ctrl_tick", "ctrl_lateness_ms",
+                  "ctrl_sensor_age_ms", "filter_ms", "inference_ms", "send_ms", "work_ms")
+CONTROLLER_COLUMNS = {"k": "ctrl_tick", "lateness_ms": "ctrl_lateness_ms", "sensor_age_ms": "ctrl_sensor_age_ms",
+                      "filter_ms": "filter_ms", "inference_ms": "inference_ms", "send_ms": "send_ms",
+                      "work_ms": "work_ms"}
 
 
 @dataclass
@@ -150,6 +154,34 @@ def analyse(wire: WireLog, period: float, t0: float) -> tuple[list[dict], dict]:
         rows.append(row)
         prev = t_sent
     return rows, summarise(rows, period, len(steps))
+
+
+def join_controller_timing(rows: list[dict], path: Path, t0: float) -> int:
+    """Add the controller's own per-tick figures (`mapless controller --timing-csv`) to the wire's
+    rows: a controller tick at monotonic time t sent the first MANUAL_CONTROL seen within 0.1 s
+    after t. Returns how many rows were joined."""
+    try:
+        with open(path) as f:
+            recs = [r for r in csv.DictReader(f)]
+    except OSError:
+        return 0
+    sent = [r["cmd_sent_s"] + t0 for r in rows]
+    joined = 0
+    for rec in recs:
+        try:
+            t = float(rec["t_s"])
+        except (KeyError, ValueError):
+            continue
+        i = bisect.bisect_left(sent, t - 0.002)  # t has millisecond resolution
+        if i < len(rows) and sent[i] - t < 0.1 and "ctrl_tick" not in rows[i]:
+            for src, dst in CONTROLLER_COLUMNS.items():
+                v = rec.get(src)
+                try:
+                    rows[i][dst] = int(v) if src == "k" else float(v)
+                except (TypeError, ValueError):
+                    rows[i][dst] = None
+            joined += 1
+    return joined
 
 
 def _pct(vals, q):
@@ -291,7 +323,10 @@ def run_hil(cfg: HilConfig) -> dict:
         relay = UdpImpairProxy(target_port=port, impairment=cfg.impair, tap=wire.tap)
         vehicle_url = f"udpout:127.0.0.1:{relay.listen_port}"
         controller_url = f"udpin:127.0.0.1:{port}"
-    extra = ["--rate", repr(cfg.rate)] + (["--max-time", repr(float(cfg.duration))] if cfg.duration else [])
+    ctrl_timing = out / "controller-timing.csv"
+    if ctrl_timing.exists():
+        ctrl_timing.unlink()
+    extra = ["--rate", repr(cfg.rate), "--timing-csv", str(ctrl_timing)] + (["--max-time", repr(float(cfg.duration))] if cfg.duration else [])
     ctrl_cmd = controller_command(controller_url, cfg.policy, lockstep=False, tlog=str(out / "controller.tlog"),
                                   json_out=str(ctrl_json), signing_key=cfg.signing_key,
                                   max_steps_per_target=scenario.max_steps_per_target,
@@ -318,8 +353,6 @@ def run_hil(cfg: HilConfig) -> dict:
     bauds = {}
     try:
         while ctrl.poll() is None:
-            if cfg.link == "serial" and not bauds.get("controller"):
-                bauds = relay.port_bauds()
             if time.monotonic() - t_wall0 > timeout:
                 timed_out = True
                 if not cfg.quiet:
@@ -343,6 +376,8 @@ def run_hil(cfg: HilConfig) -> dict:
     finally:
         stop_process(ctrl)
         stop_process(srv)
+        if cfg.link == "serial":
+            bauds = relay.port_bauds()  # what the two ends set on their ports (termios keeps it)
         relay.close()
     wall = time.monotonic() - t_wall0
     c = _read_json(ctrl_json)
@@ -352,6 +387,7 @@ def run_hil(cfg: HilConfig) -> dict:
         raise UserError(f"hil: the controller ended without a summary (exit {ctrl.returncode}); "
                         f"its log {out / 'controller.log'} ends:\n{tail}")
     rows, wire_summary = analyse(wire, period, t0)
+    wire_summary["controller_ticks_joined"] = join_controller_timing(rows, ctrl_timing, t0)
     csv_path = write_csv(rows, out / "timing.csv")
     counters = relay.counters()
     rate = c.get("loop_rate_hz")
