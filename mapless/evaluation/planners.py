@@ -291,4 +291,10 @@ TUNED: dict[str, dict] = {
         "kd": 0.731, "d_slow": 16.801, "d_stop": 4.249, "min_surge": 0.3, "near_target_m": 29.168,
         "d_follow": 8.554, "stall_steps": 95, "follow_max_steps": 537, "leave_margin_m": 1.989,
     },
+    # apf: 20 configurations, same worlds and procedure: tuning 0.486 (defaults 0.472), validation
+    # 0.315 (defaults 0.315): a potential field without memory is trapped by piers, slaloms and traps.
+    "apf": {
+        "kp": 2.715, "kd": 1.287, "d_slow": 13.943, "d_stop": 2.352, "min_surge": 0.217, "near_target_m": 27.805,
+        "apf_d0": 8.726, "apf_k": 128.406,
+    },
 }
