@@ -285,3 +285,10 @@ def test_eval_runs_without_torch():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert "TORCH False" in out.stdout
+
+
+def test_apf_reaches_an_open_target_and_planner_params_are_checked():
+    s, _ = evaluate(EvalSpec(_scenario(targets=((80.0, 90.0),)), planner="apf", episodes=2, seed=0))
+    assert s["success_rate"] == 1.0
+    with pytest.raises(ValueError, match="unknown planner parameters"):
+        make_planner("vfh", {"d_blok": 3.0})
