@@ -183,15 +183,12 @@ class PlantServer:
                                      self.mode, state)
 
     def send_slow(self):
-        """Once a second: SYS_STATUS, MISSION_CURRENT, GPS_GLOBAL_ORIGIN."""
+        """Once a second: SYS_STATUS, GPS_GLOBAL_ORIGIN (MISSION_CURRENT goes with the sonar frames)."""
         health = SENSORS if not self.collided else SENSORS & ~mavlink.MAV_SYS_STATUS_SENSOR_LASER_POSITION
         health |= mavlink.MAV_SYS_STATUS_GEOFENCE  # no fence: healthy, as ArduPilot reports it
         rejected = self.signing.rejected if self.signing else 0
         self.conn.mav.sys_status_send(SENSORS, SENSORS, health, 100, 16000, -1, -1, 0, 0,
                                       min(rejected, 65535), 0, 0, 0, 0)
-        total = len(self.mission)
-        self.conn.mav.mission_current_send(min(self.mission_current, max(total - 1, 0)), total,
-                                           self._mission_state(), 0)
         o = self.cfg.origin
         self.conn.mav.gps_global_origin_send(int(round(o.lat * 1e7)), int(round(o.lon * 1e7)),
                                              int(round(o.alt * 1000)), int(self.t_unix0 * 1e6))
@@ -363,7 +360,7 @@ class PlantServer:
             mid = int(msg.param1)
             senders = {R.MAVLINK_MSG_ID_HOME_POSITION: self.send_home, R.MAVLINK_MSG_ID_HEARTBEAT: self.send_heartbeat,
                        R.MAVLINK_MSG_ID_SYS_STATUS: self.send_slow, R.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: self.send_slow,
-                       R.MAVLINK_MSG_ID_MISSION_CURRENT: self.send_slow}
+                       R.MAVLINK_MSG_ID_MISSION_CURRENT: self.send_mission_current}
             if mid in senders:
                 self.ack(msg, R.MAV_RESULT_ACCEPTED)
                 senders[mid]()
