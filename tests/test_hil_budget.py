@@ -42,3 +42,22 @@ def test_plant_telemetry_fits_57600_with_margin():
     assert not budget(9600)["fits"]
     text = format_budget(b)
     assert "5760 bytes/s" in text and "it fits" in text
+
+
+def test_cli_budget_and_refusals(capsys, tmp_path):
+    import json
+
+    from mapless.cli import main
+
+    out = tmp_path / "b.json"
+    assert main(["hil", "--budget", "--baud", "57600", "--json", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "DISTANCE_SENSOR" in text and "it fits" in text
+    assert json.loads(out.read_text())["baud"] == 57600
+    assert main(["hil", "--budget", "--baud", "9600"]) == 1  # does not fit
+    capsys.readouterr()
+    assert main(["hil", "--impair", "loss=2"]) == 2
+    assert "probability" in capsys.readouterr().err
+    assert main(["hil", "--baud", "0", "--budget"]) == 2
+    assert main(["hil", "--policy", str(tmp_path / "missing.onnx")]) == 2
+    assert main(["hil", "--fuzz", "0"]) == 2
