@@ -1,0 +1,94 @@
+"""`mapless train` and `mapless export`. PyTorch is imported inside the handlers only."""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from mapless.errors import UserError
+
+CURRICULA = ("model1", "model2", "model3", "model4")
+
+
+def register(sub) -> None:
+    p = sub.add_parser("train", help="train a policy with PPO (Eq. 14 reward, Table 1 curricula)",
+                       description="Train a policy with PPO on a scenario; writes config.json, progress.csv, "
+                       "TensorBoard events and checkpoints under --out.")
+    p.add_argument("--curriculum", choices=CURRICULA, default="model3", help="reward curriculum of Table 1 (default model3)")
+    p.add_argument("--scenario", default="training", help="bundled scenario name or .toml file (default training)")
+    p.add_argument("--steps", type=_positive_int, default=None, help="environment steps in total (default 1e7)")
+    p.add_argument("--seed", type=int, default=1, help="random seed (default 1): the same seed gives the same run")
+    p.add_argument("--out", required=True, help="run directory, e.g. runs/NAME")
+    p.add_argument("--resume", metavar="CHECKPOINT", help="continue from a checkpoint (its config; --steps may extend it)")
+    p.add_argument("--random-current", type=float, default=0.0, metavar="V",
+                   help="draw a current per episode: any direction, speed uniform in [0, V] m/s (default 0: the scenario's)")
+    p.add_argument("--envs", type=_positive_int, default=None, help="vehicles stepped together (default 128)")
+    p.add_argument("--rollout", type=_positive_int, default=None, help="steps per vehicle per update (default 64)")
+    p.add_argument("--epochs", type=_positive_int, default=None, help="PPO epochs per update (default 6)")
+    p.add_argument("--minibatches", type=_positive_int, default=None, help="minibatches per epoch (default 32)")
+    p.add_argument("--lr", type=float, default=None, help="learning rate (default 3e-4; the paper's is 1e-5)")
+    p.add_argument("--gamma", type=float, default=None, help="discount (default 0.99)")
+    p.add_argument("--threads", type=_positive_int, default=None, help="torch threads (default 1: on a shared 2-core machine 2 threads collapse under load)")
+    p.add_argument("--checkpoint-every", type=_positive_int, default=None, help="updates between checkpoints (default 50)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_train)
+
+    e = sub.add_parser("export", help="export a trained policy to ONNX (deterministic actor, normalisation inside)",
+                       description="Export the deterministic actor of a run or checkpoint to ONNX, with the "
+                       "observation normalisation and the action clipping inside the graph.")
+    e.add_argument("source", metavar="RUN_OR_CHECKPOINT", help="a run directory (uses checkpoints/final.pt or latest.pt) or a .pt file")
+    e.add_argument("--out", required=True, help="the .onnx file to write")
+    e.set_defaults(func=_export)
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(float(text))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if v < 1 or v != float(text):
+        raise argparse.ArgumentTypeError(f"must be a positive whole number, got {text!r}")
+    return v
+
+
+def _train(args) -> int:
+    from mapless.plant.scenario import load_scenario
+
+    out = Path(args.out)
+    if args.resume:
+        ckpt = Path(args.resume)
+        if not ckpt.is_file():
+            raise UserError(f"--resume {ckpt}: no such checkpoint file")
+        from mapless.training.ppo import train
+
+        trainer = train(out_dir=out, resume=ckpt, total_steps=args.steps, progress=not args.no_progress)
+        print(f"resumed to {trainer.global_step} steps in {trainer.wall_s:.0f} s; checkpoints in {out / 'checkpoints'}")
+        return 0
+    load_scenario(args.scenario)  # a bad name or file fails here with one line
+    if not 0.0 <= args.random_current <= 2.0:
+        raise UserError(f"--random-current {args.random_current}: must be in [0, 2] m/s")
+    if (out / "checkpoints" / "latest.pt").exists():
+        raise UserError(f"{out}: already holds a run (use --resume {out / 'checkpoints' / 'latest.pt'} or another --out)")
+    from mapless.training.ppo import PPOConfig, train
+
+    cfg = PPOConfig(scenario=args.scenario, curriculum=args.curriculum, seed=args.seed, random_current=args.random_current)
+    for opt, name in (("steps", "total_steps"), ("envs", "num_envs"), ("rollout", "num_steps"), ("epochs", "update_epochs"),
+                      ("minibatches", "num_minibatches"), ("lr", "learning_rate"), ("gamma", "gamma"),
+                      ("threads", "threads"), ("checkpoint_every", "checkpoint_every")):
+        v = getattr(args, opt)
+        if v is not None:
+            setattr(cfg, name, v)
+    cfg.progress = not args.no_progress
+    if cfg.batch_size % cfg.num_minibatches:
+        raise UserError(f"--minibatches {cfg.num_minibatches} must divide envs x rollout = {cfg.batch_size}")
+    trainer = train(cfg, out_dir=out)
+    print(f"trained {trainer.global_step} steps in {trainer.wall_s:.0f} s; checkpoints in {out / 'checkpoints'}")
+    return 0
+
+
+def _export(args) -> int:
+    from mapless.training.export import export_onnx, resolve_checkpoint
+
+    ckpt = resolve_checkpoint(args.source)
+    path = export_onnx(ckpt, args.out)
+    print(f"wrote {path} (from {ckpt})")
+    return 0

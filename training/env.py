@@ -1,0 +1,403 @@
+"""Training environments over the plant's batch path.
+
+- :class:`VectorAUVEnv`: N vehicles of one scenario stepped by one C call per control step
+  (0.5 s = 25 internal steps), with automatic reset; what PPO trains on.
+- :class:`AUVEnv`: one vehicle as a standard ``gymnasium.Env`` (passes gymnasium's env checker).
+
+Both build the observation with :func:`mapless.controller.contract.build_observation` from the
+*measured* values (the INS outputs and the sonars), as the controller does onboard, and pay the
+reward of Eq. (14) (:mod:`mapless.training.reward`) from the *true* state.
+
+An episode follows the scenario: start at its pose (or a drawn one if ``start.random``), visit
+its targets in order (the fixed ``targets.points``, or ``targets.random`` targets drawn per
+episode), ends on a collision (r_b), on reaching the last target (r_a; every earlier target
+also pays r_a and the next one becomes active), or is truncated after
+``episode.max_steps_per_target`` steps without reaching the active target.
+
+Current: the scenario's constant current, or with ``random_current=V`` a current drawn per
+episode, any direction (uniform), speed uniform in [0, V] m/s.
+
+Every episode is reproducible from its setup (start pose, plant seed, targets, current) and its
+applied inputs; :meth:`VectorAUVEnv.state_dict` stores exactly that, and
+:meth:`VectorAUVEnv.load_state_dict` replays it to restore the vehicles bit for bit (used by
+checkpoint resume).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import gymnasium as gym
+import numpy as np
+
+from mapless.controller import contract
+from mapless.plant.batch import INPUT_NAMES, BatchPlant, substeps_per
+from mapless.plant.scenario import Scenario, load_scenario
+from mapless.training.reward import RewardScale, cos_heading_to_target, step_reward
+
+_OBS_LOW = np.array(
+    [contract.OBSERVATION_LIMITS["sonar"][0]] * contract.N_SONARS
+    + [contract.OBSERVATION_LIMITS["target_body"][0]] * 2
+    + [contract.OBSERVATION_LIMITS[k][0] for k in ("u", "v", "r")],
+    dtype=np.float32,
+)
+_OBS_HIGH = np.array(
+    [contract.OBSERVATION_LIMITS["sonar"][1]] * contract.N_SONARS
+    + [contract.OBSERVATION_LIMITS["target_body"][1]] * 2
+    + [contract.OBSERVATION_LIMITS[k][1] for k in ("u", "v", "r")],
+    dtype=np.float32,
+)
+
+
+def observation_space() -> gym.spaces.Box:
+    return gym.spaces.Box(_OBS_LOW, _OBS_HIGH, dtype=np.float32)
+
+
+def action_space() -> gym.spaces.Box:
+    return gym.spaces.Box(contract.ACTION_LOW.copy(), contract.ACTION_HIGH.copy(), dtype=np.float32)
+
+
+def _scenario(s) -> Scenario:
+    return s if isinstance(s, Scenario) else load_scenario(s)
+
+
+@dataclass
+class _Episode:
+    """What makes one vehicle's current episode reproducible, plus its running tallies."""
+
+    pose: tuple  # north, east, psi [rad]
+    seed: int
+    targets: np.ndarray  # (k, 2) north, east, in order
+    current: tuple  # north, east [m/s]
+    radius: float  # target radius [m]
+    target_index: int = 0
+    steps: int = 0  # steps in the episode
+    steps_on_target: int = 0  # steps since the active target became active
+    ret: float = 0.0
+    path_m: float = 0.0
+    inputs: list = field(default_factory=list)  # every applied input row (7,), for replay
+
+
+class VectorAUVEnv:
+    """N vehicles of one scenario; actions (N, 2) in, observations (N, 15) out.
+
+    ``step`` returns ``obs, reward, terminated, truncated, info``; a vehicle whose episode ended
+    is reset at once and ``obs`` holds its new episode's first observation, while
+    ``info["final_observation"]`` holds the last observation of the ended one (rows where
+    ``info["done"]``). Per-episode results of the ended episodes are in ``info`` too:
+    ``episode_return``, ``episode_length``, ``success`` (all targets reached), ``collision``,
+    ``targets_reached``, ``path_m``.
+
+    ``r_c`` (the curriculum's intermediate-reward weight) may be changed between steps.
+    """
+
+    def __init__(
+        self,
+        scenario,
+        num_envs: int,
+        seed: int = 0,
+        random_current: float = 0.0,
+        reward_scale: RewardScale = RewardScale(),
+        r_c: float = 1.0,
+        plant_parameters: dict | None = None,
+        autoreset: bool = True,
+    ):
+        self.scenario = _scenario(scenario)
+        self.num_envs = int(num_envs)
+        self.random_current = float(random_current)
+        if not 0.0 <= self.random_current <= 5.0:
+            raise ValueError(f"random_current must be in [0, 5] m/s, got {random_current}")
+        self.reward_scale = reward_scale
+        self.r_c = float(r_c)
+        self.autoreset = autoreset
+        self.single_observation_space = observation_space()
+        self.single_action_space = action_space()
+        self.substeps = substeps_per(contract.CONTROL_PERIOD_S)
+        scn = self.scenario
+        params = {"world_north": scn.world_north, "world_east": scn.world_east, "walls": scn.walls,
+                  "obstacles": scn.obstacles_string()}
+        params.update(plant_parameters or {})
+        self._plant_parameters = params
+        self.plant = BatchPlant(self.num_envs, params)
+        self.plant.init()
+        ix = self.plant.index
+        self._c_ins = [ix[k] for k in ("ins_north", "ins_east", "ins_psi", "ins_u", "ins_v", "ins_r")]
+        self._c_true = [ix[k] for k in ("north", "east", "psi", "u")]
+        self._c_collided, self._c_reached = ix["collided"], ix["target_reached"]
+        self._sonar = self.plant.sonar_columns
+        self.inputs = np.zeros((self.num_envs, len(INPUT_NAMES)))
+        self._out = None
+        self.episodes: list[_Episode | None] = [None] * self.num_envs
+        self.seed(seed)
+
+    # -- seeding -----------------------------------------------------------------------
+    def seed(self, seed: int) -> None:
+        """One independent random stream per vehicle, from `seed` (episodes, currents, plant seeds)."""
+        self._seed = int(seed)
+        self.rngs = [np.random.default_rng(s) for s in np.random.SeedSequence(self._seed).spawn(self.num_envs)]
+
+    # -- episodes ------------------------------------------------------------------------
+    def _new_episode(self, i: int) -> _Episode:
+        scn, rng = self.scenario, self.rngs[i]
+        if scn.start_random or scn.start_north is None:
+            n, e, h = scn.sample_start(rng)
+        else:
+            n, e, h = scn.start_north, scn.start_east, scn.start_heading_deg
+        if scn.target_points is not None:
+            targets = np.array(scn.target_points, dtype=np.float64).reshape(-1, 2)
+        else:
+            targets = np.array(scn.sample_targets(rng, scn.target_random), dtype=np.float64).reshape(-1, 2)
+        if self.random_current > 0:
+            speed = rng.uniform(0.0, self.random_current)
+            ang = rng.uniform(0.0, 2 * np.pi)
+            current = (float(speed * np.cos(ang)), float(speed * np.sin(ang)))
+        else:
+            current = (float(scn.current_north), float(scn.current_east))
+        seed = int(rng.integers(0, 2**31 - 1))
+        return _Episode(pose=(float(n), float(e), float(np.radians(h))), seed=seed, targets=targets, current=current,
+                        radius=float(scn.target_radius))
+
+    def _start(self, idx: np.ndarray, episodes: list[_Episode]) -> None:
+        """Reset vehicles `idx` into `episodes` and refresh the output table (no time passes)."""
+        for i, ep in zip(idx, episodes):
+            self.episodes[i] = ep
+            self.inputs[i] = self._input_row(ep, 0.0, 0.0)
+        poses = np.array([ep.pose for ep in episodes], dtype=np.float64).reshape(-1, 3)
+        self.plant.reset(np.asarray(idx), poses, np.array([ep.seed for ep in episodes]))
+        self._out = self.plant.outputs(self.inputs).copy()
+
+    @staticmethod
+    def _input_row(ep: _Episode, surge: float, yaw: float) -> np.ndarray:
+        tn, te = ep.targets[ep.target_index]
+        return np.array([surge, yaw, ep.current[0], ep.current[1], tn, te, ep.radius])
+
+    def _observe(self, out: np.ndarray) -> np.ndarray:
+        tgt = np.array([ep.targets[ep.target_index] for ep in self.episodes])
+        n, e, psi, u, v, r = (out[:, c] for c in self._c_ins)
+        obs = contract.build_observation(out[:, self._sonar], n, e, psi, u, v, r, tgt[:, 0], tgt[:, 1])
+        return np.clip(obs, _OBS_LOW, _OBS_HIGH)
+
+    def reset(self, seed: int | None = None) -> tuple[np.ndarray, dict]:
+        if seed is not None:
+            self.seed(seed)
+        idx = np.arange(self.num_envs)
+        self._start(idx, [self._new_episode(i) for i in idx])
+        return self._observe(self._out), {}
+
+    # -- stepping ------------------------------------------------------------------------
+    def step(self, actions: np.ndarray):
+        a = contract.clip_action(np.asarray(actions, dtype=np.float32).reshape(self.num_envs, contract.ACTION_DIM))
+        self.inputs[:, 0:2] = a
+        for i, ep in enumerate(self.episodes):
+            ep.inputs.append(self.inputs[i].copy())
+        prev = self._out[:, self._c_true[:2]].copy()
+        out = self.plant.step(self.inputs, self.substeps).copy()
+        self._out = out
+        n, e, psi, u = (out[:, c] for c in self._c_true)
+        tgt = self.inputs[:, 4:6]
+        cos_phi = cos_heading_to_target(n, e, psi, tgt[:, 0], tgt[:, 1])
+        collided = out[:, self._c_collided] > 0.5
+        reached = (out[:, self._c_reached] > 0.5) & ~collided
+        reward = step_reward(self.reward_scale, self.r_c, u, cos_phi, reached, collided)
+        step_len = np.hypot(n - prev[:, 0], e - prev[:, 1])
+
+        terminated = collided.copy()
+        truncated = np.zeros(self.num_envs, dtype=bool)
+        success = np.zeros(self.num_envs, dtype=bool)
+        n_reached = np.zeros(self.num_envs, dtype=np.int64)
+        for i, ep in enumerate(self.episodes):
+            ep.steps += 1
+            ep.steps_on_target += 1
+            ep.ret += float(reward[i])
+            ep.path_m += float(step_len[i])
+            if reached[i]:
+                ep.target_index += 1
+                ep.steps_on_target = 0
+                if ep.target_index >= len(ep.targets):
+                    ep.target_index -= 1  # keep the last target as the active one for the observation
+                    terminated[i] = success[i] = True
+                else:
+                    self.inputs[i, 4:6] = ep.targets[ep.target_index]
+            if not terminated[i] and ep.steps_on_target >= self.scenario.max_steps_per_target:
+                truncated[i] = True
+            n_reached[i] = ep.target_index + (1 if success[i] else 0)
+        obs = self._observe(out)
+        done = terminated | truncated
+        info = {
+            "done": done,
+            "final_observation": obs.copy(),
+            "episode_return": np.array([ep.ret for ep in self.episodes]),
+            "episode_length": np.array([ep.steps for ep in self.episodes]),
+            "success": success,
+            "collision": collided,
+            "targets_reached": n_reached,
+            "path_m": np.array([ep.path_m for ep in self.episodes]),
+            "cos_phi": cos_phi,
+        }
+        if self.autoreset and done.any():
+            idx = np.flatnonzero(done)
+            self._start(idx, [self._new_episode(i) for i in idx])
+            obs = self._observe(self._out)
+        return obs, reward.astype(np.float32), terminated, truncated, info
+
+    # -- checkpoints ---------------------------------------------------------------------
+    def state_dict(self) -> dict:
+        """Everything needed to continue exactly from here (random streams, episodes and their inputs)."""
+        return {
+            "seed": self._seed,
+            "r_c": self.r_c,
+            "rngs": [g.bit_generator.state for g in self.rngs],
+            "episodes": [
+                {
+                    "pose": ep.pose, "seed": ep.seed, "targets": ep.targets.copy(), "current": ep.current,
+                    "radius": ep.radius, "target_index": ep.target_index, "steps": ep.steps,
+                    "steps_on_target": ep.steps_on_target, "ret": ep.ret, "path_m": ep.path_m,
+                    "inputs": np.array(ep.inputs, dtype=np.float64).reshape(-1, len(INPUT_NAMES)),
+                }
+                for ep in self.episodes
+            ],
+        }
+
+    def load_state_dict(self, state: dict) -> np.ndarray:
+        """Restore a state_dict by replaying each vehicle's episode; returns the current observation."""
+        if len(state["episodes"]) != self.num_envs:
+            raise ValueError(f"state has {len(state['episodes'])} vehicles, this env {self.num_envs}")
+        self._seed = state["seed"]
+        self.r_c = state["r_c"]
+        for g, s in zip(self.rngs, state["rngs"]):
+            g.bit_generator.state = s
+        eps = []
+        for d in state["episodes"]:
+            ep = _Episode(pose=tuple(d["pose"]), seed=int(d["seed"]), targets=np.array(d["targets"]),
+                          current=tuple(d["current"]), radius=float(d["radius"]))
+            eps.append((ep, d))
+        lengths = np.array([len(d["inputs"]) for _, d in eps])
+        total = int(lengths.max(initial=0))
+        begin = total - lengths  # replay step at which each vehicle's episode starts
+        self.plant.init()
+        for t in range(total + 1):
+            starting = np.flatnonzero(begin == t)
+            if len(starting):
+                self._start(starting, [eps[i][0] for i in starting])
+            if t == total:
+                break
+            rows = self.inputs.copy()
+            for i in range(self.num_envs):
+                if t >= begin[i]:
+                    rows[i] = eps[i][1]["inputs"][t - begin[i]]
+                    self.episodes[i].inputs.append(rows[i].copy())
+            self.inputs[:] = rows
+            self._out = self.plant.step(self.inputs, self.substeps).copy()
+        for i, (ep, d) in enumerate(eps):
+            ep.target_index, ep.steps, ep.steps_on_target = d["target_index"], d["steps"], d["steps_on_target"]
+            ep.ret, ep.path_m = d["ret"], d["path_m"]
+            tn, te = ep.targets[ep.target_index]
+            self.inputs[i, 4:6] = (tn, te)
+        return self._observe(self._out)
+
+    def close(self) -> None:
+        self.plant.close()
+
+
+class AUVEnv(gym.Env):
+    """One vehicle of a scenario as a gymnasium environment (see the module docstring)."""
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, scenario="training", random_current: float = 0.0, reward_scale: RewardScale = RewardScale(),
+                 r_c: float = 1.0, plant_parameters: dict | None = None):
+        super().__init__()
+        self.observation_space = observation_space()
+        self.action_space = action_space()
+        self._vec = VectorAUVEnv(scenario, 1, seed=0, random_current=random_current, reward_scale=reward_scale,
+                                 r_c=r_c, plant_parameters=plant_parameters, autoreset=False)
+        self._seeded = False
+
+    @property
+    def scenario(self) -> Scenario:
+        return self._vec.scenario
+
+    @property
+    def r_c(self) -> float:
+        return self._vec.r_c
+
+    @r_c.setter
+    def r_c(self, value: float) -> None:
+        self._vec.r_c = float(value)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        if seed is not None:
+            self._vec.seed(seed)
+        elif not self._seeded:  # first reset without a seed: draw one from gymnasium's np_random
+            self._vec.seed(int(self.np_random.integers(0, 2**31 - 1)))
+        self._seeded = True
+        obs, _ = self._vec.reset()
+        ep = self._vec.episodes[0]
+        return obs[0], {"targets": ep.targets.copy(), "current": ep.current}
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self._vec.step(np.asarray(action, dtype=np.float32).reshape(1, 2))
+        ep = self._vec.episodes[0]
+        out = self._vec._out[0]
+        ix = self._vec.plant.index
+        one = {
+            "success": bool(info["success"][0]),
+            "collision": bool(info["collision"][0]),
+            "targets_reached": int(info["targets_reached"][0]),
+            "path_m": float(info["path_m"][0]),
+            "steps": int(ep.steps),
+            "north": float(out[ix["north"]]),
+            "east": float(out[ix["east"]]),
+            "psi": float(out[ix["psi"]]),
+        }
+        return obs[0], float(reward[0]), bool(terminated[0]), bool(truncated[0]), one
+
+    def close(self):
+        self._vec.close()
+
+
+def evaluate(policy, scenario="training", episodes: int = 1000, num_envs: int = 100, seed: int = 12345,
+             current: tuple | None = None, random_current: float = 0.0) -> dict:
+    """Run `policy` (obs (n, 15) -> actions (n, 2), e.g. an OnnxPolicy) for exactly `episodes`
+    episodes of `scenario` and tally them (deterministic for a given seed).
+
+    `current` (north, east) m/s overrides the scenario's constant current. Returns success and
+    collision rates, time-outs, mean path length and time of the successful episodes, and the
+    targets reached per episode.
+    """
+    scn = _scenario(scenario)
+    if current is not None:
+        scn = scn.with_current(*current)
+    num_envs = min(num_envs, episodes)
+    env = VectorAUVEnv(scn, num_envs, seed=seed, random_current=random_current)
+    obs, _ = env.reset()
+    started = num_envs
+    active = np.ones(num_envs, dtype=bool)
+    results = []
+    while active.any():
+        obs, _, _, _, info = env.step(policy(obs))
+        for i in np.flatnonzero(info["done"] & active):
+            results.append((bool(info["success"][i]), bool(info["collision"][i]), int(info["targets_reached"][i]),
+                            float(info["path_m"][i]), int(info["episode_length"][i])))
+            if started < episodes:
+                started += 1
+            else:
+                active[i] = False  # this vehicle's next episodes are not counted
+    env.close()
+    r = np.array(results, dtype=np.float64).reshape(-1, 5)
+    ok = r[:, 0] > 0
+    period = contract.CONTROL_PERIOD_S
+    return {
+        "scenario": scn.name,
+        "episodes": len(r),
+        "success": float(ok.mean()),
+        "collision": float((r[:, 1] > 0).mean()),
+        "timeout": float(((r[:, 0] == 0) & (r[:, 1] == 0)).mean()),
+        "targets_per_episode": float(r[:, 2].mean()),
+        "n_targets": int(scn.n_targets),
+        "path_m_success": float(r[ok, 3].mean()) if ok.any() else float("nan"),
+        "time_s_success": float(r[ok, 4].mean() * period) if ok.any() else float("nan"),
+        "current": [float(scn.current_north), float(scn.current_east)],
+        "random_current": float(random_current),
+        "seed": int(seed),
+    }

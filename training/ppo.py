@@ -1,0 +1,465 @@
+"""PPO for the mapless AUV, CleanRL style: one file, read top to bottom.
+
+The paper (Section 3.1, 4.1): actor and critic, each three hidden layers of 512 with Swish
+(SiLU) and a linear output, 15 inputs; a Gaussian policy on the 2 actions; PPO's clipped
+objective; 10^7 steps at learning rate 1e-5. We keep the networks and the algorithm and change
+the defaults that decide the wall time (see PPOConfig): lr 3e-4 with linear annealing,
+128 vehicles x 64 steps per update, 6 epochs of 32 minibatches (256 samples), one torch thread.
+
+Additions that the paper does not describe but every PPO implementation needs: generalised
+advantage estimation (GAE), per-minibatch advantage normalisation, running observation
+normalisation (carried into the exported ONNX graph), bootstrapping from the critic at time-outs
+(a truncated episode is not a terminal state), gradient-norm clipping.
+
+Entry point: ``train(config, out_dir)``; the command ``mapless train`` (training/cli.py) builds
+the config from its options.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import os
+import time
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn as nn
+
+from mapless.controller import contract
+from mapless.training.env import VectorAUVEnv
+from mapless.training.reward import Curriculum, RewardScale
+
+
+# ------------------------------------------------------------------------------ config ---
+@dataclass
+class PPOConfig:
+    """Every hyperparameter of a training run (saved with each checkpoint and in config.json)."""
+
+    scenario: str = "training"
+    curriculum: str = "model3"  # model1..model4, Table 1
+    total_steps: int = 10_000_000  # environment steps (one vehicle, one 0.5 s control step)
+    seed: int = 1
+    random_current: float = 0.0  # > 0: a current per episode, any direction, speed U(0, this) m/s
+    # rollout
+    num_envs: int = 128  # vehicles stepped together (one C call per control step)
+    num_steps: int = 64  # steps per vehicle per update: batch = num_envs * num_steps
+    # optimisation
+    learning_rate: float = 3e-4  # the paper: 1e-5
+    anneal_lr: bool = True  # linearly to 0 over total_steps
+    update_epochs: int = 6
+    num_minibatches: int = 32  # minibatch 256: many small gradient steps learn far faster per
+    # second than few large ones at the same cost (measured: 4 x 2048 learns nothing in 3e5 steps)
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip_coef: float = 0.2
+    clip_vloss: bool = False
+    vf_coef: float = 0.5
+    ent_coef: float = 0.0
+    max_grad_norm: float = 0.5
+    norm_adv: bool = True
+    target_kl: float | None = None  # stop an update's epochs early above this KL (None: never)
+    adam_eps: float = 1e-5
+    # networks (Section 3.1)
+    hidden: int = 512
+    layers: int = 3
+    init_log_std: float = -0.5  # initial std 0.61 of the Gaussian policy (state-independent)
+    init_surge: float = 0.5  # initial mean surge command (bias of the actor's output): explore moving
+    obs_clip: float = 10.0  # normalised observations are clipped to +-this
+    # reward (Eq. 14) and curriculum (Table 1); see reward.py
+    r_a: float = 1.0
+    r_b: float = -1.0
+    k_c: float = 0.001
+    r_d: float = -0.0005
+    r_pe_window: int = 100  # R_pe: mean return of the last this-many episodes
+    model3_ratchet: bool = True
+    model4_decay_steps: float = 2e6
+    bootstrap_truncated: bool = True
+    # bookkeeping
+    threads: int = 1  # torch.set_num_threads: 1 measured best on a shared 2-core machine (2 threads collapse under load)
+    checkpoint_every: int = 50  # updates; the last update is always saved
+    progress: bool = True  # tqdm bar
+
+    @property
+    def batch_size(self) -> int:
+        return self.num_envs * self.num_steps
+
+    @property
+    def minibatch_size(self) -> int:
+        return self.batch_size // self.num_minibatches
+
+    @property
+    def num_updates(self) -> int:
+        return max(1, self.total_steps // self.batch_size)
+
+    def reward_scale(self) -> RewardScale:
+        return RewardScale(r_a=self.r_a, r_b=self.r_b, k_c=self.k_c, r_d=self.r_d)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "PPOConfig":
+        names = {f.name for f in fields(cls)}
+        return cls(**{k: v for k, v in d.items() if k in names})
+
+
+# ---------------------------------------------------------------------------- networks ---
+class RunningMeanStd(nn.Module):
+    """Running mean and variance of the observations (parallel Welford, float64 buffers)."""
+
+    def __init__(self, dim: int, clip: float):
+        super().__init__()
+        self.clip = clip
+        self.register_buffer("mean", torch.zeros(dim, dtype=torch.float64))
+        self.register_buffer("var", torch.ones(dim, dtype=torch.float64))
+        self.register_buffer("count", torch.tensor(1e-4, dtype=torch.float64))
+
+    @torch.no_grad()
+    def update(self, x: np.ndarray) -> None:
+        x = torch.as_tensor(x, dtype=torch.float64).reshape(-1, self.mean.numel())
+        b_mean, b_var, b_n = x.mean(0), x.var(0, unbiased=False), x.shape[0]
+        delta = b_mean - self.mean
+        tot = self.count + b_n
+        self.mean += delta * b_n / tot
+        m2 = self.var * self.count + b_var * b_n + delta**2 * self.count * b_n / tot
+        self.var.copy_(m2 / tot)
+        self.count.copy_(tot)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        std = torch.sqrt(self.var + 1e-8).to(obs.dtype)
+        return torch.clamp((obs - self.mean.to(obs.dtype)) / std, -self.clip, self.clip)
+
+
+def mlp(n_in: int, n_out: int, hidden: int, layers: int, out_gain: float) -> nn.Sequential:
+    """`layers` hidden layers of `hidden` units with Swish (SiLU), linear output; orthogonal init."""
+    mods, width = [], n_in
+    for _ in range(layers):
+        lin = nn.Linear(width, hidden)
+        nn.init.orthogonal_(lin.weight, np.sqrt(2))
+        nn.init.zeros_(lin.bias)
+        mods += [lin, nn.SiLU()]
+        width = hidden
+    out = nn.Linear(width, n_out)
+    nn.init.orthogonal_(out.weight, out_gain)
+    nn.init.zeros_(out.bias)
+    return nn.Sequential(*mods, out)
+
+
+class Agent(nn.Module):
+    """Actor (mean of the Gaussian policy) and critic, separate networks as in Fig. 5."""
+
+    def __init__(self, cfg: PPOConfig):
+        super().__init__()
+        self.obs_rms = RunningMeanStd(contract.OBS_DIM, cfg.obs_clip)
+        self.actor = mlp(contract.OBS_DIM, contract.ACTION_DIM, cfg.hidden, cfg.layers, out_gain=0.01)
+        self.critic = mlp(contract.OBS_DIM, 1, cfg.hidden, cfg.layers, out_gain=1.0)
+        self.log_std = nn.Parameter(torch.full((contract.ACTION_DIM,), float(cfg.init_log_std)))
+        with torch.no_grad():
+            self.actor[-1].bias[0] = float(cfg.init_surge)
+
+    def value(self, nobs: torch.Tensor) -> torch.Tensor:
+        return self.critic(nobs).squeeze(-1)
+
+    def dist(self, nobs: torch.Tensor) -> torch.distributions.Normal:
+        mean = self.actor(nobs)
+        return torch.distributions.Normal(mean, self.log_std.exp().expand_as(mean))
+
+    def deterministic_action(self, obs: torch.Tensor) -> torch.Tensor:
+        """Raw observation -> clipped mean action (what the exported model computes)."""
+        low = torch.as_tensor(contract.ACTION_LOW, dtype=obs.dtype)
+        high = torch.as_tensor(contract.ACTION_HIGH, dtype=obs.dtype)
+        return torch.clamp(self.actor(self.obs_rms(obs)), low, high)
+
+
+# --------------------------------------------------------------------------------- GAE ---
+def compute_gae(rewards, values, ends, next_value, gamma: float, lam: float):
+    """Generalised advantage estimation over a rollout of T steps (arrays (T, N)).
+
+    ends[t] = 1 where the episode ended at step t (terminated or truncated; a truncated step's
+    reward already contains gamma * V(final observation)); next_value = V(obs after step T-1).
+        delta_t = r_t + gamma * V_{t+1} * (1 - end_t) - V_t
+        A_t     = delta_t + gamma * lam * (1 - end_t) * A_{t+1}
+    Returns (advantages, returns = advantages + values).
+    """
+    rewards, values, ends = (torch.as_tensor(x, dtype=torch.float32) for x in (rewards, values, ends))
+    T = rewards.shape[0]
+    adv = torch.zeros_like(rewards)
+    last = torch.zeros_like(rewards[0])
+    nv = torch.as_tensor(next_value, dtype=torch.float32)
+    for t in reversed(range(T)):
+        v_next = nv if t == T - 1 else values[t + 1]
+        notdone = 1.0 - ends[t]
+        delta = rewards[t] + gamma * v_next * notdone - values[t]
+        last = delta + gamma * lam * notdone * last
+        adv[t] = last
+    return adv, adv + values
+
+
+# ------------------------------------------------------------------------------ trainer ---
+LOG_FIELDS = (
+    "update", "global_step", "wall_s", "steps_per_s", "episodes", "episode_return", "episode_length",
+    "success", "collision", "timeout", "r_c", "r_pe", "curriculum_class", "policy_loss", "value_loss",
+    "entropy", "approx_kl", "clipfrac", "explained_variance", "learning_rate", "action_std",
+    "rollout_s", "update_s",
+)
+
+
+class Trainer:
+    """One training run: the env, the agent, the optimiser, the curriculum, and their state."""
+
+    def __init__(self, cfg: PPOConfig):
+        self.cfg = cfg
+        torch.set_num_threads(cfg.threads)
+        # this run's own random streams (another Trainer in the process does not disturb them)
+        self.torch_gen = torch.Generator().manual_seed(cfg.seed)
+        self.np_rng = np.random.default_rng(cfg.seed)
+        self.env = VectorAUVEnv(cfg.scenario, cfg.num_envs, seed=cfg.seed, random_current=cfg.random_current,
+                                reward_scale=cfg.reward_scale())
+        with torch.random.fork_rng():
+            torch.manual_seed(cfg.seed)
+            self.agent = Agent(cfg)
+        self.optimizer = torch.optim.Adam(self.agent.parameters(), lr=cfg.learning_rate, eps=cfg.adam_eps)
+        self.curriculum = Curriculum(cfg.curriculum, window=cfg.r_pe_window, ratchet=cfg.model3_ratchet,
+                                     model4_decay_steps=cfg.model4_decay_steps)
+        self.env.r_c = self.curriculum.r_c
+        self.update_index = 0  # updates done
+        self.global_step = 0
+        self.wall_s = 0.0  # training time accumulated over resumes
+        self.next_obs, _ = self.env.reset()
+        self.agent.obs_rms.update(self.next_obs)
+
+    # -- one update ---------------------------------------------------------------------
+    def rollout(self):
+        cfg, env, agent = self.cfg, self.env, self.agent
+        T, N = cfg.num_steps, cfg.num_envs
+        obs_b = torch.zeros((T, N, contract.OBS_DIM))
+        act_b = torch.zeros((T, N, contract.ACTION_DIM))
+        logp_b = torch.zeros((T, N))
+        rew_b = torch.zeros((T, N))
+        end_b = torch.zeros((T, N))
+        val_b = torch.zeros((T, N))
+        episodes = []
+        sim_s = 0.0
+        with torch.no_grad():
+            nobs = agent.obs_rms(torch.as_tensor(self.next_obs))
+            for t in range(T):
+                obs_b[t] = nobs
+                dist = agent.dist(nobs)
+                action = dist.mean + dist.stddev * torch.randn(dist.mean.shape, generator=self.torch_gen)
+                act_b[t] = action
+                logp_b[t] = dist.log_prob(action).sum(-1)
+                val_b[t] = agent.value(nobs)
+                t0 = time.perf_counter()
+                obs, reward, terminated, truncated, info = env.step(action.numpy())
+                sim_s += time.perf_counter() - t0
+                reward = torch.as_tensor(reward)
+                if cfg.bootstrap_truncated and truncated.any():
+                    idx = np.flatnonzero(truncated)
+                    fin = agent.obs_rms(torch.as_tensor(info["final_observation"][idx]))
+                    reward[idx] += cfg.gamma * agent.value(fin)
+                rew_b[t] = reward
+                end_b[t] = torch.as_tensor((terminated | truncated).astype(np.float32))
+                for i in np.flatnonzero(info["done"]):
+                    episodes.append((float(info["episode_return"][i]), int(info["episode_length"][i]),
+                                     bool(info["success"][i]), bool(info["collision"][i])))
+                agent.obs_rms.update(obs)
+                self.next_obs = obs
+                nobs = agent.obs_rms(torch.as_tensor(obs))
+            next_value = agent.value(nobs)
+        self.global_step += T * N
+        adv, ret = compute_gae(rew_b, val_b, end_b, next_value, cfg.gamma, cfg.gae_lambda)
+        batch = {
+            "obs": obs_b.reshape(-1, contract.OBS_DIM), "act": act_b.reshape(-1, contract.ACTION_DIM),
+            "logp": logp_b.reshape(-1), "adv": adv.reshape(-1), "ret": ret.reshape(-1), "val": val_b.reshape(-1),
+        }
+        return batch, episodes, sim_s
+
+    def learn(self, batch) -> dict:
+        cfg, agent = self.cfg, self.agent
+        n = cfg.batch_size
+        clipfracs, approx_kl = [], torch.tensor(0.0)
+        for _epoch in range(cfg.update_epochs):
+            perm = torch.as_tensor(self.np_rng.permutation(n))
+            for start in range(0, n, cfg.minibatch_size):
+                mb = perm[start:start + cfg.minibatch_size]
+                dist = agent.dist(batch["obs"][mb])
+                newlogp = dist.log_prob(batch["act"][mb]).sum(-1)
+                entropy = dist.entropy().sum(-1).mean()
+                newv = agent.value(batch["obs"][mb])
+                logratio = newlogp - batch["logp"][mb]
+                ratio = logratio.exp()
+                with torch.no_grad():
+                    approx_kl = ((ratio - 1) - logratio).mean()
+                    clipfracs.append(((ratio - 1.0).abs() > cfg.clip_coef).float().mean().item())
+                adv = batch["adv"][mb]
+                if cfg.norm_adv:
+                    adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+                pg_loss = torch.max(-adv * ratio, -adv * torch.clamp(ratio, 1 - cfg.clip_coef, 1 + cfg.clip_coef)).mean()
+                if cfg.clip_vloss:
+                    v_clip = batch["val"][mb] + torch.clamp(newv - batch["val"][mb], -cfg.clip_coef, cfg.clip_coef)
+                    v_loss = 0.5 * torch.max((newv - batch["ret"][mb]) ** 2, (v_clip - batch["ret"][mb]) ** 2).mean()
+                else:
+                    v_loss = 0.5 * ((newv - batch["ret"][mb]) ** 2).mean()
+                loss = pg_loss - cfg.ent_coef * entropy + cfg.vf_coef * v_loss
+                self.optimizer.zero_grad()
+                loss.backward()
+                nn.utils.clip_grad_norm_(agent.parameters(), cfg.max_grad_norm)
+                self.optimizer.step()
+            if cfg.target_kl is not None and approx_kl > cfg.target_kl:
+                break
+        y, v = batch["ret"], batch["val"]
+        var_y = torch.var(y)
+        return {
+            "policy_loss": pg_loss.item(), "value_loss": v_loss.item(), "entropy": entropy.item(),
+            "approx_kl": approx_kl.item(), "clipfrac": float(np.mean(clipfracs)),
+            "explained_variance": float("nan") if var_y == 0 else float(1 - torch.var(y - v) / var_y),
+        }
+
+    def update(self) -> dict:
+        """One PPO iteration: learning rate, rollout, curriculum, gradient steps. Returns its log row."""
+        cfg = self.cfg
+        t0 = time.perf_counter()
+        if cfg.anneal_lr:
+            frac = 1.0 - self.update_index / cfg.num_updates
+            self.optimizer.param_groups[0]["lr"] = max(frac, 0.0) * cfg.learning_rate
+        batch, episodes, sim_s = self.rollout()
+        t1 = time.perf_counter()
+        losses = self.learn(batch)
+        t2 = time.perf_counter()
+        # Table 1: R_pe from the episodes collected so far; r_c for the next rollout
+        self.curriculum.record(e[0] for e in episodes)
+        r_c_used = self.env.r_c
+        self.env.r_c = self.curriculum.update(self.global_step)
+        self.update_index += 1
+        dt = t2 - t0
+        self.wall_s += dt
+        ep = np.array(episodes, dtype=np.float64).reshape(-1, 4)
+        row = {
+            "update": self.update_index, "global_step": self.global_step, "wall_s": round(self.wall_s, 3),
+            "steps_per_s": cfg.batch_size / dt, "episodes": len(episodes),
+            "episode_return": ep[:, 0].mean() if len(ep) else float("nan"),
+            "episode_length": ep[:, 1].mean() if len(ep) else float("nan"),
+            "success": ep[:, 2].mean() if len(ep) else float("nan"),
+            "collision": ep[:, 3].mean() if len(ep) else float("nan"),
+            "timeout": (1 - ep[:, 2] - ep[:, 3]).mean() if len(ep) else float("nan"),
+            "r_c": r_c_used, "r_pe": self.curriculum.r_pe, "curriculum_class": self.curriculum.klass,
+            **losses,
+            "learning_rate": self.optimizer.param_groups[0]["lr"],
+            "action_std": float(self.agent.log_std.detach().exp().mean()),
+            "rollout_s": t1 - t0, "update_s": t2 - t1, "sim_s": sim_s,
+        }
+        return row
+
+    # -- checkpoints ----------------------------------------------------------------------
+    def state_dict(self) -> dict:
+        return {
+            "format": 1,
+            "config": asdict(self.cfg),
+            "agent": self.agent.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "curriculum": self.curriculum.state_dict(),
+            "env": self.env.state_dict(),
+            "next_obs": self.next_obs,
+            "torch_rng": self.torch_gen.get_state(),
+            "np_rng": self.np_rng.bit_generator.state,
+            "update_index": self.update_index,
+            "global_step": self.global_step,
+            "wall_s": self.wall_s,
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        self.agent.load_state_dict(state["agent"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.curriculum.load_state_dict(state["curriculum"])
+        obs = self.env.load_state_dict(state["env"])
+        self.next_obs = np.asarray(state["next_obs"], dtype=np.float32)
+        if not np.array_equal(obs, self.next_obs):
+            raise RuntimeError("checkpoint replay did not reproduce the vehicles' state (plant changed?)")
+        self.torch_gen.set_state(state["torch_rng"])
+        self.np_rng.bit_generator.state = state["np_rng"]
+        self.update_index = int(state["update_index"])
+        self.global_step = int(state["global_step"])
+        self.wall_s = float(state["wall_s"])
+
+    def save(self, path: Path) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".tmp")
+        torch.save(self.state_dict(), tmp)
+        os.replace(tmp, path)
+
+    @classmethod
+    def from_checkpoint(cls, path, total_steps: int | None = None) -> "Trainer":
+        state = load_checkpoint(path)
+        cfg = PPOConfig.from_dict(state["config"])
+        if total_steps is not None:
+            cfg.total_steps = int(total_steps)
+        trainer = cls(cfg)
+        trainer.load_state_dict(state)
+        return trainer
+
+
+def load_checkpoint(path) -> dict:
+    return torch.load(path, map_location="cpu", weights_only=False)
+
+
+# ---------------------------------------------------------------------------- the run ---
+def train(cfg: PPOConfig | None = None, out_dir=None, resume=None, total_steps: int | None = None,
+          progress: bool | None = None, log=print) -> Trainer:
+    """Train (or resume) a run; writes config.json, progress.csv, TensorBoard events and
+    checkpoints/{latest,final}.pt under out_dir. Returns the Trainer."""
+    if resume is not None:
+        trainer = Trainer.from_checkpoint(resume, total_steps=total_steps)
+        cfg = trainer.cfg
+    else:
+        trainer = Trainer(cfg or PPOConfig())
+        cfg = trainer.cfg
+    if progress is not None:
+        cfg.progress = progress
+    out = Path(out_dir) if out_dir is not None else None
+    writer = csv_file = csv_writer = None
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "config.json").write_text(json.dumps(asdict(cfg), indent=2) + "\n")
+        new = not (out / "progress.csv").exists() or resume is None
+        csv_file = open(out / "progress.csv", "w" if new else "a", newline="")
+        csv_writer = csv.DictWriter(csv_file, fieldnames=(*LOG_FIELDS, "sim_s"), extrasaction="ignore")
+        if new:
+            csv_writer.writeheader()
+        try:
+            from torch.utils.tensorboard import SummaryWriter
+
+            writer = SummaryWriter(str(out / "tb"))
+        except Exception as exc:  # tensorboard missing: CSV only
+            log(f"tensorboard disabled: {exc}")
+    bar = None
+    if cfg.progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=cfg.num_updates * cfg.batch_size, initial=trainer.global_step, unit="step",
+                   unit_scale=True, dynamic_ncols=True, mininterval=2.0)
+    try:
+        while trainer.update_index < cfg.num_updates:
+            row = trainer.update()
+            if csv_writer:
+                csv_writer.writerow(row)
+                csv_file.flush()
+            if writer:
+                for k, v in row.items():
+                    if k not in ("update", "global_step") and v == v:
+                        writer.add_scalar(f"train/{k}", v, row["global_step"])
+            if bar:
+                bar.update(cfg.batch_size)
+                bar.set_postfix(ret=f"{row['episode_return']:.2f}", succ=f"{row['success']:.2f}",
+                                coll=f"{row['collision']:.3f}", r_c=row["r_c"], sps=f"{row['steps_per_s']:.0f}")
+            last = trainer.update_index == cfg.num_updates
+            if out is not None and (last or trainer.update_index % cfg.checkpoint_every == 0):
+                trainer.save(out / "checkpoints" / "latest.pt")
+                if last:
+                    trainer.save(out / "checkpoints" / "final.pt")
+    finally:
+        if bar:
+            bar.close()
+        if writer:
+            writer.close()
+        if csv_file:
+            csv_file.close()
+    return trainer
