@@ -75,6 +75,11 @@ def _main(args) -> int:
         raise UserError(f"--rate {args.rate}: must be positive")
     if args.policy and not Path(args.policy).exists():
         raise UserError(f"--policy {args.policy}: no such file")
+    if not args.policy:
+        from mapless.controller.policy import DEFAULT_POLICY
+
+        if not DEFAULT_POLICY.exists():
+            raise UserError(f"no policy: the shipped {DEFAULT_POLICY} is not there yet; pass --policy FILE.onnx")
     key = None
     if args.signing_key:
         if not Path(args.signing_key).exists():
