@@ -68,12 +68,24 @@ def find_controllers(policies_dir: Path, planners: list) -> Controllers:
             if cand.is_file():
                 curves[m] = cand
                 break
+    shown = _shown(policies_dir)
     for m in MODELS:
         if m not in policies:
-            missing.append(f"{_label(m)}: no policy ({policies_dir}/{m}.onnx not found): its rows are left out")
+            missing.append(f"{_label(m)}: no policy ({shown}/{m}.onnx not found): its rows are left out")
         if m not in curves:
-            missing.append(f"{_label(m)}: no training curve ({policies_dir}/{m}.csv or {m}_progress.csv not found)")
+            missing.append(f"{_label(m)}: no training curve ({shown}/{m}.csv or {m}_progress.csv not found)")
     return Controllers(policies, curves, list(planners), missing)
+
+
+def _shown(path: Path) -> str:
+    """A path as the report prints it: relative to the checkout (or the working directory) when inside it."""
+    path = Path(path).resolve()
+    for base in (Path(__file__).resolve().parents[2], Path.cwd()):
+        try:
+            return str(path.relative_to(base))
+        except ValueError:
+            continue
+    return str(path)
 
 
 def _curriculum_of(path: Path) -> str | None:
