@@ -67,3 +67,18 @@ def test_route_through_bundled_scenario():
         route(load_scenario("training"))
     rt = route(load_scenario("training"), targets=[(90.0, 300.0)])
     assert np.isfinite(rt.length_m)
+
+
+def test_random_maps_feasible_and_resolution_independent():
+    rng = np.random.default_rng(4)
+    for _ in range(3):
+        circles = [(rng.uniform(20, 80), rng.uniform(20, 80), rng.uniform(3, 8)) for _ in range(8)]
+        params = {**OPEN, "walls": True, "obstacles": "; ".join(f"circle {n} {e} {r}" for n, e, r in circles)}
+        geo = _Geometry(_geometry_key(params))
+        a, b = (5.0, 5.0), (95.0, 95.0)
+        length, pts = shortest_path(params, a, b, C)
+        assert math.isfinite(length) and length >= math.dist(a, b) - 1e-9
+        assert _feasible(params, pts, C) and geo.point(pts[0]) > C
+        fine, _ = shortest_path(params, a, b, C, resolution_m=0.25)
+        assert fine == pytest.approx(length, rel=0.005)
+        assert length == pytest.approx(float(np.sum(np.hypot(*np.diff(pts, axis=0).T))))
