@@ -298,3 +298,44 @@ def test_ppo_learns_obstacle_free_reach():
     assert after["success"] >= 0.7, after
     early, late = np.nanmean(returns[:8]), np.nanmean(returns[-8:])
     assert late > early + 0.3
+
+
+# --------------------------------------------------------------------------- CLI ---
+def test_train_cli_refuses_bad_input(tmp_path, capsys):
+    from mapless.cli import main
+
+    assert main(["train", "--scenario", "no-such-scenario", "--out", str(tmp_path / "r")]) == 2
+    assert "no-such-scenario" in capsys.readouterr().err
+    assert main(["train", "--resume", str(tmp_path / "missing.pt"), "--out", str(tmp_path / "r")]) == 2
+    assert main(["train", "--random-current", "9", "--out", str(tmp_path / "r")]) == 2
+
+
+def test_train_cli_writes_logs_and_checkpoints(tmp_path):
+    import csv
+
+    from mapless.cli import main
+
+    out = tmp_path / "run"
+    args = ["train", "--curriculum", "model3", "--scenario", "training", "--steps", "512", "--seed", "4", "--out", str(out),
+            "--envs", "4", "--rollout", "64", "--minibatches", "4", "--epochs", "1", "--no-progress"]
+    assert main(args) == 0
+    rows = list(csv.DictReader(open(out / "progress.csv")))
+    assert len(rows) == 2 and rows[-1]["global_step"] == "512"
+    for key in ("episode_return", "success", "collision", "r_c", "policy_loss", "value_loss", "steps_per_s"):
+        assert key in rows[0]
+    assert (out / "checkpoints" / "final.pt").is_file() and list((out / "tb").iterdir())
+    assert main(args) == 2  # the run directory is taken
+    assert main(["train", "--resume", str(out / "checkpoints" / "final.pt"), "--steps", "768", "--out", str(out),
+                 "--no-progress"]) == 0
+    rows = list(csv.DictReader(open(out / "progress.csv")))
+    assert [r["global_step"] for r in rows] == ["256", "512", "768"]
+
+
+def test_bench_train_reports_the_projection():
+    import argparse
+
+    from mapless.training.bench import bench_train
+
+    r = bench_train(argparse.Namespace(scenario="training", envs=4, threads=1, updates=1, minibatches=4, epochs=1, bf16=False))
+    assert r["projected_1e7_minutes"] > 0 and 0 < r["share_simulator"] < 1
+    assert r["rollout_env_steps_per_s"] > 0 and r["update_samples_per_s"] > 0

@@ -20,6 +20,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--scenario", default="training", help="scenario (default training)")
     parser.add_argument("--envs", type=int, default=None, help="vehicles (default: PPOConfig's)")
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: PPOConfig's)")
+    parser.add_argument("--minibatches", type=int, default=None, help="minibatches per epoch (default: PPOConfig's)")
+    parser.add_argument("--epochs", type=int, default=None, help="epochs per update (default: PPOConfig's)")
+    parser.add_argument("--bf16", action="store_true", help="gradient steps under bfloat16 autocast")
     parser.add_argument("--updates", type=int, default=3, help="PPO updates to time (default 3, after one warm-up)")
 
 
@@ -34,6 +37,11 @@ def bench_train(args) -> dict:
         cfg.num_envs = int(args.envs)
     if getattr(args, "threads", None):
         cfg.threads = int(args.threads)
+    if getattr(args, "minibatches", None):
+        cfg.num_minibatches = int(args.minibatches)
+    if getattr(args, "epochs", None):
+        cfg.update_epochs = int(args.epochs)
+    cfg.bf16 = bool(getattr(args, "bf16", False))
     n_updates = max(1, int(getattr(args, "updates", 3) or 3))
     trainer = Trainer(cfg)
 
@@ -75,6 +83,7 @@ def bench_train(args) -> dict:
         "update_epochs": cfg.update_epochs,
         "minibatch_size": cfg.minibatch_size,
         "network": f"{cfg.layers}x{cfg.hidden} SiLU, actor + critic",
+        "bf16": cfg.bf16,
         "torch_threads": torch.get_num_threads(),
         "cpu_count": os.cpu_count(),
         "load_average_1min": round(load, 2),

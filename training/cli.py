@@ -29,6 +29,7 @@ def register(sub) -> None:
     p.add_argument("--gamma", type=float, default=None, help="discount (default 0.99)")
     p.add_argument("--threads", type=_positive_int, default=None, help="torch threads (default 1: on a shared 2-core machine 2 threads collapse under load)")
     p.add_argument("--checkpoint-every", type=_positive_int, default=None, help="updates between checkpoints (default 50)")
+    p.add_argument("--bf16", action="store_true", help="gradient steps under bfloat16 autocast (faster on AMX CPUs; experimental)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_train)
 
@@ -78,6 +79,7 @@ def _train(args) -> int:
         if v is not None:
             setattr(cfg, name, v)
     cfg.progress = not args.no_progress
+    cfg.bf16 = bool(args.bf16)
     if cfg.batch_size % cfg.num_minibatches:
         raise UserError(f"--minibatches {cfg.num_minibatches} must divide envs x rollout = {cfg.batch_size}")
     trainer = train(cfg, out_dir=out)

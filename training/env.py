@@ -401,3 +401,31 @@ def evaluate(policy, scenario="training", episodes: int = 1000, num_envs: int = 
         "random_current": float(random_current),
         "seed": int(seed),
     }
+
+
+def _main(argv=None) -> int:
+    """`python -m mapless.training.env --policy P.onnx [--scenario S] [--episodes N] [--current N,E]`:
+    evaluate an exported policy with this environment (noise-free sensors, the scenario's start)."""
+    import argparse
+    import json
+
+    from mapless.training.export import OnnxPolicy
+
+    p = argparse.ArgumentParser(prog="python -m mapless.training.env", description=_main.__doc__)
+    p.add_argument("--policy", required=True)
+    p.add_argument("--scenario", default="training")
+    p.add_argument("--episodes", type=int, default=1000)
+    p.add_argument("--envs", type=int, default=100)
+    p.add_argument("--seed", type=int, default=12345)
+    p.add_argument("--current", default=None, help="NORTH,EAST in m/s")
+    p.add_argument("--random-current", type=float, default=0.0)
+    a = p.parse_args(argv)
+    cur = tuple(float(x) for x in a.current.split(",")) if a.current else None
+    res = evaluate(OnnxPolicy(a.policy), a.scenario, episodes=a.episodes, num_envs=a.envs, seed=a.seed, current=cur,
+                   random_current=a.random_current)
+    print(json.dumps(res))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(_main())

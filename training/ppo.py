@@ -61,6 +61,9 @@ class PPOConfig:
     norm_adv: bool = True
     target_kl: float | None = None  # stop an update's epochs early above this KL (None: never)
     adam_eps: float = 1e-5
+    bf16: bool = False  # gradient steps under bfloat16 autocast (AMX/AVX-512 CPUs: ~2-3x at minibatch >= 1024);
+    # the rollout, the log-probabilities, the ratio and the losses stay float32. Off by default: not yet
+    # validated on a full run.
     # networks (Section 3.1)
     hidden: int = 512
     layers: int = 3
@@ -281,10 +284,13 @@ class Trainer:
             perm = torch.as_tensor(self.np_rng.permutation(n))
             for start in range(0, n, cfg.minibatch_size):
                 mb = perm[start:start + cfg.minibatch_size]
-                dist = agent.dist(batch["obs"][mb])
+                with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.bf16):
+                    mean = agent.actor(batch["obs"][mb])
+                    newv = agent.value(batch["obs"][mb])
+                mean, newv = mean.float(), newv.float()
+                dist = torch.distributions.Normal(mean, agent.log_std.exp().expand_as(mean))
                 newlogp = dist.log_prob(batch["act"][mb]).sum(-1)
                 entropy = dist.entropy().sum(-1).mean()
-                newv = agent.value(batch["obs"][mb])
                 logratio = newlogp - batch["logp"][mb]
                 ratio = logratio.exp()
                 with torch.no_grad():
