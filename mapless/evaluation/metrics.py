@@ -201,6 +201,8 @@ def format_summary(s: dict) -> str:
         r = s.get("distance_ratio_to_optimum")
         lines.append(f"optimum route     {s['optimum_m']:.2f} m (map-aware, clearance {s.get('optimum_clearance_m', 0.5):g} m)"
                      + (f"; distance / optimum {r:.3f}" if r else ""))
+        if s.get("optimum_time_s"):
+            lines.append(f"optimum time      {s['optimum_time_s']:.2f} s (the optimum at top speed plus the current's: a lower bound)")
     for row in s.get("per_target", []):
         lines.append(
             f"  target {row['target']:2d}: reached {100 * (row['reached_rate'] or 0):5.1f} %"
