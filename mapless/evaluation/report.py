@@ -88,16 +88,33 @@ def _shown(path: Path) -> str:
     return str(path)
 
 
-def _curriculum_of(path: Path) -> str | None:
+def _metadata(path: Path) -> dict:
     try:
         import onnxruntime as ort
 
         opts = ort.SessionOptions()
         opts.log_severity_level = 3
         s = ort.InferenceSession(str(path), sess_options=opts, providers=["CPUExecutionProvider"])
-        return s.get_modelmeta().custom_metadata_map.get("mapless.curriculum")
+        return dict(s.get_modelmeta().custom_metadata_map)
     except Exception:
-        return None
+        return {}
+
+
+def _curriculum_of(path: Path) -> str | None:
+    return _metadata(path).get("mapless.curriculum")
+
+
+def _controller_lines(ctl: Controllers) -> list[str]:
+    out = ["## Controllers evaluated", ""]
+    for m, p in sorted(ctl.policies.items()):
+        md = _metadata(p)
+        info = ", ".join(f"{k.split('.', 1)[1]} {md[k]}" for k in ("mapless.curriculum", "mapless.steps", "mapless.scenario",
+                                                                   "mapless.seed", "mapless.random_current") if k in md)
+        out.append(f"- {_label(m)}: `{_shown(p)}`" + (f" ({info})" if info else ""))
+    for pl in ctl.planners:
+        out.append(f"- {pl} (reactive baseline): `mapless.evaluation.planners`, the ten sonars and the target's "
+                   "body-frame position only, parameters tuned on generated worlds (docs/evaluation.md)")
+    return out + [""]
 
 
 def _label(name: str) -> str:
@@ -251,6 +268,7 @@ def write_report(out_dir: Path, episodes: int = 1000, seed: int = 0, policies_di
         "is possible because a target counts as reached when the hull touches its 3 m circle).",
         "",
     ]
+    lines += _controller_lines(ctl)
     if ctl.missing:
         lines += ["## Missing inputs (reported, not filled in)", ""] + [f"- {m}" for m in ctl.missing] + [""]
 
