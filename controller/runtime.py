@@ -16,6 +16,8 @@ MANUAL_CONTROL goes out every tick, changed or not (ArduSub's pilot-input failsa
 steady stream). The vehicle's messages are forwarded to --gcs with the controller's own
 status, and everything sent and received is written to a .tlog.
 
+In real time the loop's clock starts just after a sonar frame arrives (the sonars are sampled
+at the control rate), so every tick uses a fresh sample; the deadlines are absolute from there.
 In lockstep (SITL) the loop ticks on the vehicle's simulated frames instead of the monotonic
 clock: the vehicle advances one control step per command, so the run is as fast as both ends.
 """
@@ -556,6 +558,19 @@ class Controller:
         work = time.perf_counter() - t_work0
         self.loop_stats.add(TickRecord(k, now, lateness, sensor_age, filter_s, infer_s, send_s, work))
 
+    def _sonar_phase(self, wait: float = 1.0, margin: float = 0.08) -> float:
+        """Start of the loop's clock: just after a sonar frame arrives, so each tick finds the
+        sonar sample at its freshest (the sonars are sampled at the control rate). Falls back to
+        now when no complete frame comes within `wait`."""
+        end = time.monotonic() + wait
+        last = np.nanmax(self.v.sonar_rx) if not np.all(np.isnan(self.v.sonar_rx)) else None
+        while time.monotonic() < end:
+            self.pump(0.01)
+            rx = self.v.sonar_rx
+            if not np.any(np.isnan(rx)) and (last is None or rx.min() > last) and rx.max() - rx.min() < 0.4:
+                return float(rx.max()) + margin
+        return time.monotonic()
+
     def _set_vehicle_current(self, seq: int) -> None:
         """Tell the vehicle which target we fly to now (it then watches for that one)."""
         from mapless.mavlink.link import mavlink
@@ -608,8 +623,7 @@ class Controller:
     def disarm(self) -> None:
         from mapless.mavlink.link import mavlink
 
-        for _ in range(2):
-            self._send_manual(0.0, 0.0)
+        self._send_manual(0.0, 0.0)
         if self.armed_by_us:
             res = self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (0, 0, 0, 0, 0, 0, 0), timeout=0.5, tries=3)
             self.log("disarmed" if res == mavlink.MAV_RESULT_ACCEPTED else "disarm not acknowledged")
@@ -676,7 +690,7 @@ class Controller:
                 k += 1
             else:
                 if loop.t0 is None:
-                    loop.start()
+                    loop.start(self._sonar_phase())
                 k, due, lateness = loop.wait_next(lambda t: self.pump(t))
                 self.pump()
                 self.tick(k, lateness)
@@ -714,6 +728,7 @@ class Controller:
             "failsafe_history": [{"t": t, "kind": k, "text": x} for t, k, x in self.failsafe.history],
             "events": self.events,
             "rx_messages": self.rx_count,
+            "receive_errors": self.conn.mav.total_receive_errors if self.conn is not None else None,
             "tx_messages": self.tx_count,
             "signing": self.signing.as_dict(self.conn) if self.signing else None,
             "tlog": self.cfg.tlog,

@@ -642,6 +642,7 @@ class PlantServer:
             "collision_t": self.collision_t,
             "distance_m": self.distance,
             "manual_control": self.manual_count,
+            "receive_errors": self.conn.mav.total_receive_errors,
             "manual_control_ignored": self.manual_ignored,
             "commands": {str(k): v for k, v in self.commands.items()},
             "signing": self.signing.as_dict(self.conn) if self.signing else None,
