@@ -713,7 +713,7 @@ class Controller:
 
     def summary(self, wall: float) -> dict:
         elapsed = self.clock_since_start()
-        s = self.loop_stats.summary(elapsed if elapsed > 0 else None)
+        s = self.loop_stats.summary()  # rate from the ticks themselves: n / (t_last - t_first + period)
         return {
             "targets_total": self.mission.total,
             "targets_reached_estimate": len(self.mission.reached),
