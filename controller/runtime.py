@@ -117,6 +117,14 @@ class Controller:
         self.cfg = cfg
         # the policy first: a wrong model is refused before a connection is even opened
         self.policy = load_policy(cfg.policy)
+        self._period_note = None
+        try:
+            trained = float(self.policy.metadata.get("mapless.control_period_s", "nan"))
+            if math.isfinite(trained) and abs(trained - 1.0 / cfg.rate) > 1e-6:
+                self._period_note = (f"note: the policy was trained for a {trained:g} s step, the loop runs at "
+                                     f"{cfg.rate:g} Hz ({1.0 / cfg.rate:g} s)")
+        except ValueError:
+            pass
         self.mission = load_mission_file(cfg.mission) if cfg.mission else Mission()
         self.mission_from_file = bool(cfg.mission)
         if cfg.max_steps_per_target and not self.mission.max_steps_per_target:
@@ -631,6 +639,8 @@ class Controller:
 
     def run(self) -> dict:
         self.open()
+        if self._period_note:
+            self.log(self._period_note)
         t_wall0 = time.monotonic()
         try:
             self.wait_vehicle()
