@@ -6,8 +6,9 @@
   warm-up; median and p99 in ms. Goal: p99 < 0.5 ms.
 * jitter: the fixed-rate loop at --rate (2 Hz) doing a real tick (filter estimate, observation,
   inference, MANUAL_CONTROL over loopback UDP); p99 of (wake-up - deadline) in ms. Goal < 2 ms.
-  Measured with default scheduling, then (where permitted) with SCHED_FIFO, the vehicle setting
-  of controller/README.md; jitter_p99_ms is the latter when it ran (jitter_sched says which).
+  Inference and jitter are measured with default scheduling, then (where permitted) with
+  SCHED_FIFO, the vehicle setting of controller/README.md; the headline keys are the latter when
+  it ran (`sched` says which) and the *_default_sched keys keep the former.
 * SITL: `mapless sitl` in lockstep (two processes, UDP loopback), simulated flight time over
   wall time. Goal >= 200x real time.
 * controller_rss_mb: the controller process's peak resident memory in that SITL run.
@@ -179,21 +180,22 @@ def bench_controller(args) -> dict:
             note = "stand-in 15-512-512-512-2 Swish MLP with random weights (controller/policies/default.onnx missing)"
     policy = load_policy(policy_path)
     result = {"benchmark": "controller", "policy": policy_path if note is None else "stand-in", "policy_note": note}
-    result.update(_inference(policy, getattr(args, "inference_runs", 5000)))
+    runs = getattr(args, "inference_runs", 5000)
     rate, ticks = getattr(args, "rate", 2.0), getattr(args, "ticks", 40)
-    default = _jitter(policy, rate, ticks)
+    default = {**_inference(policy, runs), **_jitter(policy, rate, ticks)}
     result.update(default)
-    result["jitter_sched"] = "default"
+    result["sched"] = "default"
     if not getattr(args, "no_fifo", False) and set_realtime_priority(20) == "fifo":
-        # the deployment setting (systemd CPUSchedulingPolicy=fifo): the figure the goal is for
+        # the deployment setting (systemd CPUSchedulingPolicy=fifo, controller/README.md): the
+        # headline figures; the default-scheduling ones stay in the JSON beside them
         try:
-            fifo = _jitter(policy, rate, ticks)
+            fifo = {**_inference(policy, runs), **_jitter(policy, rate, ticks)}
         finally:
             reset_priority()
         result.update(fifo)
-        result["jitter_sched"] = "fifo"
-        result["jitter_p99_ms_default_sched"] = default["jitter_p99_ms"]
-        result["jitter_max_ms_default_sched"] = default["jitter_max_ms"]
+        result["sched"] = "fifo"
+        for k in ("inference_p50_ms", "inference_p99_ms", "jitter_p99_ms", "jitter_max_ms"):
+            result[k + "_default_sched"] = default[k]
     if not getattr(args, "no_sitl", False):
         result.update(_sitl(policy_path, getattr(args, "sitl_scenario", "multi-target"),
                             getattr(args, "sitl_max_time", 600.0), getattr(args, "repeats", 3)))
