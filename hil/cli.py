@@ -73,6 +73,7 @@ def _main(args) -> int:
 
     if not args.rate > 0:
         raise UserError(f"--rate {args.rate}: must be positive")
+    impair = LinkImpairment.parse(args.impair, seed=args.seed)
     if args.policy and not Path(args.policy).exists():
         raise UserError(f"--policy {args.policy}: no such file")
     if not args.policy:
@@ -86,7 +87,7 @@ def _main(args) -> int:
             raise UserError(f"--signing-key {args.signing_key}: no such file")
         key = args.signing_key
     cfg = HilConfig(scenario=args.scenario, link=args.link, baud=args.baud,
-                    impair=LinkImpairment.parse(args.impair, seed=args.seed), duration=args.duration,
+                    impair=impair, duration=args.duration,
                     policy=args.policy, rate=args.rate, out_dir=args.out, json_out=args.json_out, signing_key=key,
                     telemetry_period=args.telemetry_period, timeout=args.timeout, plot=not args.no_plot,
                     quiet=args.quiet)

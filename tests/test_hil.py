@@ -124,9 +124,10 @@ def test_transport_latency_over_serial_57600_is_under_one_period(serial_run):
     rows = [r for r in _rows(s) if r["latency_ms"] is not None]
     assert len(rows) >= 20
     transport = sorted(r["downlink_ms"] + r["uplink_ms"] + r["plant_wait_ms"] for r in rows)
-    assert transport[int(0.99 * (len(transport) - 1))] < PERIOD * 1000.0
-    # end to end is the transport plus the sample's age at the tick, which is below one period + the downlink
-    assert s["latency_p99_ms"] < 2 * PERIOD * 1000.0
+    p99 = transport[int(0.99 * (len(transport) - 1))]
+    assert p99 < PERIOD * 1000.0
+    # end to end adds the wait for the tick: less than one period after the sample arrived
+    assert s["latency_p99_ms"] < PERIOD * 1000.0 + p99 + 100.0
 
 
 @pytest.mark.xfail(strict=False, reason="the controller's loop is not phase-aligned to the vehicle's sonar frames: "
