@@ -421,6 +421,7 @@ class _Relay:
         self._lock = threading.Lock()
         self.thread = None
         self.errors = 0
+        self.last_error = None
 
     def start(self):
         self.t0 = time.monotonic()
@@ -469,13 +470,18 @@ class _Relay:
                 time.sleep(0.01)
                 continue
             now = time.monotonic()
-            with self._lock:
-                for s in ready:
-                    data = self._read(s)
-                    if data:
-                        self.channels[dir_of[id(s)]].feed(data, now)
-                for d, ch in self.channels.items():
-                    ch.poll(now, self._writer(d))
+            try:
+                with self._lock:
+                    for s in ready:
+                        data = self._read(s)
+                        if data:
+                            self.channels[dir_of[id(s)]].feed(data, now)
+                    for d, ch in self.channels.items():
+                        ch.poll(now, self._writer(d))
+            except Exception as exc:  # noqa: BLE001 - the link must outlive a bad tap or a failed write
+                self.errors += 1
+                self.last_error = repr(exc)
+                time.sleep(0.001)
 
     def close(self):
         self._stop.set()
