@@ -305,11 +305,46 @@ class PlantServer:
             if msg.target_system == self.cfg.sysid:
                 if msg.custom_mode in ACCEPTED_MODES:
                     self.mode = msg.custom_mode
+        elif kind in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"):
+            if self._for_me(msg):
+                self.handle_param(msg)
         elif kind in ("MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_REQUEST_LIST",
                       "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_CLEAR_ALL", "MISSION_SET_CURRENT",
                       "MISSION_ACK"):
             if self._for_me(msg):
                 self.handle_mission(msg)
+
+    # -- parameters (the few an operator checks; ground stations load the list at connect) ------
+    def params(self) -> dict:
+        return {"SYSID_THISMAV": float(self.cfg.sysid), "SYSID_MYGCS": float(self.cfg.gcs_sysid),
+                "FS_PILOT_INPUT": 1.0, "FS_PILOT_TIMEOUT": float(self.cfg.pilot_timeout), "JS_GAIN_DEFAULT": 1.0,
+                "JS_GAIN_MAX": 1.0, "RNGFND1_MAX_CM": 2000.0}
+
+    def _param_value(self, name, index=None):
+        params = self.params()
+        names = list(params)
+        self.conn.mav.param_value_send(name.encode(), params[name], mavlink.MAV_PARAM_TYPE_REAL32, len(names),
+                                       names.index(name) if index is None else index)
+
+    def handle_param(self, msg):
+        kind = msg.get_type()
+        names = list(self.params())
+        if kind == "PARAM_REQUEST_LIST":
+            with self.batch:
+                for i, name in enumerate(names):
+                    self._param_value(name, i)
+        elif kind == "PARAM_REQUEST_READ":
+            name = msg.param_id if msg.param_index < 0 else (names[msg.param_index] if msg.param_index < len(names) else "")
+            if name in names:
+                self._param_value(name)
+        elif kind == "PARAM_SET":
+            name, value = msg.param_id, float(msg.param_value)
+            if name == "FS_PILOT_TIMEOUT" and value > 0:
+                self.cfg.pilot_timeout = value
+            elif name == "SYSID_MYGCS" and 1 <= value <= 255:
+                self.cfg.gcs_sysid = int(value)
+            if name in names:
+                self._param_value(name)  # the value now in force (unchanged when read-only)
 
     def ack(self, msg, result):
         self.conn.mav.command_ack_send(msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())

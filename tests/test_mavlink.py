@@ -216,3 +216,22 @@ def test_tlog_is_readable_by_pymavlink(tmp_path):
     hb = m.recv_match(type="HEARTBEAT")
     att = m.recv_match(type="ATTITUDE")
     assert hb.type == 12 and att.yaw == pytest.approx(1.0) and att._timestamp == pytest.approx(1.7e9 + 0.5)
+
+
+def test_parameters_for_ground_stations(vehicle):
+    srv, gcs = vehicle
+    assert _recv(gcs, "HEARTBEAT") is not None
+    gcs.mav.param_request_list_send(1, 1)
+    got = {}
+    end = time.monotonic() + 5
+    while time.monotonic() < end:
+        m = _recv(gcs, "PARAM_VALUE", timeout=1.0)
+        if m is None:
+            break
+        got[m.param_id] = m.param_value
+        if len(got) == m.param_count:
+            break
+    assert got["SYSID_MYGCS"] == 255 and got["FS_PILOT_TIMEOUT"] == pytest.approx(1.5)
+    gcs.mav.param_set_send(1, 1, b"FS_PILOT_TIMEOUT", 2.5, mavlink.MAV_PARAM_TYPE_REAL32)
+    m = _recv(gcs, "PARAM_VALUE", cond=lambda m: m.param_id == "FS_PILOT_TIMEOUT")
+    assert m.param_value == pytest.approx(2.5) and srv.cfg.pilot_timeout == pytest.approx(2.5)
