@@ -16,6 +16,8 @@ It behaves, for the parts the controller and a ground station use, like ArduSub 
   message / home position; a COMMAND_ACK for every command (UNSUPPORTED for the rest).
 * The mission protocol (upload and download, clear), MISSION_CURRENT and MISSION_ITEM_REACHED
   as the true vehicle reaches the targets (the FMU's target detection).
+* A few ArduSub parameters for ground stations (PARAM_REQUEST_LIST / _READ / PARAM_SET):
+  SYSID_THISMAV, SYSID_MYGCS, FS_PILOT_INPUT, FS_PILOT_TIMEOUT (settable), JS_GAIN_DEFAULT, ...
 
 Timing: real time (the plant advances every `telemetry_period` on the monotonic clock) or
 lockstep (the plant advances one control step when the controller's MANUAL_CONTROL for the
