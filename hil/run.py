@@ -437,6 +437,8 @@ def run_hil(cfg: HilConfig) -> dict:
                                            signed=bool(cfg.signing_key),
                                            telemetry_period=cfg.telemetry_period).items()
                    if k not in ("downlink", "uplink")},
+        "relay_errors": relay.errors,
+        "relay_last_error": relay.last_error,
         "timing_csv": str(csv_path),
         "latency_png": None,
         "controller_json": str(ctrl_json),
