@@ -213,3 +213,18 @@ def test_udp_with_every_impairment(env):
     assert c["down"]["dropped_loss"] > 0 and c["down"]["reordered"] > 0
     assert s["uplink_p50_ms"] >= 50.0 and s["downlink_p50_ms"] >= 50.0  # the delay is on the wire
     assert s["targets_reached"] == 1 and not s["collided"]
+
+
+def test_mapless_hil_command_over_udp(env, tmp_path, capsys):
+    from mapless.cli import main
+
+    scen = env["scenario"]("cli-udp", [[90.0, 300.0]])
+    out = tmp_path / "run.json"
+    rc = main(["hil", "--scenario", scen, "--link", "udp", "--impair", "loss=0.05,delay=20ms,seed=4", "--duration", "4",
+               "--policy", env["policy"], "--out", str(tmp_path / "hil"), "--json", str(out), "--no-plot"])
+    text = capsys.readouterr().out
+    assert rc == 0, text
+    s = json.loads(out.read_text())
+    assert s["link"] == "udp" and s["impairment"]["seed"] == 4 and s["impairment"]["down"]["loss"] == 0.05
+    assert s["ticks"] >= 6 and s["uplink_p50_ms"] >= 20.0
+    assert "hil: loop" in text and (tmp_path / "hil" / "timing.csv").exists()
