@@ -77,6 +77,15 @@ def test_shipped_policy_completes_multi_target_through_mavlink(tmp_path):
     assert Path(s["tlog"]).stat().st_size > 0 and Path(s["png"]).exists()
 
 
+@pytest.mark.skipif(not SHIPPED.exists(), reason="controller/policies/default.onnx is not there yet (trained by `mapless train`)")
+def test_shipped_policy_completes_multi_target_with_a_noisy_ins(tmp_path):
+    """The same mission with INS noise (0.5 m, 0.01 rad, 0.05 m/s): the Kalman filter's estimate
+    feeds the policy and decides arrival."""
+    s = run_sitl(load_scenario("multi-target"), str(SHIPPED), out_dir=str(tmp_path / "sitl"), ins_noise=True,
+                 show_progress=False, png=False)
+    assert s["targets_reached"] == s["targets_total"] == 10 and not s["collided"], s
+
+
 def test_sitl_flies_a_mission_with_summary_tlog_and_png(tmp_path, steer):
     scn = _scenario(tmp_path, [[90.0, 130.0], [110.0, 150.0]])
     s = run_sitl(scn, steer, out_dir=str(tmp_path / "out"), json_out=str(tmp_path / "s.json"), show_progress=False)
