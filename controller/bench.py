@@ -36,7 +36,7 @@ def add_arguments(p) -> None:
     p.add_argument("--rate", type=float, default=2.0)
     p.add_argument("--ticks", type=int, default=40, help="loop ticks for the jitter figure (40 at 2 Hz = 20 s)")
     p.add_argument("--sitl-scenario", default="multi-target")
-    p.add_argument("--sitl-max-time", type=float, default=600.0, help="simulated seconds of the SITL run at most")
+    p.add_argument("--sitl-max-time", type=float, default=1500.0, help="simulated seconds of the SITL run at most")
     p.add_argument("--repeats", type=int, default=3, help="SITL runs (median)")
     p.add_argument("--no-sitl", action="store_true")
     p.add_argument("--no-fifo", action="store_true", help="jitter with default scheduling only (no SCHED_FIFO run)")
@@ -198,7 +198,7 @@ def bench_controller(args) -> dict:
             result[k + "_default_sched"] = default[k]
     if not getattr(args, "no_sitl", False):
         result.update(_sitl(policy_path, getattr(args, "sitl_scenario", "multi-target"),
-                            getattr(args, "sitl_max_time", 600.0), getattr(args, "repeats", 3)))
+                            getattr(args, "sitl_max_time", 1500.0), getattr(args, "repeats", 3)))
     result["goals"] = {"inference_p99_ms": "< 0.5", "jitter_p99_ms": "< 2", "sitl_realtime_factor": ">= 200"}
     result["machine"] = f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores"
     result["load_average"] = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
