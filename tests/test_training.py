@@ -339,3 +339,13 @@ def test_bench_train_reports_the_projection():
     r = bench_train(argparse.Namespace(scenario="training", envs=4, threads=1, updates=1, minibatches=4, epochs=1, bf16=False))
     assert r["projected_1e7_minutes"] > 0 and 0 < r["share_simulator"] < 1
     assert r["rollout_env_steps_per_s"] > 0 and r["update_samples_per_s"] > 0
+
+
+def test_init_from_warm_starts_a_new_run(tmp_path):
+    a = Trainer(_tiny(scenario="training"))
+    a.update()
+    a.save(tmp_path / "a.pt")
+    b = Trainer(_tiny(scenario="training", init_from=str(tmp_path / "a.pt"), random_current=0.5, seed=9))
+    assert torch.equal(_params(a), _params(b)) and torch.equal(a.agent.obs_rms.var, b.agent.obs_rms.var)
+    assert b.global_step == 0 and b.update_index == 0
+    assert b.curriculum.state_dict()["returns"] == a.curriculum.state_dict()["returns"]

@@ -42,6 +42,8 @@ class PPOConfig:
     total_steps: int = 10_000_000  # environment steps (one vehicle, one 0.5 s control step)
     seed: int = 1
     random_current: float = 0.0  # > 0: a current per episode, any direction, speed U(0, this) m/s
+    init_from: str | None = None  # warm start: a checkpoint whose networks, observation normalisation and
+    # curriculum state this run starts from (a new run otherwise: fresh optimiser, step count and streams)
     # rollout
     num_envs: int = 128  # vehicles stepped together (one C call per control step)
     num_steps: int = 64  # steps per vehicle per update: batch = num_envs * num_steps
@@ -223,12 +225,20 @@ class Trainer:
         self.optimizer = torch.optim.Adam(self.agent.parameters(), lr=cfg.learning_rate, eps=cfg.adam_eps)
         self.curriculum = Curriculum(cfg.curriculum, window=cfg.r_pe_window, ratchet=cfg.model3_ratchet,
                                      model4_decay_steps=cfg.model4_decay_steps)
+        if cfg.init_from:
+            warm = load_checkpoint(cfg.init_from)
+            self.agent.load_state_dict(warm["agent"])
+            if warm["curriculum"]["name"] == cfg.curriculum:
+                self.curriculum.load_state_dict(warm["curriculum"])
+                if cfg.curriculum == "model4" and self.curriculum.model4_start is not None:
+                    self.curriculum.model4_start -= int(warm["global_step"])  # keep the decay where it was
         self.env.r_c = self.curriculum.r_c
         self.update_index = 0  # updates done
         self.global_step = 0
         self.wall_s = 0.0  # training time accumulated over resumes
         self.next_obs, _ = self.env.reset()
-        self.agent.obs_rms.update(self.next_obs)
+        if not cfg.init_from:
+            self.agent.obs_rms.update(self.next_obs)
 
     # -- one update ---------------------------------------------------------------------
     def rollout(self):
