@@ -308,6 +308,7 @@ def test_train_cli_refuses_bad_input(tmp_path, capsys):
     assert "no-such-scenario" in capsys.readouterr().err
     assert main(["train", "--resume", str(tmp_path / "missing.pt"), "--out", str(tmp_path / "r")]) == 2
     assert main(["train", "--random-current", "9", "--out", str(tmp_path / "r")]) == 2
+    assert main(["train", "--init-from", str(tmp_path / "missing.pt"), "--out", str(tmp_path / "r")]) == 2
 
 
 def test_train_cli_writes_logs_and_checkpoints(tmp_path):

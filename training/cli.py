@@ -21,6 +21,8 @@ def register(sub) -> None:
     p.add_argument("--resume", metavar="CHECKPOINT", help="continue from a checkpoint (its config; --steps may extend it)")
     p.add_argument("--random-current", type=float, default=0.0, metavar="V",
                    help="draw a current per episode: any direction, speed uniform in [0, V] m/s (default 0: the scenario's)")
+    p.add_argument("--sonar-noise", type=float, default=0.0, metavar="M",
+                   help="sonar range noise in training, 1 sigma in m (default 0; `mapless eval` tests with 0.1)")
     p.add_argument("--init-from", metavar="CHECKPOINT",
                    help="warm start a new run from a checkpoint's networks, normalisation and curriculum state")
     p.add_argument("--envs", type=_positive_int, default=None, help="vehicles stepped together (default 128)")
@@ -76,7 +78,9 @@ def _train(args) -> int:
     if args.init_from and not Path(args.init_from).is_file():
         raise UserError(f"--init-from {args.init_from}: no such checkpoint file")
     cfg = PPOConfig(scenario=args.scenario, curriculum=args.curriculum, seed=args.seed, random_current=args.random_current,
-                    init_from=str(args.init_from) if args.init_from else None)
+                    init_from=str(args.init_from) if args.init_from else None, sonar_noise=args.sonar_noise)
+    if not 0.0 <= cfg.sonar_noise <= 5.0:
+        raise UserError(f"--sonar-noise {cfg.sonar_noise}: must be in [0, 5] m")
     for opt, name in (("steps", "total_steps"), ("envs", "num_envs"), ("rollout", "num_steps"), ("epochs", "update_epochs"),
                       ("minibatches", "num_minibatches"), ("lr", "learning_rate"), ("gamma", "gamma"),
                       ("threads", "threads"), ("checkpoint_every", "checkpoint_every")):

@@ -42,6 +42,7 @@ class PPOConfig:
     total_steps: int = 10_000_000  # environment steps (one vehicle, one 0.5 s control step)
     seed: int = 1
     random_current: float = 0.0  # > 0: a current per episode, any direction, speed U(0, this) m/s
+    sonar_noise: float = 0.0  # sonar range noise, 1 sigma [m] (the plant's sonar_noise_std; `mapless eval` uses 0.1)
     init_from: str | None = None  # warm start: a checkpoint whose networks, observation normalisation and
     # curriculum state this run starts from (a new run otherwise: fresh optimiser, step count and streams)
     # rollout
@@ -218,7 +219,8 @@ class Trainer:
         self.torch_gen = torch.Generator().manual_seed(cfg.seed)
         self.np_rng = np.random.default_rng(cfg.seed)
         self.env = VectorAUVEnv(cfg.scenario, cfg.num_envs, seed=cfg.seed, random_current=cfg.random_current,
-                                reward_scale=cfg.reward_scale())
+                                reward_scale=cfg.reward_scale(),
+                                plant_parameters={"sonar_noise_std": cfg.sonar_noise} if cfg.sonar_noise else None)
         with torch.random.fork_rng():
             torch.manual_seed(cfg.seed)
             self.agent = Agent(cfg)
