@@ -81,6 +81,11 @@ class PlantServer:
 
         self.cfg = config
         self.scenario = scenario
+        for name in ("step", "telemetry_period"):
+            h = getattr(config, name)
+            if not (h > 0 and abs(round(h / 0.02) * 0.02 - h) < 1e-9):
+                raise UserError(f"--{name.replace('_', '-')} {h}: must be a positive multiple of the plant's "
+                                "0.02 s internal step")
         self._tmpdir = None
         if fmu_path is None:
             self._tmpdir = tempfile.TemporaryDirectory(prefix="mapless-plant-")
