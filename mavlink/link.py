@@ -143,7 +143,37 @@ def enable_signing(conn, key: bytes, link_id: int = 0) -> SigningStats:
         return False
 
     conn.setup_signing(key, sign_outgoing=True, allow_unsigned_callback=_reject, link_id=link_id)
+    conn.mav.check_signature = _checked_signature(conn.mav)
     return stats
+
+
+def _checked_signature(mav):
+    """pymavlink's check_signature with the order fixed: the signature first, then the stream's
+    timestamp. pymavlink stores a stream's timestamp before it compares the signature, so one
+    forged or line-corrupted frame with a far-future timestamp (the CRC does not cover the
+    signature block) made every later genuine frame "old" and locked the stream out."""
+
+    def check_signature(msgbuf, src_system, src_component) -> bool:
+        signing = mav.signing
+        h = hashlib.sha256()
+        h.update(signing.secret_key)
+        h.update(msgbuf[:-6])
+        if h.digest()[:6] != bytes(msgbuf[-6:]):
+            return False
+        tlow, thigh = mav.mav_sign_unpacker.unpack(msgbuf[-12:-6])
+        timestamp = tlow + (thigh << 32)
+        stream_key = (msgbuf[-13], src_system, src_component)
+        last = signing.stream_timestamps.get(stream_key)
+        if last is not None:
+            if timestamp <= last:
+                return False  # a replay, or out of order
+        elif timestamp + 6000 * 1000 < signing.timestamp:
+            return False  # a new stream more than a minute behind our clock
+        signing.stream_timestamps[stream_key] = timestamp
+        signing.timestamp = max(signing.timestamp, timestamp)
+        return True
+
+    return check_signature
 
 
 # -- geography ---------------------------------------------------------------------------------

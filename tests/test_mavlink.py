@@ -235,3 +235,36 @@ def test_parameters_for_ground_stations(vehicle):
     gcs.mav.param_set_send(1, 1, b"FS_PILOT_TIMEOUT", 2.5, mavlink.MAV_PARAM_TYPE_REAL32)
     m = _recv(gcs, "PARAM_VALUE", cond=lambda m: m.param_id == "FS_PILOT_TIMEOUT")
     assert m.param_value == pytest.approx(2.5) and srv.cfg.pilot_timeout == pytest.approx(2.5)
+
+
+def test_a_forged_signed_frame_neither_passes_nor_locks_the_stream_out():
+    key = bytes(range(32))
+    port = link.free_udp_port()
+    rx = link.connect(f"udpin:127.0.0.1:{port}", 1, 1)
+    stats = link.enable_signing(rx, key)
+    tx = link.connect(f"udpout:127.0.0.1:{port}", 255, 191)
+    tx.setup_signing(key, sign_outgoing=True)
+
+    def frame(x):
+        return bytes(mavlink.MAVLink_manual_control_message(1, x, 0, 500, 0, 0).pack(tx.mav))
+
+    def got():
+        time.sleep(0.05)
+        return [m.x for m in link.recv_messages(rx) if m.get_type() == "MANUAL_CONTROL"]
+
+    try:
+        first = frame(100)
+        tx.write(first)
+        assert got() == [100]
+        forged = bytearray(frame(200))
+        forged[-7] ^= 0x80  # the top bit of the 48-bit timestamp: the CRC does not cover it
+        tx.write(bytes(forged))
+        assert got() == []
+        tx.write(frame(300))
+        assert got() == [300]  # the genuine stream goes on
+        tx.write(first)  # a replay
+        assert got() == []
+        assert stats.rejected >= 2
+    finally:
+        rx.close()
+        tx.close()
