@@ -4,6 +4,7 @@
 policy of our contract: the input and output names, their shapes and element types, the
 metadata every exported policy carries (controller.contract.ONNX_METADATA), and the action
 ranges (probe observations must give finite actions inside ACTION_LOW..ACTION_HIGH).
+Recurrent policies (hidden state as extra inputs and outputs) are carried across ticks (Policy).
 
 onnxruntime only: the onboard runtime needs neither torch nor the onnx package.
 """
@@ -48,29 +49,77 @@ def probe_observations(n: int = 64, seed: int = 0) -> np.ndarray:
 
 
 class Policy:
-    """A checked ONNX policy: act(obs (15,)) -> action (2,) float32, clipped by the graph."""
+    """A checked ONNX policy: act(obs (15,)) -> action (2,) float32, clipped by the graph.
 
-    def __init__(self, path, session, metadata: dict):
+    Recurrent policies carry their hidden state as explicit inputs and outputs: every input
+    besides `observation` is a state, fed back from the output of the same name with `_in`
+    replaced by `_out` (h_in -> h_out), or else from the remaining outputs in order. Symbolic
+    dimensions are 1 (one vehicle); the state starts at zero and reset_state() zeroes it (the
+    controller does so at mission start and when a failsafe engages or clears).
+    """
+
+    def __init__(self, path, session, metadata: dict, state_pairs=()):
         self.path = str(path)
         self.session = session
         self.metadata = metadata
         self._buf = np.zeros((1, OBS_DIM), dtype=np.float32)
         self.last_inference_s = 0.0
+        self.state_pairs = list(state_pairs)  # (input name, output name, shape)
+        self._fetch = [ONNX_OUTPUT_NAME] + [o for _, o, _ in self.state_pairs]
+        self.state = {}
+        self.reset_state()
+
+    @property
+    def recurrent(self) -> bool:
+        return bool(self.state_pairs)
+
+    def reset_state(self) -> None:
+        self.state = {i: np.zeros(shape, dtype=np.float32) for i, _, shape in self.state_pairs}
 
     def act(self, obs) -> np.ndarray:
         self._buf[0] = obs
+        feeds = {ONNX_INPUT_NAME: self._buf, **self.state} if self.state_pairs else {ONNX_INPUT_NAME: self._buf}
         t0 = time.perf_counter()
-        out = self.session.run([ONNX_OUTPUT_NAME], {ONNX_INPUT_NAME: self._buf})[0]
+        outs = self.session.run(self._fetch, feeds)
         self.last_inference_s = time.perf_counter() - t0
-        return np.asarray(out[0], dtype=np.float32)
+        for (i, _, _), value in zip(self.state_pairs, outs[1:]):
+            self.state[i] = np.asarray(value, dtype=np.float32)
+        return np.asarray(outs[0][0], dtype=np.float32)
 
     def act_batch(self, obs) -> np.ndarray:
-        return self.session.run([ONNX_OUTPUT_NAME], {ONNX_INPUT_NAME: np.asarray(obs, dtype=np.float32)})[0]
+        obs = np.asarray(obs, dtype=np.float32)
+        if self.state_pairs:  # one vehicle at a time, the state carried along
+            self.reset_state()
+            out = np.stack([self.act(o) for o in obs])
+            self.reset_state()
+            return out
+        return self.session.run([ONNX_OUTPUT_NAME], {ONNX_INPUT_NAME: obs})[0]
 
     def describe(self) -> str:
         extra = {k: v for k, v in self.metadata.items() if k not in ONNX_METADATA}
         info = ", ".join(f"{k}={v}" for k, v in sorted(extra.items())[:6])
         return f"{self.path} (contract {self.metadata.get('mapless.contract')}{', ' + info if info else ''})"
+
+
+def _state_pairs(name: str, extra_in, extra_out) -> list:
+    """(input, output, shape) of a recurrent policy's hidden states; PolicyError if they do not pair."""
+    outs = {o.name: o for o in extra_out}
+    unmatched = [o.name for o in extra_out]
+    pairs = []
+    for i in extra_in:
+        twin = i.name[:-3] + "_out" if i.name.endswith("_in") else None
+        o = twin if twin in outs and twin in unmatched else (unmatched[0] if unmatched else None)
+        if o is None:
+            raise PolicyError(f"policy {name}: input '{i.name}' is not the observation and no output carries it "
+                              "back (a recurrent state needs a matching output, e.g. h_in -> h_out)")
+        unmatched.remove(o)
+        shape = [1 if not isinstance(d, int) else d for d in i.shape]
+        oshape = [1 if not isinstance(d, int) else d for d in outs[o].shape]
+        if shape != oshape or i.type != "tensor(float)" or outs[o].type != "tensor(float)":
+            raise PolicyError(f"policy {name}: recurrent state '{i.name}' {list(i.shape)} {i.type} does not match "
+                              f"output '{o}' {list(outs[o].shape)} {outs[o].type}")
+        pairs.append((i.name, o, tuple(shape)))
+    return pairs
 
 
 def load_policy(path=None, intra_threads: int = 1) -> Policy:
@@ -95,14 +144,17 @@ def load_policy(path=None, intra_threads: int = 1) -> Policy:
         raise PolicyError(f"policy {name}: not a valid ONNX model ({first[:300]})") from None
 
     inputs, outputs = session.get_inputs(), session.get_outputs()
-    if len(inputs) != 1 or inputs[0].name != ONNX_INPUT_NAME:
-        raise PolicyError(f"policy {name}: expected one input named '{ONNX_INPUT_NAME}', "
+    if not any(i.name == ONNX_INPUT_NAME for i in inputs):
+        raise PolicyError(f"policy {name}: expected an input named '{ONNX_INPUT_NAME}', "
                           f"found {[i.name for i in inputs]}")
     if not any(o.name == ONNX_OUTPUT_NAME for o in outputs):
         raise PolicyError(f"policy {name}: expected an output named '{ONNX_OUTPUT_NAME}', "
                           f"found {[o.name for o in outputs]}")
+    inp = next(i for i in inputs if i.name == ONNX_INPUT_NAME)
     out = next(o for o in outputs if o.name == ONNX_OUTPUT_NAME)
-    for what, arg, want in (("input", inputs[0], OBS_DIM), ("output", out, ACTION_DIM)):
+    pairs = _state_pairs(name, [i for i in inputs if i.name != ONNX_INPUT_NAME],
+                         [o for o in outputs if o.name != ONNX_OUTPUT_NAME])
+    for what, arg, want in (("input", inp, OBS_DIM), ("output", out, ACTION_DIM)):
         shape = list(arg.shape)
         if len(shape) != 2 or not _dim_ok(shape[0], 1) or shape[1] != want:
             raise PolicyError(f"policy {name}: {what} '{arg.name}' has shape {shape}, expected [batch, {want}]")
@@ -119,7 +171,7 @@ def load_policy(path=None, intra_threads: int = 1) -> Policy:
         k = wrong[0]
         raise PolicyError(f"policy {name}: metadata {k} = '{metadata[k]}', this controller expects '{ONNX_METADATA[k]}'")
 
-    policy = Policy(path, session, metadata)
+    policy = Policy(path, session, metadata, pairs)
     try:
         probe = probe_observations()
         actions = np.asarray(policy.act_batch(probe))

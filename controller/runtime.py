@@ -541,6 +541,8 @@ class Controller:
         infer_s = 0.0
         target = self.mission.current()
         if target is not None and est is not None and not reasons:
+            if self.policy.recurrent and self.failsafe.engaged:
+                self.policy.reset_state()  # the first tick after a failsafe: from a zero state
             obs = build_observation(v.sonar, est[0], est[1], est[2], est[3], est[4], est[5], target[0], target[1])
             problems = observation_problems(obs)
             if problems:
@@ -557,6 +559,8 @@ class Controller:
             # idle, complete or aborted: stale data is not a failsafe while we hold zero thrust
             reasons = {k2: t for k2, t in reasons.items() if k2 == "link"}
         events = self.failsafe.update(self.clock_since_start(), reasons)
+        if self.policy.recurrent and any(kind == "engaged" for kind, _ in events):
+            self.policy.reset_state()  # a recurrent policy starts afresh after a failsafe
         if reasons:
             surge = yaw = 0.0
         t_s0 = time.perf_counter()
@@ -599,6 +603,7 @@ class Controller:
                 if m.total:
                     m.max_steps_per_target = m.max_steps_per_target or self.cfg.max_steps_per_target
                     self.mission = m
+                    self.policy.reset_state()  # a new mission: a recurrent policy starts from zero
                     self.log(f"mission from the vehicle: {m.total} targets", status=True)
                 elif self.mission.state == "idle":
                     self.log("the vehicle has no mission: waiting for one (upload it from the ground station)")
@@ -625,6 +630,7 @@ class Controller:
                 return False
             self.armed_by_us = True
             self.v.armed = True
+            self.policy.reset_state()
             self.log(f"armed; flying {self.mission.total} targets from {self.mission.source or 'file'}", status=True)
         return True
 

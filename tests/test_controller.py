@@ -18,7 +18,7 @@ from mapless.controller.policy import PolicyError, load_policy
 from mapless.errors import UserError
 
 sys.path.insert(0, os.path.dirname(__file__))
-from test_controller_support import constant_model, save, steer_model  # noqa: E402
+from test_controller_support import constant_model, recurrent_model, save, steer_model  # noqa: E402
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -68,6 +68,22 @@ def test_wrong_names_metadata_and_ranges_are_refused(tmp_path):
         load_policy(save(steer_model(metadata=meta), tmp_path / "contract.onnx"))
     with pytest.raises(PolicyError, match="outside the contract's ranges"):
         load_policy(save(constant_model(action=(2.0, 0.0)), tmp_path / "range.onnx"))
+
+
+def test_recurrent_policy_carries_its_state_and_resets(tmp_path):
+    p = load_policy(save(recurrent_model(), tmp_path / "rnn.onnx"))
+    assert p.recurrent and p.state_pairs == [("h_in", "h_out", (1, 1, 4))]
+    obs = np.zeros(15, np.float32)
+    surges = [float(p.act(obs)[0]) for _ in range(4)]
+    assert surges == pytest.approx([0.0, 0.1, 0.2, 0.3])
+    p.reset_state()
+    assert float(p.act(obs)[0]) == pytest.approx(0.0)
+    with pytest.raises(PolicyError, match="no output carries it back"):
+        import onnx
+
+        m = recurrent_model()
+        m.graph.output.pop()  # drop h_out from the outputs
+        load_policy(save(m, tmp_path / "broken.onnx"))
 
 
 def test_policy_error_is_a_user_error():

@@ -110,3 +110,43 @@ def test_nan_out_of_range_and_stale_data_zero_the_thrust_and_recover(tmp_path):
     flying = [c for (t, p, *c) in vehicle.manual if p == "ok" and t > last_ok[1] + 0.5]
     assert sum(c[0] == 700 for c in flying) >= 3  # thrust back after recovery (then zero at the stop)
     assert result["loop_rate_hz"] == pytest.approx(4.0, rel=0.1)
+
+
+def test_recurrent_state_resets_at_mission_start_and_after_a_failsafe(tmp_path):
+    from test_controller_support import recurrent_model
+
+    policy = save(recurrent_model(), tmp_path / "rnn.onnx")  # surge = 0.1 x ticks since the last reset
+    mission = tmp_path / "m.json"
+    mission.write_text(json.dumps({"targets": [[90.0, 300.0]]}))
+    port = link.free_udp_port()
+    cfg = ControllerConfig(connect=f"udpin:127.0.0.1:{port}", policy=policy, mission=str(mission), rate=4.0,
+                           max_time=5.0, quiet=True, request_streams=False)
+    ctrl = Controller(cfg)
+    vehicle = ScriptedVehicle(port)
+    vt = threading.Thread(target=vehicle.run, daemon=True)
+    vt.start()
+    ct = threading.Thread(target=ctrl.run, daemon=True)
+    ct.start()
+    try:
+        end = time.monotonic() + 20
+        while not vehicle.armed and time.monotonic() < end:
+            time.sleep(0.05)
+        time.sleep(1.6)
+        vehicle.phase = "nan"
+        time.sleep(1.0)
+        vehicle.phase = "ok"
+        ct.join(timeout=20)
+    finally:
+        vehicle.stop.set()
+        vt.join(timeout=5)
+    xs = [x for (_, _, x, _) in vehicle.manual]
+    first = xs[:3]
+    assert first == [0, 100, 200], xs  # from zero at mission start
+    # after the failsafe: zeros while it lasts, then counting from zero again
+    i = max(k for k, x in enumerate(xs) if k > 3 and x == 0 and k + 1 < len(xs) and xs[k + 1] == 100)
+    assert xs[i:i + 3] == [0, 100, 200] and xs[i - 1] == 0, xs
+    j = i - 1
+    while xs[j] == 0:
+        j -= 1
+    assert i - j >= 3  # zeros during the failsafe, then 0 (the first tick after it, from a zero state), 100, ...
+    assert max(xs[:i]) >= 400  # it had counted up before the failsafe

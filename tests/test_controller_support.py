@@ -76,3 +76,40 @@ def save(model, path) -> str:
 
     onnx.save(model, str(path))
     return str(path)
+
+
+def recurrent_model(state_shape=(1, "batch", 4), in_name="h_in", out_name="h_out"):
+    """A counter as hidden state: h_out = h_in + 1; surge = clip(0.1 * h_in[0, 0, 0]), yaw 0."""
+    from onnx import TensorProto, helper
+
+    nodes = [
+        helper.make_node("Add", [in_name, "one"], [out_name]),
+        helper.make_node("ReduceMean", [in_name], ["m"], axes=[0, 2], keepdims=0),  # [batch]
+        helper.make_node("Unsqueeze", ["m", "ax1"], ["m2"]),  # [batch, 1]
+        helper.make_node("Mul", ["m2", "tenth"], ["surge"]),
+        helper.make_node("ReduceSum", [ONNX_INPUT_NAME, "ax1"], ["s"], keepdims=1),
+        helper.make_node("Mul", ["s", "zero"], ["yaw"]),
+        helper.make_node("Concat", ["surge", "yaw"], ["a"], axis=1),
+        helper.make_node("Max", ["a", "low"], ["b"]),
+        helper.make_node("Min", ["b", "high"], [ONNX_OUTPUT_NAME]),
+    ]
+    inits = {"one": [1.0], "tenth": [0.1], "zero": [0.0], "low": ACTION_LOW, "high": ACTION_HIGH,
+             "ax1": np.array([1], np.int64)}
+    import onnx
+
+    graph = helper.make_graph(
+        nodes, "recurrent_standin",
+        [helper.make_tensor_value_info(ONNX_INPUT_NAME, TensorProto.FLOAT, ["batch", 15]),
+         helper.make_tensor_value_info(in_name, TensorProto.FLOAT, list(state_shape))],
+        [helper.make_tensor_value_info(ONNX_OUTPUT_NAME, TensorProto.FLOAT, ["batch", 2]),
+         helper.make_tensor_value_info(out_name, TensorProto.FLOAT, list(state_shape))],
+        initializer=[onnx.numpy_helper.from_array(
+            v if isinstance(v, np.ndarray) and v.dtype == np.int64 else np.asarray(v, dtype=np.float32), k)
+            for k, v in inits.items()])
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    model.ir_version = 8
+    for k, v in ONNX_METADATA.items():
+        p = model.metadata_props.add()
+        p.key, p.value = k, v
+    onnx.checker.check_model(model)
+    return model
