@@ -97,7 +97,9 @@ class Policy:
 
     def describe(self) -> str:
         extra = {k: v for k, v in self.metadata.items() if k not in ONNX_METADATA}
-        info = ", ".join(f"{k}={v}" for k, v in sorted(extra.items())[:6])
+        info = ", ".join(f"{k}={v if len(v) <= 40 else v[:37] + '...'}" for k, v in sorted(extra.items())[:6])
+        if self.recurrent:
+            info = (info + ", " if info else "") + "recurrent: " + ", ".join(f"{i}{list(sh)}" for i, _, sh in self.state_pairs)
         return f"{self.path} (contract {self.metadata.get('mapless.contract')}{', ' + info if info else ''})"
 
 
