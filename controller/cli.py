@@ -35,6 +35,8 @@ def add_controller_arguments(p) -> None:
                    help="SITL only: tick on the simulated vehicle's frames instead of the clock")
     p.add_argument("--heartbeat-wait", type=float, default=30.0, metavar="S")
     p.add_argument("--no-collision-abort", action="store_true", help="keep flying when the vehicle reports a collision")
+    p.add_argument("--mode", default="MANUAL", choices=["MANUAL", "ALT_HOLD", "STABILIZE"],
+                   help="ArduSub mode to fly in (default MANUAL; ALT_HOLD: the autopilot holds depth, z = 500)")
     p.add_argument("--sonar-id-base", type=int, default=1, metavar="N",
                    help="DISTANCE_SENSOR id of sonar 1 (default 1, the plant-server; ArduSub's rangefinder instances: 0)")
     p.add_argument("--no-stream-requests", action="store_true",
@@ -67,7 +69,8 @@ def config_from_args(args):
         sensor_timeout=args.sensor_timeout, link_timeout=args.link_timeout, exit_when_done=args.exit_when_done,
         max_time=args.max_time, heartbeat_wait=args.heartbeat_wait, max_steps_per_target=args.max_steps_per_target,
         abort_on_collision=not args.no_collision_abort, json_out=args.json_out, quiet=args.quiet,
-        sonar_id_base=args.sonar_id_base, request_streams=not args.no_stream_requests, timing_csv=args.timing_csv)
+        sonar_id_base=args.sonar_id_base, request_streams=not args.no_stream_requests, timing_csv=args.timing_csv,
+        mode=args.mode)
 
 
 def _run(args) -> int:

@@ -8,7 +8,8 @@ line when a failsafe engages and when it clears (data back), and the mission res
   (real time) or from their timestamps (lockstep, simulated time);
 * the link: no message at all from the vehicle for `link_timeout` (1.0 s, wall clock), checked
   between ticks as well, so a cut link is caught within link_timeout + 20 ms;
-* the vehicle's heartbeat says disarmed while we fly, or the vehicle left MANUAL mode;
+* the vehicle left the flight mode we set (a pilot or an autopilot failsafe changed it: their
+  mode wins, we hold zero thrust until it is back); disarmed while we fly aborts the mission;
 * the observation: NaN, infinite or outside controller.contract.OBSERVATION_LIMITS, and an
   action from the policy that is not finite.
 """

@@ -67,6 +67,7 @@ class ControllerConfig:
     filter: NavFilterConfig = field(default_factory=NavFilterConfig)
     sonar_id_base: int = 1  # DISTANCE_SENSOR.id of sonar 1 (the plant-server: 1; ArduSub: rangefinder instance, 0)
     timing_csv: str | None = None  # per-tick timing records, written at the end
+    mode: str = "MANUAL"  # ArduSub flight mode to fly in (MANUAL; ALT_HOLD to let the autopilot hold depth)
     request_streams: bool = True  # SET_MESSAGE_INTERVAL for what the loop needs (ArduSub streams)
     status_period: float = 1.0  # wall seconds between status messages to the ground station
 
@@ -117,6 +118,11 @@ class Controller:
         self.cfg = cfg
         # the policy first: a wrong model is refused before a connection is even opened
         self.policy = load_policy(cfg.policy)
+        from mapless.mavlink.link import ARDUSUB_MODES
+
+        if cfg.mode not in ARDUSUB_MODES:
+            raise UserError(f"--mode {cfg.mode}: not an ArduSub mode ({', '.join(ARDUSUB_MODES)})")
+        self._mode_number = ARDUSUB_MODES[cfg.mode]
         self._period_note = None
         try:
             trained = float(self.policy.metadata.get("mapless.control_period_s", "nan"))
@@ -516,6 +522,11 @@ class Controller:
         reasons = check_ages(now, ins_t, sonar_t, v.rx_wall, wall, self.failsafe.config)
         if v.ins_problem:
             reasons["ins_values"] = v.ins_problem
+        if self.armed_by_us and v.mode is not None and v.mode != self._mode_number:
+            from mapless.mavlink.link import MODE_NAMES
+
+            # someone (the pilot, an autopilot failsafe) changed the mode: theirs wins, we hold zero
+            reasons["mode"] = f"vehicle in mode {MODE_NAMES.get(v.mode, v.mode)}, not {self.cfg.mode}"
         sensor_age = now - ins_t if ins_t is not None else float("nan")
 
         t_f0 = time.perf_counter()
@@ -620,9 +631,9 @@ class Controller:
                 return False  # refused a moment ago: try again in a while, the loop keeps ticking
             self._last_arm_try = time.monotonic()
             res = self.command(mavlink.MAV_CMD_DO_SET_MODE,
-                               (mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, ARDUSUB_MODES["MANUAL"], 0, 0, 0, 0, 0))
+                               (mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, ARDUSUB_MODES[self.cfg.mode], 0, 0, 0, 0, 0))
             if res != mavlink.MAV_RESULT_ACCEPTED:
-                self.log(f"set mode MANUAL: {'no answer' if res is None else f'refused ({res})'}", status=True)
+                self.log(f"set mode {self.cfg.mode}: {'no answer' if res is None else f'refused ({res})'}", status=True)
                 return False
             res = self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1, 0, 0, 0, 0, 0, 0))
             if res != mavlink.MAV_RESULT_ACCEPTED:

@@ -42,7 +42,8 @@ from mapless.mavlink import link
 from mapless.mavlink.link import LocalOrigin, mavlink
 
 MANUAL = link.ARDUSUB_MODES["MANUAL"]
-ACCEPTED_MODES = (link.ARDUSUB_MODES["MANUAL"], link.ARDUSUB_MODES["STABILIZE"])
+# the planar plant flies these alike (no depth, roll or pitch to hold)
+ACCEPTED_MODES = (link.ARDUSUB_MODES["MANUAL"], link.ARDUSUB_MODES["STABILIZE"], link.ARDUSUB_MODES["ALT_HOLD"])
 SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
            | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink.MAV_SYS_STATUS_SENSOR_LASER_POSITION
            | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS)

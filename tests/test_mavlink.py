@@ -84,7 +84,7 @@ def test_every_command_is_acknowledged_and_arming_works(vehicle):
     assert _recv(gcs, "HEARTBEAT") is not None
     ack = _command(gcs, 31337)  # not a command the vehicle knows
     assert ack is not None and ack.result == mavlink.MAV_RESULT_UNSUPPORTED
-    ack = _command(gcs, mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 3)  # AUTO
+    ack = _command(gcs, mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 3)  # AUTO: no
     assert ack.result == mavlink.MAV_RESULT_UNSUPPORTED
     ack = _command(gcs, mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 19)
     assert ack.result == mavlink.MAV_RESULT_ACCEPTED
@@ -268,3 +268,42 @@ def test_a_forged_signed_frame_neither_passes_nor_locks_the_stream_out():
     finally:
         rx.close()
         tx.close()
+
+
+def test_controller_holds_zero_thrust_when_the_vehicle_leaves_its_mode(tmp_path):
+    """A ground station switches the vehicle to STABILIZE mid-run: the controller's failsafe."""
+    import json
+    import sys as _sys
+
+    from mapless.controller.runtime import Controller, ControllerConfig
+
+    _sys.path.insert(0, str(__import__("pathlib").Path(__file__).parent))
+    from test_controller_support import save, steer_model
+
+    policy = save(steer_model(), tmp_path / "steer.onnx")
+    mission = tmp_path / "m.json"
+    mission.write_text(json.dumps({"targets": [[90.0, 300.0]]}))
+    port = link.free_udp_port()
+    srv, th = _server(port, realtime=True)
+    ctrl = Controller(ControllerConfig(connect=f"udpin:127.0.0.1:{port}", policy=policy, mission=str(mission),
+                                       rate=4.0, max_time=6.0, quiet=True))
+    result = {}
+    ct = threading.Thread(target=lambda: result.update(ctrl.run()), daemon=True)
+    ct.start()
+    try:
+        end = time.monotonic() + 20
+        while not srv.armed and time.monotonic() < end:
+            time.sleep(0.05)
+        time.sleep(1.5)
+        srv.mode = link.ARDUSUB_MODES["STABILIZE"]  # as a ground station's mode change would
+        time.sleep(1.5)
+        assert srv.surge == 0.0
+        srv.mode = link.ARDUSUB_MODES["MANUAL"]
+        time.sleep(1.5)
+        assert srv.surge > 0.5
+        ct.join(timeout=20)
+    finally:
+        _stop(srv, th)
+    texts = [e["text"] for e in result["events"]]
+    assert any("FAILSAFE vehicle in mode STABILIZE, not MANUAL" in t for t in texts), texts
+    assert any("all clear, resuming" in t for t in texts)
