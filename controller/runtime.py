@@ -414,7 +414,7 @@ class Controller:
         while self.v.heartbeat_wall is None:
             if time.monotonic() > end:
                 raise UserError(f"no HEARTBEAT from system {self.cfg.target_system} component "
-                                f"{self.cfg.target_component} on {self.cfg.connect} within {self.cfg.heartbeat_wait:.0f} s "
+                                f"{self.cfg.target_component} on {self.cfg.connect} within {self.cfg.heartbeat_wait:g} s "
                                 "(is the vehicle running, the URL right, the signing key the same?)")
             self.pump(0.05)
         from mapless.mavlink.link import MODE_NAMES
