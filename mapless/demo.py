@@ -11,21 +11,15 @@ import os
 from mapless.errors import UserError
 
 
-def default_policy_path() -> str:
-    """The shipped policy, wherever the package is installed (it lives with the controller)."""
-    from importlib.resources import files
-
-    return str(files("mapless.controller") / "policies" / "default.onnx")
-
-
 def run(args) -> int:
+    from mapless.controller.policy import DEFAULT_POLICY
     from mapless.plant.scenario import load_scenario
 
     try:
         from mapless.mavlink.sitl import run_sitl
     except ModuleNotFoundError as exc:
         raise UserError(f"the SITL runner is not available ({exc.name} missing)") from exc
-    policy = args.policy or default_policy_path()
+    policy = args.policy or str(DEFAULT_POLICY)
     if not os.path.exists(policy):
         raise UserError(f"policy {policy} not found: train one with `mapless train` and `mapless export`")
     scenario = load_scenario(args.scenario)
