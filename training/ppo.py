@@ -32,6 +32,18 @@ from mapless.training.env import VectorAUVEnv
 from mapless.training.reward import Curriculum, RewardScale
 
 
+def world_pool(mixture: str, size: int, seed: int) -> list:
+    """`size` generated worlds from a family mixture, deterministic for the seed (none if empty).
+
+    Drawn with mapless.worlds' sampler, whose world seeds are never those of evaluation."""
+    if not mixture:
+        return []
+    from mapless.worlds.generator import WorldSampler
+
+    sampler = WorldSampler(mixture, seed=seed, n_targets=1)
+    return [sampler.draw(k).scenario for k in range(size)]
+
+
 # ------------------------------------------------------------------------------ config ---
 @dataclass
 class PPOConfig:
@@ -42,6 +54,8 @@ class PPOConfig:
     total_steps: int = 10_000_000  # environment steps (one vehicle, one 0.5 s control step)
     seed: int = 1
     random_current: float = 0.0  # > 0: a current per episode, any direction, speed U(0, this) m/s
+    worlds: str = ""  # family mixture of generated worlds mixed into training, e.g. "bars:2,rocks,mixed"
+    world_pool: int = 48  # how many such worlds are generated (seeds >= mapless.worlds HELD_OUT_SEEDS)
     sonar_noise: float = 0.0  # sonar range noise, 1 sigma [m] (the plant's sonar_noise_std; `mapless eval` uses 0.1)
     init_from: str | None = None  # warm start: a checkpoint whose networks, observation normalisation and
     # curriculum state this run starts from (a new run otherwise: fresh optimiser, step count and streams)
@@ -220,7 +234,8 @@ class Trainer:
         self.np_rng = np.random.default_rng(cfg.seed)
         self.env = VectorAUVEnv(cfg.scenario, cfg.num_envs, seed=cfg.seed, random_current=cfg.random_current,
                                 reward_scale=cfg.reward_scale(),
-                                plant_parameters={"sonar_noise_std": cfg.sonar_noise} if cfg.sonar_noise else None)
+                                plant_parameters={"sonar_noise_std": cfg.sonar_noise} if cfg.sonar_noise else None,
+                                worlds=world_pool(cfg.worlds, cfg.world_pool, cfg.seed))
         with torch.random.fork_rng():
             torch.manual_seed(cfg.seed)
             self.agent = Agent(cfg)
