@@ -60,10 +60,9 @@ def test_a_small_run_reports_what_it_did():
     assert d["ok"] and d["by_kind"]
 
 
-@pytest.mark.xfail(strict=False, reason="pymavlink stores a signed stream's timestamp before checking the "
-                                        "signature: one flipped timestamp bit locks the stream out (reported to "
-                                        "mavlink/link.py's enable_signing)")
 def test_one_forged_signed_frame_does_not_lock_the_stream_out():
+    # pymavlink stores a signed stream's timestamp before checking the signature; our
+    # enable_signing checks first, so one flipped timestamp bit cannot lock the stream out
     r = signing_lockout_check()
     assert r["genuine_before"] and not r["forged_accepted"]
     assert not r["locked_out"], r
