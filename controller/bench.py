@@ -10,7 +10,9 @@
   SCHED_FIFO, the vehicle setting of controller/README.md; the headline keys are the latter when
   it ran (`sched` says which) and the *_default_sched keys keep the former.
 * SITL: `mapless sitl` in lockstep (two processes, UDP loopback), simulated flight time over
-  wall time. Goal >= 200x real time.
+  wall time. Goal >= 200x real time. Measured with default scheduling and, where permitted,
+  with both processes under SCHED_FIFO (the headline when `sched` is fifo; on a machine shared
+  with a training run the lockstep ping-pong waits on the scheduler more than on the CPU).
 * controller_rss_mb: the controller process's peak resident memory in that SITL run.
 
 Without controller/policies/default.onnx (not trained yet) a stand-in of the paper's actor size
@@ -197,8 +199,20 @@ def bench_controller(args) -> dict:
         for k in ("inference_p50_ms", "inference_p99_ms", "jitter_p99_ms", "jitter_max_ms"):
             result[k + "_default_sched"] = default[k]
     if not getattr(args, "no_sitl", False):
-        result.update(_sitl(policy_path, getattr(args, "sitl_scenario", "multi-target"),
-                            getattr(args, "sitl_max_time", 1500.0), getattr(args, "repeats", 3)))
+        sitl_args = (policy_path, getattr(args, "sitl_scenario", "multi-target"), getattr(args, "sitl_max_time", 1500.0),
+                     getattr(args, "repeats", 3))
+        default_sitl = _sitl(*sitl_args)
+        result.update(default_sitl)
+        if result["sched"] == "fifo" and set_realtime_priority(10) == "fifo":
+            # both SITL processes inherit SCHED_FIFO: on a shared machine the lockstep ping-pong is
+            # bound by wake-up latency, not by CPU; the default-scheduling figure stays beside it
+            try:
+                fifo_sitl = _sitl(*sitl_args)
+            finally:
+                reset_priority()
+            result.update(fifo_sitl)
+            result["sitl_realtime_factor_default_sched"] = default_sitl["sitl_realtime_factor"]
+            result["sitl_realtime_factor_all_default_sched"] = default_sitl["sitl_realtime_factor_all"]
     result["goals"] = {"inference_p99_ms": "< 0.5", "jitter_p99_ms": "< 2", "sitl_realtime_factor": ">= 200"}
     result["machine"] = f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores"
     result["load_average"] = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
