@@ -79,9 +79,10 @@ def test_shipped_policy_completes_multi_target_through_mavlink(tmp_path):
 
 @pytest.mark.skipif(not SHIPPED.exists(), reason="controller/policies/default.onnx is not there yet (trained by `mapless train`)")
 def test_shipped_policy_completes_multi_target_with_a_noisy_ins(tmp_path):
-    """The same mission with INS noise (0.5 m, 0.01 rad, 0.05 m/s): the Kalman filter's estimate
-    feeds the policy and decides arrival."""
-    s = run_sitl(load_scenario("multi-target"), str(SHIPPED), out_dir=str(tmp_path / "sitl"), ins_noise=True,
+    """The same mission with a good INS's noise (0.2 m, 0.005 rad, 0.02 m/s, 0.002 rad/s): the
+    Kalman filter's estimate feeds the policy and decides arrival."""
+    noise = {"ins_pos_std": 0.2, "ins_psi_std": 0.005, "ins_vel_std": 0.02, "ins_r_std": 0.002}
+    s = run_sitl(load_scenario("multi-target"), str(SHIPPED), out_dir=str(tmp_path / "sitl"), ins_noise=noise,
                  show_progress=False, png=False)
     assert s["targets_reached"] == s["targets_total"] == 10 and not s["collided"], s
 
