@@ -126,7 +126,7 @@ def analyse(wire: WireLog, period: float, t0: float) -> tuple[list[dict], dict]:
     # a sample counts as delivered when its last sonar arrived (partial groups: the last one that did)
     samples = sorted((g["delivered"], g["taken"], ms) for ms, g in groups.items() if g["delivered"] is not None)
     delivered_times = [s[0] for s in samples]
-    ticks.sort()
+    ticks.sort(key=lambda t: t[0])  # by send time; t_out is None for a dropped command
     rows = []
     prev = None
     for k, (t_sent, t_deliv, x, r) in enumerate(ticks):

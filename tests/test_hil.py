@@ -130,9 +130,6 @@ def test_transport_latency_over_serial_57600_is_under_one_period(serial_run):
     assert s["latency_p99_ms"] < PERIOD * 1000.0 + p99 + 100.0
 
 
-@pytest.mark.xfail(strict=False, reason="the controller's loop is not phase-aligned to the vehicle's sonar frames: "
-                                        "the sample's age at the tick falls anywhere in [0, 500) ms, so the end-to-end "
-                                        "latency is under one period only when the phase happens to suit")
 def test_end_to_end_latency_over_serial_57600_is_under_one_period(serial_run):
     assert serial_run["latency_p99_ms"] < PERIOD * 1000.0
 
@@ -195,8 +192,7 @@ def test_corrupted_bytes_are_counted_and_neither_end_crashes(env):
     assert c["down"]["corrupted_bytes"] > 20
     assert s["targets_reached"] == 1 and not s["collided"]
     errors = s["receive_errors"]
-    if errors["controller"] is None or errors["vehicle"] is None:
-        pytest.xfail("the controller's and the plant-server's summaries do not report pymavlink's receive errors yet")
+    assert errors["controller"] is not None and errors["vehicle"] is not None
     assert errors["controller"] > 0
     if c["up"]["corrupted_frames"]:
         assert errors["vehicle"] > 0
