@@ -13,7 +13,10 @@ import numpy as np
 from mapless.controller.contract import ACTION_HIGH, ACTION_LOW, ONNX_INPUT_NAME, ONNX_METADATA, ONNX_OUTPUT_NAME
 
 
-def steer_policy(path, surge: float = 0.7, gain: float = 4.0) -> str:
+def steer_model(surge: float = 0.7, gain: float = 4.0, out_name: str = ONNX_OUTPUT_NAME, metadata=None):
+    """The stand-in as an onnx ModelProto: surge constant, yaw = clip(gain * y_body / (|target| + 1e-3)).
+
+    `out_name` and `metadata` exist so that tests can build deliberately wrong models from it."""
     try:
         import onnx
         from onnx import TensorProto, helper, numpy_helper
@@ -23,7 +26,7 @@ def steer_policy(path, surge: float = 0.7, gain: float = 4.0) -> str:
         raise UserError("no policy: controller/policies/default.onnx is not there and building a stand-in needs "
                         "the onnx package (pip install 'mapless[dev]'); pass --policy FILE.onnx") from None
     nodes = [
-        helper.make_node("Slice", [ONNX_INPUT_NAME, "s10", "s12", "ax1"], ["tb"]),
+        helper.make_node("Slice", [ONNX_INPUT_NAME, "s10", "s12", "ax1"], ["tb"]),  # [N, 2] target in body
         helper.make_node("Mul", ["tb", "tb"], ["tb2"]),
         helper.make_node("ReduceSum", ["tb2", "ax1"], ["r2"], keepdims=1),
         helper.make_node("Sqrt", ["r2"], ["r"]),
@@ -35,24 +38,31 @@ def steer_policy(path, surge: float = 0.7, gain: float = 4.0) -> str:
         helper.make_node("Add", ["z", "surge"], ["surge_col"]),
         helper.make_node("Concat", ["surge_col", "yaw_raw"], ["act_raw"], axis=1),
         helper.make_node("Max", ["act_raw", "low"], ["act_lo"]),
-        helper.make_node("Min", ["act_lo", "high"], [ONNX_OUTPUT_NAME]),
+        helper.make_node("Min", ["act_lo", "high"], [out_name]),
     ]
     consts = {"s10": np.array([10], np.int64), "s12": np.array([12], np.int64), "ax1": np.array([1], np.int64),
               "s1": np.array([1], np.int64), "s2": np.array([2], np.int64),
               "eps": np.array([1e-3], np.float32), "gain": np.array([gain], np.float32),
               "zero": np.array([0.0], np.float32), "surge": np.array([surge], np.float32),
               "low": ACTION_LOW.astype(np.float32), "high": ACTION_HIGH.astype(np.float32)}
-    graph = helper.make_graph(nodes, "hil_standin_steer",
+    graph = helper.make_graph(nodes, "standin",
                               [helper.make_tensor_value_info(ONNX_INPUT_NAME, TensorProto.FLOAT, ["batch", 15])],
-                              [helper.make_tensor_value_info(ONNX_OUTPUT_NAME, TensorProto.FLOAT, ["batch", 2])],
+                              [helper.make_tensor_value_info(out_name, TensorProto.FLOAT, ["batch", 2])],
                               initializer=[numpy_helper.from_array(v, k) for k, v in consts.items()])
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
     model.ir_version = 8
-    for k, v in ONNX_METADATA.items():
+    for k, v in (ONNX_METADATA if metadata is None else metadata).items():
         p = model.metadata_props.add()
         p.key, p.value = k, v
     onnx.checker.check_model(model)
-    onnx.save(model, str(path))
+    return model
+
+
+def steer_policy(path, surge: float = 0.7, gain: float = 4.0) -> str:
+    """Write the stand-in to `path` and return the path."""
+    import onnx
+
+    onnx.save(steer_model(surge, gain), str(path))
     return str(path)
 
 

@@ -32,29 +32,7 @@ def _model(nodes, inits, in_shape=("batch", 15), out_shape=("batch", 2), metadat
     return model
 
 
-def steer_model(surge: float = 0.7, gain: float = 4.0, out_name=ONNX_OUTPUT_NAME, metadata=None):
-    """surge constant, yaw = clip(gain * y_body / (|target| + 1e-3)): turn towards the target."""
-    from onnx import helper
-
-    nodes = [
-        helper.make_node("Slice", [ONNX_INPUT_NAME, "s10", "s12", "ax1"], ["tb"]),  # [N, 2] target in body
-        helper.make_node("Mul", ["tb", "tb"], ["tb2"]),
-        helper.make_node("ReduceSum", ["tb2", "ax1"], ["r2"], keepdims=1),
-        helper.make_node("Sqrt", ["r2"], ["r"]),
-        helper.make_node("Add", ["r", "eps"], ["re"]),
-        helper.make_node("Slice", ["tb", "s1", "s2", "ax1"], ["y"]),
-        helper.make_node("Div", ["y", "re"], ["yn"]),
-        helper.make_node("Mul", ["yn", "gain"], ["yaw_raw"]),
-        helper.make_node("Mul", ["yn", "zero"], ["z"]),
-        helper.make_node("Add", ["z", "surge"], ["surge_col"]),
-        helper.make_node("Concat", ["surge_col", "yaw_raw"], ["act_raw"], axis=1),
-        helper.make_node("Max", ["act_raw", "low"], ["act_lo"]),
-        helper.make_node("Min", ["act_lo", "high"], [out_name]),
-    ]
-    inits = {"s10": np.array([10], np.int64), "s12": np.array([12], np.int64), "ax1": np.array([1], np.int64),
-             "s1": np.array([1], np.int64), "s2": np.array([2], np.int64), "eps": [1e-3], "gain": [gain],
-             "zero": [0.0], "surge": [surge], "low": ACTION_LOW, "high": ACTION_HIGH}
-    return _model(nodes, inits, out_name=out_name, metadata=metadata)
+from mapless.hil.standin import steer_model  # noqa: E402,F401  (the one stand-in steering policy)
 
 
 def constant_model(action=(2.0, 0.0), clip=False, in_shape=("batch", 15), out_shape=("batch", 2), metadata=None):
