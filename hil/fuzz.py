@@ -316,6 +316,9 @@ class UdpFeed:
     def wait(self, timeout: float) -> None:
         pass  # loopback UDP is queued before sendto returns
 
+    def unread(self) -> int:
+        return 0  # each datagram is read whole by the receive call that follows its sendto
+
     def close(self):
         self.tx.close()
         self.conn.close()
@@ -337,15 +340,29 @@ class PtyFeed:
         path = os.ttyname(slave)
         self.conn = link.connect(f"{path}:57600", sysid, compid)
         self.fd = self.conn.port.fileno()
+        self.written = self.read = 0
+        port_recv = self.conn.recv
+
+        def counted_recv(n=None):  # the end's own read, only counted
+            data = port_recv(n)
+            self.read += len(data)
+            return data
+
+        self.conn.recv = counted_recv
 
     def send(self, data: bytes) -> None:
         view = memoryview(data)
         while view:
             n = os.write(self.master, view)
+            self.written += n
             view = view[n:]
 
     def wait(self, timeout: float) -> None:
         select.select([self.fd], [], [], timeout)
+
+    def unread(self) -> int:
+        """Bytes written to the line that the end has not read yet."""
+        return self.written - self.read
 
     def close(self):
         self.conn.close()
@@ -431,25 +448,35 @@ def fuzz_end(end: str, n: int, seed: int = 0, transport: str = "udp", signed: bo
             try:
                 with _deadline(case_timeout):
                     feed.send(data)
+
+                    def take(msgs):
+                        nonlocal found, unknown
+                        for msg in msgs:
+                            t = msg.get_type()
+                            if t == "BAD_DATA":
+                                continue
+                            if t == "HEARTBEAT" and msg.type == 6 and msg.autopilot == 8:
+                                if msg.custom_mode == sentinel_code(sentinel_no):
+                                    found = True  # an earlier, swallowed sentinel is ignored
+                            elif msg.get_msgId() < 0 or t.startswith("UNKNOWN"):
+                                unknown += 1
+                            else:
+                                got.append(msg)
+
                     for attempt in range(SENTINEL_MAX):
                         feed.send(sentinel(sentinel_no))
                         while True:  # everything the end has now (serial: until the line is quiet)
                             msgs = receive(0.005 if feed.transport == "serial" else 0.0)
-                            for msg in msgs:
-                                t = msg.get_type()
-                                if t == "BAD_DATA":
-                                    continue
-                                if t == "HEARTBEAT" and msg.type == 6 and msg.autopilot == 8:
-                                    if msg.custom_mode == sentinel_code(sentinel_no):
-                                        found = True  # an earlier, swallowed sentinel is ignored
-                                elif msg.get_msgId() < 0 or t.startswith("UNKNOWN"):
-                                    unknown += 1
-                                else:
-                                    got.append(msg)
+                            take(msgs)
                             if found or not msgs or feed.transport == "udp":
                                 break
                         if found:
                             break
+                    # A desync is judged by bytes, not by time: the parser must have read every
+                    # byte sent (the pty hands bytes over from a kernel worker, which a loaded
+                    # machine can delay past any short wait) and still not found the sentinel.
+                    while not found and feed.unread() > 0:
+                        take(receive(0.05))
             except _Hang:
                 res.hangs.append((case, kind))
             except Exception as exc:  # noqa: BLE001 - any exception out of the parser is a finding

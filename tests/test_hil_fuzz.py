@@ -66,3 +66,15 @@ def test_one_forged_signed_frame_does_not_lock_the_stream_out():
     r = signing_lockout_check()
     assert r["genuine_before"] and not r["forged_accepted"]
     assert not r["locked_out"], r
+
+
+def test_the_instrument_reports_a_desync_when_sentinels_cannot_resync(monkeypatch):
+    # two sentinels cannot fill a frame whose length byte claims up to 255 bytes: the parser is
+    # still inside that frame when every byte sent has been read, which must count as a desync
+    import mapless.hil.fuzz as fz
+
+    monkeypatch.setattr(fz, "SENTINEL_MAX", 2)
+    for transport in ("udp", "serial"):
+        r = fz.fuzz_end("vehicle", 400, seed=5, transport=transport, signed=False, case_timeout=5.0)
+        assert r.desyncs and not r.hangs and not r.crashes, transport
+        assert {kind for _, kind, _ in r.desyncs} & {"length", "garbage", "header_only"}, r.desyncs[:3]
