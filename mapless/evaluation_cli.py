@@ -17,16 +17,26 @@ from mapless.errors import UserError
 def register(sub) -> None:
     p = sub.add_parser(
         "eval",
-        help="evaluate a policy or a planner over N seeded episodes of a scenario",
+        help="evaluate a policy or a planner over N seeded episodes of a scenario (or a fixed suite of worlds)",
         description="Run N episodes of a scenario on the plant (batch path, all cores) with the ONNX policy "
         "(default: the shipped one) or a classical reactive planner, and print the paper's indicators with "
-        "95%% Wilson intervals and the map-aware optimum; --json writes them with every episode.",
+        "95%% Wilson intervals and the map-aware optimum; --json writes them with every episode. "
+        "--suite generalisation instead runs the shipped policy, any further --policy files and the --planner "
+        "baseline side by side on 6 world families x 10 held-out generated worlds and prints a family x "
+        "controller table.",
     )
-    p.add_argument("--scenario", required=True, help="bundled scenario name (training, single-target, multi-target) or a .toml file")
-    who = p.add_mutually_exclusive_group()
-    who.add_argument("--policy", metavar="FILE.onnx", help="ONNX policy (default: the shipped controller/policies/default.onnx)")
-    who.add_argument("--planner", metavar="NAME", help="classical reactive planner instead of a policy: vfh or apf")
-    p.add_argument("--episodes", type=_positive_int, default=100, help="episodes (default 100; the paper uses 1000)")
+    p.add_argument("--scenario", help="bundled scenario name (training, single-target, multi-target) or a .toml file")
+    p.add_argument("--suite", metavar="NAME", help="instead of --scenario: a fixed suite of held-out generated worlds, "
+                   "several controllers side by side: generalisation (docs/evaluation.md)")
+    p.add_argument("--policy", metavar="FILE.onnx", action="append",
+                   help="ONNX policy (default: the shipped controller/policies/default.onnx); with --suite: a further "
+                   "policy beside the shipped one (repeatable; recurrent policies with h_in/h_out are fine)")
+    p.add_argument("--planner", metavar="NAME", help="classical reactive planner instead of a policy: vfh or apf; with "
+                   "--suite: the baseline(s) beside the policies, comma-separated (default vfh; none for none)")
+    p.add_argument("--episodes", type=_positive_int, default=None, help="episodes (default 100; the paper uses 1000)")
+    p.add_argument("--episodes-per-family", metavar="N", default=None,
+                   help="--suite: episodes per world family and controller, spread over its worlds (default 200)")
+    p.add_argument("--no-default-policy", action="store_true", help="--suite: leave the shipped policy out")
     p.add_argument("--seed", type=int, default=0, help="seed of the episodes' jitter, targets and sensor noise (default 0)")
     p.add_argument("--current", metavar="NORTH,EAST", help="constant current in m/s, e.g. -0.25,0 (default: the scenario's)")
     p.add_argument("--json", metavar="OUT.json", help="write the summary and every episode as JSON")
@@ -38,7 +48,7 @@ def register(sub) -> None:
     p.add_argument("--plot", metavar="OUT.png", help="draw the map with the recorded trajectories (implies --record 1 at least)")
     p.add_argument("--no-optimum", action="store_true", help="skip the map-aware optimum (shortest path with clearance)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.set_defaults(func=_eval)
+    p.set_defaults(func=_eval, _parser=p)
     # `--current -0.25,0` must read as a value, not as an option: widen argparse's idea of a
     # negative number to "-digits with commas" (this parser has no option that looks like one)
     p._negative_number_matcher = re.compile(r"^-\d*\.?\d+(?:[eE][-+]?\d+)?(?:,\s*-?\d*\.?\d+(?:[eE][-+]?\d+)?)*$")
@@ -58,6 +68,9 @@ def register(sub) -> None:
     r.add_argument("--workers", type=_positive_int, default=None, help="worker processes (default: all cores)")
     r.add_argument("--worlds", type=_nonneg_int, default=5, metavar="K",
                    help="also evaluate on K generated worlds per family (default 5; 0: skip)")
+    r.add_argument("--suite-json", metavar="FILE",
+                   help="add the Generalisation section from `mapless eval --suite generalisation --json FILE` "
+                   "(replaces the --worlds section)")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     r.set_defaults(func=_report)
 
@@ -130,14 +143,28 @@ def resolve_controller(policy: str | None, planner: str | None) -> tuple[str | N
 
 # ------------------------------------------------------------------------------ eval ---
 def _eval(args) -> int:
+    if args.suite is not None:
+        return _eval_suite(args)
     from mapless.evaluation.metrics import format_summary
     from mapless.evaluation.runner import EvalSpec, evaluate
     from mapless.plant.scenario import load_scenario
 
+    if args.scenario is None:
+        raise UserError("give --scenario NAME_OR_FILE (one scenario) or --suite generalisation (the held-out worlds)")
+    for flag, value in (("--episodes-per-family", args.episodes_per_family),
+                        ("--no-default-policy", args.no_default_policy or None)):
+        if value is not None:
+            raise UserError(f"{flag}: only with --suite")
+    policies = args.policy or []
+    if policies and args.planner:  # as the mutually exclusive group it was
+        args._parser.error("argument --planner: not allowed with argument --policy")
+    if len(policies) > 1:
+        raise UserError(f"--policy: one policy per scenario run, got {len(policies)} (several: with --suite)")
+    args.episodes = 100 if args.episodes is None else args.episodes
     scenario = load_scenario(args.scenario)  # ScenarioError (a UserError) on a bad name or file
     if args.current is not None:
         scenario = scenario.with_current(*parse_current(args.current))
-    policy, planner = resolve_controller(args.policy, args.planner)
+    policy, planner = resolve_controller(policies[0] if policies else None, args.planner)
     out_json = Path(args.json) if args.json else None
     if out_json is not None and out_json.is_dir():
         raise UserError(f"--json {args.json}: is a directory; give a file name")
@@ -163,6 +190,38 @@ def _eval(args) -> int:
         out_png.parent.mkdir(parents=True, exist_ok=True)
         plot_scenario(scenario, out_png, trajectories=trajs)
         print(f"wrote {out_png}")
+    return 0
+
+
+def _eval_suite(args) -> int:
+    """`mapless eval --suite generalisation`: see mapless.evaluation.suite."""
+    from mapless.evaluation import suite as S
+
+    if args.suite not in S.SUITES:
+        raise UserError(f"--suite {args.suite}: unknown suite (known: {', '.join(S.SUITES)})")
+    if args.scenario is not None:
+        raise UserError(f"--scenario {args.scenario}: not with --suite (the suite brings its own worlds)")
+    for flag, given in (("--episodes", args.episodes is not None), ("--current", args.current is not None),
+                        ("--record", args.record > 0), ("--plot", args.plot is not None)):
+        if given:
+            hint = " (use --episodes-per-family N)" if flag == "--episodes" else ""
+            raise UserError(f"{flag}: not with --suite{hint}")
+    n = S.check_episodes_per_family(S.DEFAULT_EPISODES_PER_FAMILY if args.episodes_per_family is None
+                                    else args.episodes_per_family)
+    out_json = Path(args.json) if args.json else None
+    if out_json is not None and out_json.is_dir():
+        raise UserError(f"--json {args.json}: is a directory; give a file name")
+    controllers = S.resolve_controllers(args.policy or [], args.planner, default_policy=not args.no_default_policy)
+    doc = S.run_suite(controllers, n, seed=args.seed, workers=args.workers, sonar_noise_std=args.sonar_noise,
+                      jitter_m=args.jitter_m, jitter_deg=args.jitter_deg, optimum=not args.no_optimum,
+                      progress=not args.no_progress and sys.stderr.isatty(), suite=args.suite)
+    print("\n".join(S.header_lines(doc)))
+    print(S.format_table(doc))
+    print(f"wall time {doc['run']['wall_s']:.1f} s on {doc['run']['workers']} worker(s)")
+    if out_json is not None:
+        out_json.parent.mkdir(parents=True, exist_ok=True)
+        out_json.write_text(json.dumps(_finite(doc), indent=1, default=_jsonable, allow_nan=False) + "\n")
+        print(f"wrote {out_json}")
     return 0
 
 
@@ -202,6 +261,7 @@ def _report(args) -> int:
         Path(args.out), episodes=args.episodes, seed=args.seed,
         policies_dir=Path(args.policies) if args.policies else None, planner=args.planner,
         workers=args.workers, progress=not args.no_progress and sys.stderr.isatty(), worlds_per_family=args.worlds,
+        suite_json=Path(args.suite_json) if args.suite_json else None,
     )
     print(f"wrote {path}")
     return 0

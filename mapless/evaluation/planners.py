@@ -49,17 +49,30 @@ class Controller:
 
 
 class OnnxController(Controller):
-    """The learned policy, run with onnxruntime on the whole batch (one thread per worker)."""
+    """The learned policy, run with onnxruntime on the whole batch (one thread per worker).
+
+    A recurrent policy (hidden state as extra inputs/outputs, e.g. h_in -> h_out) carries one
+    state per lane across steps, zeroed when the lane starts an episode
+    (mapless.evaluation.recurrent.BatchedPolicy)."""
 
     def __init__(self, path, threads: int = 1):
         from mapless.controller.policy import load_policy
+        from mapless.evaluation.recurrent import BatchedPolicy
 
         self.policy = load_policy(path, intra_threads=threads)
+        self.batch = BatchedPolicy(self.policy)
         self.path = str(path)
         self.name = f"policy:{self.path}"
 
+    @property
+    def recurrent(self) -> bool:
+        return self.policy.recurrent
+
+    def reset(self, lanes) -> None:
+        self.batch.reset(lanes)
+
     def act(self, obs):
-        return contract.clip_action(self.policy.act_batch(np.asarray(obs, dtype=np.float32)))
+        return contract.clip_action(self.batch.act(np.asarray(obs, dtype=np.float32)))
 
     def describe(self) -> str:
         return self.policy.describe()

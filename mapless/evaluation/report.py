@@ -222,7 +222,8 @@ def _git_commit() -> str:
 
 
 def write_report(out_dir: Path, episodes: int = 1000, seed: int = 0, policies_dir: Path | None = None,
-                 planner: str = "vfh", workers=None, progress: bool = False, worlds_per_family: int = 5) -> Path:
+                 planner: str = "vfh", workers=None, progress: bool = False, worlds_per_family: int = 5,
+                 suite_json: Path | None = None) -> Path:
     from mapless.controller.policy import DEFAULT_POLICY
     from mapless.evaluation.planners import PLANNERS
     from mapless.plant.plot import plot_scenario
@@ -235,6 +236,11 @@ def write_report(out_dir: Path, episodes: int = 1000, seed: int = 0, policies_di
     policies_dir = Path(policies_dir) if policies_dir is not None else DEFAULT_POLICY.parent
     if not policies_dir.is_dir():
         raise UserError(f"--policies {policies_dir}: not a directory")
+    suite_doc = None
+    if suite_json is not None:  # checked before anything runs
+        from mapless.evaluation.suite import load_suite_json
+
+        suite_doc = load_suite_json(suite_json)
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise UserError(f"--out {out_dir}: exists and is not a directory")
@@ -331,8 +337,17 @@ def write_report(out_dir: Path, episodes: int = 1000, seed: int = 0, policies_di
             what = "Fig. 9" if fig == "fig9" else "Fig. 10"
             lines += [f"![{what}: {env}{' with the current' if current else ''}]({png.name})", ""]
 
-    if worlds_per_family > 0:
-        lines += _generalisation(controllers, worlds_per_family, min(episodes, 20), seed, workers, progress)
+    if suite_doc is not None:
+        from mapless.evaluation.suite import markdown_section
+
+        lines += markdown_section(suite_doc, _shown(Path(suite_json)))
+    else:
+        if worlds_per_family > 0:
+            lines += _generalisation(controllers, worlds_per_family, min(episodes, 20), seed, workers, progress)
+        lines += ["## Generalisation: the held-out world suite", "",
+                  "*Not included in this report.* Run `mapless eval --suite generalisation --json out/suite.json` "
+                  "(every controller on 6 families x 10 held-out worlds, 200 episodes per family; docs/evaluation.md) "
+                  "and pass `--suite-json out/suite.json` to `mapless report`.", ""]
 
     lines += _reading(results)
     path = out_dir / "report.md"
