@@ -36,6 +36,11 @@ def register(sub) -> None:
     p.add_argument("--gamma", type=float, default=None, help="discount (default 0.99)")
     p.add_argument("--threads", type=_positive_int, default=None, help="torch threads (default 1: on a shared 2-core machine 2 threads collapse under load)")
     p.add_argument("--checkpoint-every", type=_positive_int, default=None, help="updates between checkpoints (default 50)")
+    p.add_argument("--recurrent", choices=("gru",), default=None,
+                   help="a policy with memory: encoder -> GRU -> actor and critic heads (default: the paper's MLPs)")
+    p.add_argument("--gru-hidden", type=_positive_int, default=None, metavar="N", help="GRU hidden state size (default 256)")
+    p.add_argument("--prev-action", action="store_true",
+                   help="with --recurrent: the previous action as an extra network input (a state of the exported graph)")
     p.add_argument("--bf16", action="store_true", help="gradient steps under bfloat16 autocast (faster on AMX CPUs; experimental)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_train)
@@ -93,6 +98,15 @@ def _train(args) -> int:
             setattr(cfg, name, v)
     cfg.progress = not args.no_progress
     cfg.bf16 = bool(args.bf16)
+    if (args.gru_hidden is not None or args.prev_action) and not args.recurrent:
+        raise UserError("--gru-hidden and --prev-action need --recurrent gru")
+    if args.recurrent:
+        cfg.recurrent, cfg.prev_action = args.recurrent, bool(args.prev_action)
+        if args.gru_hidden is not None:
+            cfg.gru_hidden = args.gru_hidden
+        if cfg.num_envs % cfg.num_minibatches:
+            raise UserError(f"--minibatches {cfg.num_minibatches} must divide --envs {cfg.num_envs} with --recurrent "
+                            "(a minibatch is whole vehicles' rollouts)")
     if cfg.batch_size % cfg.num_minibatches:
         raise UserError(f"--minibatches {cfg.num_minibatches} must divide envs x rollout = {cfg.batch_size}")
     trainer = train(cfg, out_dir=out)

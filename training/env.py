@@ -381,6 +381,10 @@ def evaluate(policy, scenario="training", episodes: int = 1000, num_envs: int = 
     """Run `policy` (obs (n, 15) -> actions (n, 2), e.g. an OnnxPolicy) for exactly `episodes`
     episodes of `scenario` and tally them (deterministic for a given seed).
 
+    A policy with memory (a recurrent OnnxPolicy) has a method ``reset_state(index=None)``: it is
+    called for all vehicles before the first step and for each vehicle whose episode ended (its
+    next observation is a new episode's first), so every episode starts from a zero state.
+
     `current` (north, east) m/s overrides the scenario's constant current. Returns success and
     collision rates, time-outs, mean path length and time of the successful episodes, and the
     targets reached per episode.
@@ -391,11 +395,16 @@ def evaluate(policy, scenario="training", episodes: int = 1000, num_envs: int = 
     num_envs = min(num_envs, episodes)
     env = VectorAUVEnv(scn, num_envs, seed=seed, random_current=random_current)
     obs, _ = env.reset()
+    reset_state = getattr(policy, "reset_state", None)
+    if reset_state is not None:
+        reset_state()
     started = num_envs
     active = np.ones(num_envs, dtype=bool)
     results = []
     while active.any():
         obs, _, _, _, info = env.step(policy(obs))
+        if reset_state is not None and info["done"].any():
+            reset_state(np.flatnonzero(info["done"]))
         for i in np.flatnonzero(info["done"] & active):
             results.append((bool(info["success"][i]), bool(info["collision"][i]), int(info["targets_reached"][i]),
                             float(info["path_m"][i]), int(info["episode_length"][i])))
@@ -425,7 +434,8 @@ def evaluate(policy, scenario="training", episodes: int = 1000, num_envs: int = 
 
 def _main(argv=None) -> int:
     """`python -m mapless.training.env --policy P.onnx [--scenario S] [--episodes N] [--current N,E]`:
-    evaluate an exported policy with this environment (noise-free sensors, the scenario's start)."""
+    evaluate an exported policy with this environment (noise-free sensors, the scenario's start;
+    a recurrent policy's state is carried per vehicle and zeroed at each episode start)."""
     import argparse
     import json
 

@@ -5,6 +5,17 @@ normalisation (constants from training, clipped like in training) -> the 3 x 512
 the Gaussian's mean -> clipped to the action ranges (surge [-0.2, 1], yaw [-1, 1]). The model's
 metadata_props carry the contract (mapless.controller.contract.ONNX_METADATA: observation
 layout, action names and ranges, control period) plus where the policy came from.
+
+A recurrent policy (PPOConfig.recurrent = "gru") carries its memory as explicit inputs and
+outputs, which the controller feeds back each tick (controller/policy.py pairs X_in -> X_out):
+
+    inputs   observation [batch, 15], h_in [batch, H]       (+ prev_action_in [batch, 2])
+    outputs  action [batch, 2],       h_out [batch, H]      (+ prev_action_out [batch, 2])
+
+A zero state is an episode's (mission's) start. With prev_action the previous action is a
+second state (prev_action_out is the clipped action just output), so the observation contract
+stays the 15 inputs of the paper. Metadata adds mapless.recurrent, mapless.recurrent_hidden,
+mapless.prev_action and mapless.recurrent_state (the pairs, "h_in->h_out,...").
 """
 from __future__ import annotations
 
@@ -18,7 +29,7 @@ import torch.nn as nn
 
 from mapless.controller import contract
 from mapless.errors import UserError
-from mapless.training.ppo import Agent, PPOConfig, load_checkpoint
+from mapless.training.ppo import PPOConfig, load_checkpoint, make_agent
 
 OPSET = 17
 
@@ -41,6 +52,40 @@ class DeterministicPolicy(nn.Module):
         return torch.minimum(torch.maximum(self.actor(x), self.low), self.high)
 
 
+class RecurrentDeterministicPolicy(nn.Module):
+    """One control step of a recurrent agent as a float32 module: (observation, h_in[, prev_action_in])
+    -> (action, h_out[, prev_action_out]); normalisation and clipping as in DeterministicPolicy."""
+
+    def __init__(self, agent):
+        super().__init__()
+        rms = agent.obs_rms
+        self.register_buffer("mean", rms.mean.detach().to(torch.float32).clone())
+        self.register_buffer("inv_std", (1.0 / torch.sqrt(rms.var.detach() + 1e-8)).to(torch.float32).clone())
+        self.clip = float(rms.clip)
+        self.prev_action = agent.prev_action
+        self.hidden_size = agent.hidden_size
+        self.encoder, self.gru, self.actor = agent.encoder, agent.gru, agent.actor
+        self.register_buffer("low", torch.as_tensor(contract.ACTION_LOW, dtype=torch.float32))
+        self.register_buffer("high", torch.as_tensor(contract.ACTION_HIGH, dtype=torch.float32))
+
+    def state_names(self) -> list[tuple[str, str, int]]:
+        """(input, output, width) of each recurrent state, in the graph's order."""
+        names = [("h_in", "h_out", self.hidden_size)]
+        if self.prev_action:
+            names.append(("prev_action_in", "prev_action_out", contract.ACTION_DIM))
+        return names
+
+    def forward(self, obs: torch.Tensor, h: torch.Tensor, prev_action: torch.Tensor | None = None):
+        x = torch.clamp((obs - self.mean) * self.inv_std, -self.clip, self.clip)
+        if self.prev_action:
+            x = torch.cat([x, prev_action], -1)
+        y, h_out = self.gru(self.encoder(x).unsqueeze(0), h.unsqueeze(0))
+        action = torch.minimum(torch.maximum(self.actor(y[0]), self.low), self.high)
+        if self.prev_action:
+            return action, h_out[0], action.clone()
+        return action, h_out[0]
+
+
 def resolve_checkpoint(source) -> Path:
     """A checkpoint file, or a run directory's checkpoints/final.pt (else latest.pt)."""
     p = Path(source)
@@ -54,13 +99,13 @@ def resolve_checkpoint(source) -> Path:
     return p
 
 
-def load_agent(checkpoint) -> tuple[Agent, dict]:
+def load_agent(checkpoint) -> tuple[nn.Module, dict]:
     import pickle
 
     try:
         state = load_checkpoint(checkpoint)
         cfg = PPOConfig.from_dict(state["config"])
-        agent = Agent(cfg)
+        agent = make_agent(cfg)
         agent.load_state_dict(state["agent"])
     except (KeyError, TypeError, RuntimeError, EOFError, OSError, ValueError, pickle.UnpicklingError) as exc:
         raise UserError(f"{checkpoint}: not a mapless training checkpoint ({type(exc).__name__}: {exc})") from None
@@ -73,15 +118,25 @@ def export_onnx(checkpoint, out_path) -> Path:
     import onnx
 
     agent, state = load_agent(checkpoint)
-    policy = DeterministicPolicy(agent).eval()
+    policy = _deterministic(agent)
     out = Path(out_path)
     out.parent.mkdir(parents=True, exist_ok=True)
-    dummy = torch.zeros(1, contract.OBS_DIM)
+    inputs, outputs = [contract.ONNX_INPUT_NAME], [contract.ONNX_OUTPUT_NAME]
+    dummy = (torch.zeros(1, contract.OBS_DIM),)
+    if isinstance(policy, RecurrentDeterministicPolicy):
+        pairs = policy.state_names()
+        inputs += [i for i, _, _ in pairs]
+        outputs += [o for _, o, _ in pairs]
+        dummy += tuple(torch.zeros(1, width) for _, _, width in pairs)
     with torch.no_grad(), warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)  # the TorchScript exporter: stable, small graph
+        if len(inputs) > 1:  # the GRU's: its shape checks are traced as constants, and a note that an export at
+            # batch 1 may fail at other sizes (tested: it does not, tests/test_training_recurrent.py)
+            warnings.simplefilter("ignore", torch.jit.TracerWarning)
+            warnings.filterwarnings("ignore", message=".*batch_size other than 1.*", category=UserWarning)
         torch.onnx.export(
-            policy, (dummy,), str(out), input_names=[contract.ONNX_INPUT_NAME], output_names=[contract.ONNX_OUTPUT_NAME],
-            dynamic_axes={contract.ONNX_INPUT_NAME: {0: "batch"}, contract.ONNX_OUTPUT_NAME: {0: "batch"}},
+            policy, dummy, str(out), input_names=inputs, output_names=outputs,
+            dynamic_axes={name: {0: "batch"} for name in inputs + outputs},
             opset_version=OPSET, dynamo=False,
         )
     model = onnx.load(str(out))
@@ -96,23 +151,45 @@ def export_onnx(checkpoint, out_path) -> Path:
         "mapless.random_current": repr(float(cfg.get("random_current", 0.0))),
         "mapless.config": json.dumps(cfg, sort_keys=True),
     })
+    doc = "mapless deterministic policy: raw observation (15) -> clipped action (surge, yaw)"
+    if isinstance(policy, RecurrentDeterministicPolicy):
+        meta.update({
+            "mapless.recurrent": str(cfg["recurrent"]),
+            "mapless.recurrent_hidden": str(policy.hidden_size),
+            "mapless.prev_action": "1" if policy.prev_action else "0",
+            "mapless.recurrent_state": ",".join(f"{i}->{o}" for i, o, _ in policy.state_names()),
+        })
+        doc = (f"mapless deterministic recurrent policy ({cfg['recurrent'].upper()}): raw observation (15) and the "
+               f"state ({meta['mapless.recurrent_state']}; zero at an episode start) -> clipped action (surge, yaw) "
+               "and the next state")
     del model.metadata_props[:]
     for k, v in meta.items():
         entry = model.metadata_props.add()
         entry.key, entry.value = k, v
-    model.doc_string = "mapless deterministic policy: raw observation (15) -> clipped action (surge, yaw)"
+    model.doc_string = doc
     onnx.checker.check_model(model)
     onnx.save(model, str(out))
     return out
 
 
-def torch_policy(checkpoint) -> DeterministicPolicy:
-    agent, _ = load_agent(checkpoint)
+def _deterministic(agent) -> nn.Module:
+    if hasattr(agent, "gru"):
+        return RecurrentDeterministicPolicy(agent).eval()
     return DeterministicPolicy(agent).eval()
 
 
+def torch_policy(checkpoint) -> nn.Module:
+    """The exported computation in PyTorch (DeterministicPolicy or RecurrentDeterministicPolicy)."""
+    agent, _ = load_agent(checkpoint)
+    return _deterministic(agent)
+
+
 class OnnxPolicy:
-    """An exported policy run with onnxruntime: __call__(obs (n, 15)) -> actions (n, 2)."""
+    """An exported policy run with onnxruntime: __call__(obs (n, 15)) -> actions (n, 2).
+
+    Recurrent policies keep one state per row (vehicle) between calls: zero at first, zeroed for
+    rows `index` by reset_state(index) (all rows without it) and when the batch size changes.
+    For a feed-forward policy reset_state does nothing."""
 
     def __init__(self, path):
         import onnxruntime as ort
@@ -121,7 +198,38 @@ class OnnxPolicy:
         opts.intra_op_num_threads = 1
         self.session = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
         self.metadata = self.session.get_modelmeta().custom_metadata_map
+        outs = {o.name for o in self.session.get_outputs()}
+        self.state_pairs = []  # (input, output, width)
+        for i in self.session.get_inputs():
+            if i.name == contract.ONNX_INPUT_NAME:
+                continue
+            twin = i.name[:-3] + "_out" if i.name.endswith("_in") else None
+            if twin not in outs or not isinstance(i.shape[-1], int):
+                raise UserError(f"{path}: input '{i.name}' is neither the observation nor a recurrent state X_in "
+                                "with an output X_out")
+            self.state_pairs.append((i.name, twin, int(i.shape[-1])))
+        self._fetch = [contract.ONNX_OUTPUT_NAME] + [o for _, o, _ in self.state_pairs]
+        self.state = None
+
+    @property
+    def recurrent(self) -> bool:
+        return bool(self.state_pairs)
+
+    def reset_state(self, index=None) -> None:
+        if self.state is None or index is None:
+            self.state = None
+            return
+        for v in self.state.values():
+            v[index] = 0.0
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         obs = np.asarray(obs, dtype=np.float32).reshape(-1, contract.OBS_DIM)
-        return self.session.run([contract.ONNX_OUTPUT_NAME], {contract.ONNX_INPUT_NAME: obs})[0]
+        if not self.state_pairs:
+            return self.session.run([contract.ONNX_OUTPUT_NAME], {contract.ONNX_INPUT_NAME: obs})[0]
+        n = len(obs)
+        if self.state is None or len(next(iter(self.state.values()))) != n:
+            self.state = {i: np.zeros((n, w), dtype=np.float32) for i, _, w in self.state_pairs}
+        outs = self.session.run(self._fetch, {contract.ONNX_INPUT_NAME: obs, **self.state})
+        for (i, _, _), value in zip(self.state_pairs, outs[1:]):
+            self.state[i] = np.array(value, dtype=np.float32)
+        return outs[0]

@@ -11,6 +11,14 @@ advantage estimation (GAE), per-minibatch advantage normalisation, running obser
 normalisation (carried into the exported ONNX graph), bootstrapping from the critic at time-outs
 (a truncated episode is not a terminal state), gradient-norm clipping.
 
+A policy with memory (``recurrent="gru"``, issue #7): observation normalisation -> an encoder
+layer -> a GRU -> the actor's and the critic's heads (encoder and GRU shared by both). The hidden
+state is zeroed at each episode start, the rollout stores the state each vehicle had when it
+began, and the update re-runs whole vehicles' sequences from those states (a minibatch is a set
+of vehicles, never shuffled single steps), as CleanRL's ppo_atari_lstm.py does. Optionally
+(``prev_action``) the previously applied action is a second network input (a recurrent state of
+the exported graph, not part of the observation contract).
+
 Entry point: ``train(config, out_dir)``; the command ``mapless train`` (training/cli.py) builds
 the config from its options.
 """
@@ -28,6 +36,7 @@ import torch
 import torch.nn as nn
 
 from mapless.controller import contract
+from mapless.errors import UserError
 from mapless.training.env import VectorAUVEnv
 from mapless.training.reward import Curriculum, RewardScale
 
@@ -87,6 +96,12 @@ class PPOConfig:
     init_log_std: float = -0.5  # initial std 0.61 of the Gaussian policy (state-independent)
     init_surge: float = 0.5  # initial mean surge command (bias of the actor's output): explore moving
     obs_clip: float = 10.0  # normalised observations are clipped to +-this
+    # a policy with memory: "" = the paper's MLPs (above); "gru" = normalisation -> 1 x `hidden` Swish encoder ->
+    # GRU(gru_hidden) -> (layers - 1) x `hidden` Swish -> mean, and a critic head of the same shape on the same
+    # GRU output (encoder and GRU shared). Needs num_envs divisible by num_minibatches (a minibatch = whole vehicles).
+    recurrent: str = ""
+    gru_hidden: int = 256
+    prev_action: bool = False  # recurrent only: the previously applied action (0 at episode start) as extra input
     # reward (Eq. 14) and curriculum (Table 1); see reward.py
     r_a: float = 1.0
     r_b: float = -1.0
@@ -100,6 +115,16 @@ class PPOConfig:
     threads: int = 1  # torch.set_num_threads: 1 measured best on a shared 2-core machine (2 threads collapse under load)
     checkpoint_every: int = 50  # updates; the last update is always saved
     progress: bool = True  # tqdm bar
+
+    def check(self) -> None:
+        """ValueError for a combination of options that cannot train."""
+        if self.recurrent not in ("", "gru"):
+            raise ValueError(f"recurrent must be '' (MLP) or 'gru', got {self.recurrent!r}")
+        if self.prev_action and not self.recurrent:
+            raise ValueError("prev_action needs a recurrent policy (recurrent='gru')")
+        if self.recurrent and (self.num_envs % self.num_minibatches or self.layers < 2 or self.gru_hidden < 1):
+            raise ValueError(f"a recurrent policy needs num_envs ({self.num_envs}) divisible by num_minibatches "
+                             f"({self.num_minibatches}), layers >= 2 ({self.layers}) and gru_hidden >= 1 ({self.gru_hidden})")
 
     @property
     def batch_size(self) -> int:
@@ -149,19 +174,20 @@ class RunningMeanStd(nn.Module):
         return torch.clamp((obs - self.mean.to(obs.dtype)) / std, -self.clip, self.clip)
 
 
+def linear(n_in: int, n_out: int, gain: float) -> nn.Linear:
+    lin = nn.Linear(n_in, n_out)
+    nn.init.orthogonal_(lin.weight, gain)
+    nn.init.zeros_(lin.bias)
+    return lin
+
+
 def mlp(n_in: int, n_out: int, hidden: int, layers: int, out_gain: float) -> nn.Sequential:
     """`layers` hidden layers of `hidden` units with Swish (SiLU), linear output; orthogonal init."""
     mods, width = [], n_in
     for _ in range(layers):
-        lin = nn.Linear(width, hidden)
-        nn.init.orthogonal_(lin.weight, np.sqrt(2))
-        nn.init.zeros_(lin.bias)
-        mods += [lin, nn.SiLU()]
+        mods += [linear(width, hidden, np.sqrt(2)), nn.SiLU()]
         width = hidden
-    out = nn.Linear(width, n_out)
-    nn.init.orthogonal_(out.weight, out_gain)
-    nn.init.zeros_(out.bias)
-    return nn.Sequential(*mods, out)
+    return nn.Sequential(*mods, linear(width, n_out, out_gain))
 
 
 class Agent(nn.Module):
@@ -188,6 +214,73 @@ class Agent(nn.Module):
         low = torch.as_tensor(contract.ACTION_LOW, dtype=obs.dtype)
         high = torch.as_tensor(contract.ACTION_HIGH, dtype=obs.dtype)
         return torch.clamp(self.actor(self.obs_rms(obs)), low, high)
+
+
+class RecurrentAgent(nn.Module):
+    """Normalised observation (+ previous action) -> Swish encoder -> GRU -> actor and critic heads.
+
+    The hidden state h (B, gru_hidden) is the GRU's; `starts` flags (1.0) the steps at which an
+    episode begins: the state is zeroed before such a step, so nothing crosses an episode end.
+    """
+
+    def __init__(self, cfg: PPOConfig):
+        super().__init__()
+        self.prev_action = bool(cfg.prev_action)
+        self.hidden_size = int(cfg.gru_hidden)
+        n_in = contract.OBS_DIM + (contract.ACTION_DIM if self.prev_action else 0)
+        self.obs_rms = RunningMeanStd(contract.OBS_DIM, cfg.obs_clip)
+        self.encoder = nn.Sequential(linear(n_in, cfg.hidden, np.sqrt(2)), nn.SiLU())
+        self.gru = nn.GRU(cfg.hidden, self.hidden_size)
+        for name, p in self.gru.named_parameters():
+            if name.startswith("weight"):
+                nn.init.orthogonal_(p, 1.0)
+            else:
+                nn.init.zeros_(p)
+        self.actor = mlp(self.hidden_size, contract.ACTION_DIM, cfg.hidden, cfg.layers - 1, out_gain=0.01)
+        self.critic = mlp(self.hidden_size, 1, cfg.hidden, cfg.layers - 1, out_gain=1.0)
+        self.log_std = nn.Parameter(torch.full((contract.ACTION_DIM,), float(cfg.init_log_std)))
+        with torch.no_grad():
+            self.actor[-1].bias[0] = float(cfg.init_surge)
+
+    def initial_state(self, n: int) -> torch.Tensor:
+        return torch.zeros(n, self.hidden_size)
+
+    def unroll(self, nobs, h, starts, prev_act=None):
+        """Run sequences: nobs (T, B, 15) normalised, h (B, H) the state before step 0, starts (T, B),
+        prev_act (T, B, 2) if the agent takes it. Returns the GRU outputs (T, B, H) and the last state.
+
+        The GRU runs over the stretches between episode starts in one call each (the same as one step
+        at a time with the state masked, but far fewer calls)."""
+        x = nobs if prev_act is None else torch.cat([nobs, prev_act], -1)
+        z = self.encoder(x)
+        T = z.shape[0]
+        cuts = [0, *(torch.nonzero(starts[1:].any(dim=1)).flatten() + 1).tolist(), T]
+        outs = []
+        for a, b in zip(cuts[:-1], cuts[1:]):
+            h = h * (1.0 - starts[a]).unsqueeze(-1)
+            y, h = self.gru(z[a:b], h.unsqueeze(0))
+            outs.append(y)
+            h = h[0]
+        return torch.cat(outs), h
+
+    def value(self, feat: torch.Tensor) -> torch.Tensor:
+        return self.critic(feat).squeeze(-1)
+
+    def dist(self, feat: torch.Tensor) -> torch.distributions.Normal:
+        mean = self.actor(feat)
+        return torch.distributions.Normal(mean, self.log_std.exp().expand_as(mean))
+
+    def deterministic_action(self, obs, h, starts, prev_act=None):
+        """Raw observations (T, B, 15) -> clipped mean actions (T, B, 2) and the last state (prev_act:
+        the previous actions, already zero at episode starts)."""
+        low = torch.as_tensor(contract.ACTION_LOW, dtype=obs.dtype)
+        high = torch.as_tensor(contract.ACTION_HIGH, dtype=obs.dtype)
+        feat, h = self.unroll(self.obs_rms(obs), h, starts, prev_act)
+        return torch.clamp(self.actor(feat), low, high), h
+
+
+def make_agent(cfg: PPOConfig) -> nn.Module:
+    return RecurrentAgent(cfg) if cfg.recurrent else Agent(cfg)
 
 
 # --------------------------------------------------------------------------------- GAE ---
@@ -228,6 +321,7 @@ class Trainer:
 
     def __init__(self, cfg: PPOConfig):
         self.cfg = cfg
+        cfg.check()
         torch.set_num_threads(cfg.threads)
         # this run's own random streams (another Trainer in the process does not disturb them)
         self.torch_gen = torch.Generator().manual_seed(cfg.seed)
@@ -238,12 +332,18 @@ class Trainer:
                                 worlds=world_pool(cfg.worlds, cfg.world_pool, cfg.seed))
         with torch.random.fork_rng():
             torch.manual_seed(cfg.seed)
-            self.agent = Agent(cfg)
+            self.agent = make_agent(cfg)
         self.optimizer = torch.optim.Adam(self.agent.parameters(), lr=cfg.learning_rate, eps=cfg.adam_eps)
         self.curriculum = Curriculum(cfg.curriculum, window=cfg.r_pe_window, ratchet=cfg.model3_ratchet,
                                      model4_decay_steps=cfg.model4_decay_steps)
         if cfg.init_from:
             warm = load_checkpoint(cfg.init_from)
+            arch = ("recurrent", "gru_hidden", "prev_action", "hidden", "layers")
+            if cfg.recurrent or warm["config"].get("recurrent"):
+                theirs = PPOConfig.from_dict(warm["config"])
+                if any(getattr(theirs, k) != getattr(cfg, k) for k in arch):
+                    raise UserError(f"--init-from {cfg.init_from}: its network ({', '.join(f'{k}={getattr(theirs, k)!r}' for k in arch)}) "
+                                    "is not this run's")
             self.agent.load_state_dict(warm["agent"])
             if warm["curriculum"]["name"] == cfg.curriculum:
                 self.curriculum.load_state_dict(warm["curriculum"])
@@ -256,8 +356,33 @@ class Trainer:
         self.next_obs, _ = self.env.reset()
         if not cfg.init_from:
             self.agent.obs_rms.update(self.next_obs)
+        if cfg.recurrent:  # each vehicle's memory going into the next step; every episode starts now
+            self.h = self.agent.initial_state(cfg.num_envs)
+            self.starts = torch.ones(cfg.num_envs)  # 1: an episode begins at the next step (zero the state first)
+            self.prev_act = torch.zeros(cfg.num_envs, contract.ACTION_DIM)  # applied action, 0 at episode start
 
     # -- one update ---------------------------------------------------------------------
+    def _policy(self, nobs, step: bool = True):
+        """The policy's distribution and the value at normalised observations (N, 15) of all vehicles.
+        Recurrent: from each vehicle's state (zeroed where an episode starts); `step` advances it."""
+        agent = self.agent
+        if not self.cfg.recurrent:
+            return agent.dist(nobs), agent.value(nobs)
+        prev = self.prev_act[None] if agent.prev_action else None
+        feat, h = agent.unroll(nobs[None], self.h, self.starts[None], prev)
+        if step:
+            self.h = h
+        return agent.dist(feat[0]), agent.value(feat[0])
+
+    def _final_value(self, fin, idx, applied):
+        """V(final observation) of the vehicles `idx` whose episode was cut by the time limit."""
+        agent = self.agent
+        if not self.cfg.recurrent:
+            return agent.value(fin)
+        prev = applied[idx][None] if agent.prev_action else None
+        feat, _ = agent.unroll(fin[None], self.h[idx], torch.zeros(1, len(idx)), prev)
+        return agent.value(feat[0])
+
     def rollout(self):
         cfg, env, agent = self.cfg, self.env, self.agent
         T, N = cfg.num_steps, cfg.num_envs
@@ -267,53 +392,92 @@ class Trainer:
         rew_b = torch.zeros((T, N))
         end_b = torch.zeros((T, N))
         val_b = torch.zeros((T, N))
+        if cfg.recurrent:  # what the update needs to re-run each vehicle's sequence
+            h0 = self.h.clone()
+            start_b = torch.zeros((T, N))
+            prev_b = torch.zeros((T, N, contract.ACTION_DIM))
+            low, high = torch.as_tensor(contract.ACTION_LOW), torch.as_tensor(contract.ACTION_HIGH)
         episodes = []
         sim_s = 0.0
         with torch.no_grad():
             nobs = agent.obs_rms(torch.as_tensor(self.next_obs))
             for t in range(T):
                 obs_b[t] = nobs
-                dist = agent.dist(nobs)
+                if cfg.recurrent:
+                    start_b[t], prev_b[t] = self.starts, self.prev_act
+                dist, value = self._policy(nobs)
                 action = dist.mean + dist.stddev * torch.randn(dist.mean.shape, generator=self.torch_gen)
                 act_b[t] = action
                 logp_b[t] = dist.log_prob(action).sum(-1)
-                val_b[t] = agent.value(nobs)
+                val_b[t] = value
                 t0 = time.perf_counter()
                 obs, reward, terminated, truncated, info = env.step(action.numpy())
                 sim_s += time.perf_counter() - t0
                 reward = torch.as_tensor(reward)
+                applied = torch.clamp(action, low, high) if cfg.recurrent else None  # what the vehicle did
                 if cfg.bootstrap_truncated and truncated.any():
                     idx = np.flatnonzero(truncated)
                     fin = agent.obs_rms(torch.as_tensor(info["final_observation"][idx]))
-                    reward[idx] += cfg.gamma * agent.value(fin)
+                    reward[idx] += cfg.gamma * self._final_value(fin, idx, applied)
                 rew_b[t] = reward
                 end_b[t] = torch.as_tensor((terminated | truncated).astype(np.float32))
+                if cfg.recurrent:
+                    self.starts = end_b[t].clone()
+                    self.prev_act = applied * (1.0 - self.starts).unsqueeze(-1)
                 for i in np.flatnonzero(info["done"]):
                     episodes.append((float(info["episode_return"][i]), int(info["episode_length"][i]),
                                      bool(info["success"][i]), bool(info["collision"][i])))
                 agent.obs_rms.update(obs)
                 self.next_obs = obs
                 nobs = agent.obs_rms(torch.as_tensor(obs))
-            next_value = agent.value(nobs)
+            next_value = self._policy(nobs, step=False)[1]
         self.global_step += T * N
         adv, ret = compute_gae(rew_b, val_b, end_b, next_value, cfg.gamma, cfg.gae_lambda)
         batch = {
             "obs": obs_b.reshape(-1, contract.OBS_DIM), "act": act_b.reshape(-1, contract.ACTION_DIM),
             "logp": logp_b.reshape(-1), "adv": adv.reshape(-1), "ret": ret.reshape(-1), "val": val_b.reshape(-1),
         }
+        if cfg.recurrent:  # flat index t * N + i: step t of vehicle i
+            batch.update({"h0": h0, "starts": start_b.reshape(-1), "prev_act": prev_b.reshape(-1, contract.ACTION_DIM)})
         return batch, episodes, sim_s
+
+    def minibatches(self):
+        """One epoch's minibatches: (flat sample indices, vehicles). MLP: shuffled single steps
+        (vehicles None). Recurrent: whole vehicles' rollouts, time-major (index t * B + j is step t
+        of the minibatch's j-th vehicle), the vehicles shuffled."""
+        cfg = self.cfg
+        if not cfg.recurrent:
+            perm = torch.as_tensor(self.np_rng.permutation(cfg.batch_size))
+            for start in range(0, cfg.batch_size, cfg.minibatch_size):
+                yield perm[start:start + cfg.minibatch_size], None
+            return
+        T, N = cfg.num_steps, cfg.num_envs
+        per = N // cfg.num_minibatches
+        flat = torch.arange(T * N).reshape(T, N)
+        perm = torch.as_tensor(self.np_rng.permutation(N))
+        for start in range(0, N, per):
+            envs = perm[start:start + per]
+            yield flat[:, envs].reshape(-1), envs
+
+    def forward(self, batch, mb, envs):
+        """The policy's mean and the value at the samples `mb` (as in the rollout, with the current weights).
+        Recurrent: re-run the vehicles' sequences from the states they had at the rollout's start."""
+        agent = self.agent
+        if envs is None:
+            return agent.actor(batch["obs"][mb]), agent.value(batch["obs"][mb])
+        T, B = self.cfg.num_steps, len(envs)
+        prev = batch["prev_act"][mb].reshape(T, B, -1) if agent.prev_action else None
+        feat, _ = agent.unroll(batch["obs"][mb].reshape(T, B, -1), batch["h0"][envs], batch["starts"][mb].reshape(T, B), prev)
+        feat = feat.reshape(T * B, -1)
+        return agent.actor(feat), agent.value(feat)
 
     def learn(self, batch) -> dict:
         cfg, agent = self.cfg, self.agent
-        n = cfg.batch_size
         clipfracs, approx_kl = [], torch.tensor(0.0)
         for _epoch in range(cfg.update_epochs):
-            perm = torch.as_tensor(self.np_rng.permutation(n))
-            for start in range(0, n, cfg.minibatch_size):
-                mb = perm[start:start + cfg.minibatch_size]
+            for mb, envs in self.minibatches():
                 with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.bf16):
-                    mean = agent.actor(batch["obs"][mb])
-                    newv = agent.value(batch["obs"][mb])
+                    mean, newv = self.forward(batch, mb, envs)
                 mean, newv = mean.float(), newv.float()
                 dist = torch.distributions.Normal(mean, agent.log_std.exp().expand_as(mean))
                 newlogp = dist.log_prob(batch["act"][mb]).sum(-1)
@@ -384,7 +548,7 @@ class Trainer:
 
     # -- checkpoints ----------------------------------------------------------------------
     def state_dict(self) -> dict:
-        return {
+        state = {
             "format": 1,
             "config": asdict(self.cfg),
             "agent": self.agent.state_dict(),
@@ -398,6 +562,9 @@ class Trainer:
             "global_step": self.global_step,
             "wall_s": self.wall_s,
         }
+        if self.cfg.recurrent:
+            state["recurrent_state"] = {"h": self.h.clone(), "starts": self.starts.clone(), "prev_act": self.prev_act.clone()}
+        return state
 
     def load_state_dict(self, state: dict) -> None:
         self.agent.load_state_dict(state["agent"])
@@ -412,6 +579,9 @@ class Trainer:
         self.update_index = int(state["update_index"])
         self.global_step = int(state["global_step"])
         self.wall_s = float(state["wall_s"])
+        if self.cfg.recurrent:
+            rs = state["recurrent_state"]
+            self.h, self.starts, self.prev_act = rs["h"].clone(), rs["starts"].clone(), rs["prev_act"].clone()
 
     def save(self, path: Path) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
