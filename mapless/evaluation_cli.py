@@ -63,7 +63,7 @@ def register(sub) -> None:
     r.add_argument("--episodes", type=_positive_int, default=1000, help="episodes per table cell (default 1000, the paper's)")
     r.add_argument("--seed", type=int, default=0, help="seed (default 0)")
     r.add_argument("--policies", metavar="DIR", help="directory with model1.onnx .. model4.onnx and their training CSVs "
-                   "(default: controller/policies)")
+                   "(default: controller/policies/curricula, the shipped ones; the shipped default policy is always added)")
     r.add_argument("--planner", default="vfh", help="reactive baseline(s), comma-separated (default vfh; e.g. vfh,apf)")
     r.add_argument("--workers", type=_positive_int, default=None, help="worker processes (default: all cores)")
     r.add_argument("--worlds", type=_nonneg_int, default=5, metavar="K",

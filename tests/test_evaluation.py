@@ -267,7 +267,8 @@ def test_report_with_one_policy_and_a_curve(tmp_path, capsys):
     assert rc == 0, err
     md = (out / "report.md").read_text()
     for text in ("Table 2", "Table 3", "Table 4", "Table 5", "Model 3 |", "vfh (reactive baseline)", "97.43",
-                 "1202.42", "Map-aware optimum", "our own layouts", "Model 2: no policy", "Model 1: no training curve"):
+                 "1202.42", "Map-aware optimum", "our own layouts", "Model 2: no policy", "Model 1: no training curve",
+                 "Shipped default policy |", "card: controller/policies/default.md"):
         assert text in md, text
     assert (out / "fig8_training_curves.png").is_file() and not (out / "fig7_training_curves.png").exists()
     assert (out / "fig10_multi-target_current.png").is_file() and (out / "fig9_single-target.png").is_file()

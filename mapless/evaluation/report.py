@@ -2,11 +2,13 @@
 side with the reactive baseline and the map-aware optimum, as one Markdown file with PNGs.
 
 It trains nothing. Policies are looked up in the policies directory (default
-controller/policies): ``model1.onnx`` .. ``model4.onnx`` (or an ONNX whose metadata
+controller/policies/curricula, where the project ships them): ``model1.onnx`` .. ``model4.onnx`` (or an ONNX whose metadata
 ``mapless.curriculum`` names the model, e.g. default.onnx), and their training curves as
 ``model1.csv`` / ``model1_progress.csv`` / ``model1/progress.csv`` (the progress.csv that
 ``mapless train`` writes: global_step, episode_return, ...). Whatever is missing is said so
-in the report, never filled in.
+in the report, never filled in. The shipped onboard policy (controller/policies/default.onnx)
+gets its own rows beside the four models, so a reader sees what the curricula at equal budget
+give and what the vehicle actually flies.
 """
 from __future__ import annotations
 
@@ -41,6 +43,7 @@ PAPER = {
     ("multi-target", True): {"model2": (1447.50, 979.41, "< 0.1"), "model3": (1202.42, 806.47, "< 0.1"),
                              "model4": (1350.05, 998.22, "< 0.1")},
 }
+SHIPPED = "Shipped default policy"  # controller/policies/default.onnx, rows beside the models
 TABLE_OF = {("training", False): 2, ("single-target", False): 3, ("multi-target", False): 4}
 
 
@@ -104,13 +107,15 @@ def _curriculum_of(path: Path) -> str | None:
     return _metadata(path).get("mapless.curriculum")
 
 
-def _controller_lines(ctl: Controllers) -> list[str]:
+def _controller_lines(ctl: Controllers, shipped: Path | None = None) -> list[str]:
     out = ["## Controllers evaluated", ""]
-    for m, p in sorted(ctl.policies.items()):
+    rows = sorted(ctl.policies.items()) + ([(SHIPPED, shipped)] if shipped is not None else [])
+    for m, p in rows:
         md = _metadata(p)
         info = ", ".join(f"{k.split('.', 1)[1]} {md[k]}" for k in ("mapless.curriculum", "mapless.steps", "mapless.scenario",
                                                                    "mapless.seed", "mapless.random_current") if k in md)
-        out.append(f"- {_label(m)}: `{_shown(p)}`" + (f" ({info})" if info else ""))
+        card = " (card: controller/policies/default.md)" if m == SHIPPED else ""
+        out.append(f"- {_label(m)}: `{_shown(p)}`" + (f" ({info})" if info else "") + card)
     for pl in ctl.planners:
         out.append(f"- {pl} (reactive baseline): `mapless.evaluation.planners`, the ten sonars and the target's "
                    "body-frame position only, parameters tuned on generated worlds (docs/evaluation.md)")
@@ -233,7 +238,7 @@ def write_report(out_dir: Path, episodes: int = 1000, seed: int = 0, policies_di
     for p in planners:
         if p not in PLANNERS:
             raise UserError(f"--planner {planner}: unknown planner {p!r} (known: {', '.join(sorted(PLANNERS))})")
-    policies_dir = Path(policies_dir) if policies_dir is not None else DEFAULT_POLICY.parent
+    policies_dir = Path(policies_dir) if policies_dir is not None else DEFAULT_POLICY.parent / "curricula"
     if not policies_dir.is_dir():
         raise UserError(f"--policies {policies_dir}: not a directory")
     suite_doc = None
@@ -247,6 +252,8 @@ def write_report(out_dir: Path, episodes: int = 1000, seed: int = 0, policies_di
     out_dir.mkdir(parents=True, exist_ok=True)
     ctl = find_controllers(policies_dir, planners)
     controllers = [(m, ("policy", p)) for m, p in sorted(ctl.policies.items())]
+    if DEFAULT_POLICY.is_file() and DEFAULT_POLICY.resolve() not in {Path(p).resolve() for p in ctl.policies.values()}:
+        controllers.append((SHIPPED, ("policy", DEFAULT_POLICY)))
     controllers += [(f"{pl} (reactive baseline)", ("planner", pl)) for pl in ctl.planners]
 
     lines = [
@@ -274,7 +281,7 @@ def write_report(out_dir: Path, episodes: int = 1000, seed: int = 0, policies_di
         "is possible because a target counts as reached when the hull touches its 3 m circle).",
         "",
     ]
-    lines += _controller_lines(ctl)
+    lines += _controller_lines(ctl, next((c[1] for n, c in controllers if n == SHIPPED), None))
     if ctl.missing:
         lines += ["## Missing inputs (reported, not filled in)", ""] + [f"- {m}" for m in ctl.missing] + [""]
 
