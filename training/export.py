@@ -34,27 +34,9 @@ from mapless.training.ppo import PPOConfig, load_checkpoint, make_agent
 OPSET = 17
 
 
-class DeterministicPolicy(nn.Module):
-    """Normalisation, actor mean and clipping as one float32 module (constants baked in)."""
-
-    def __init__(self, agent: Agent):
-        super().__init__()
-        rms = agent.obs_rms
-        self.register_buffer("mean", rms.mean.detach().to(torch.float32).clone())
-        self.register_buffer("inv_std", (1.0 / torch.sqrt(rms.var.detach() + 1e-8)).to(torch.float32).clone())
-        self.clip = float(rms.clip)
-        self.actor = agent.actor
-        self.register_buffer("low", torch.as_tensor(contract.ACTION_LOW, dtype=torch.float32))
-        self.register_buffer("high", torch.as_tensor(contract.ACTION_HIGH, dtype=torch.float32))
-
-    def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        x = torch.clamp((obs - self.mean) * self.inv_std, -self.clip, self.clip)
-        return torch.minimum(torch.maximum(self.actor(x), self.low), self.high)
-
-
-class RecurrentDeterministicPolicy(nn.Module):
-    """One control step of a recurrent agent as a float32 module: (observation, h_in[, prev_action_in])
-    -> (action, h_out[, prev_action_out]); normalisation and clipping as in DeterministicPolicy."""
+class _BakedContract(nn.Module):
+    """The agent's observation normalisation and the contract's action clipping as float32
+    constants of the graph: what every exported policy wraps around its network."""
 
     def __init__(self, agent):
         super().__init__()
@@ -62,11 +44,36 @@ class RecurrentDeterministicPolicy(nn.Module):
         self.register_buffer("mean", rms.mean.detach().to(torch.float32).clone())
         self.register_buffer("inv_std", (1.0 / torch.sqrt(rms.var.detach() + 1e-8)).to(torch.float32).clone())
         self.clip = float(rms.clip)
+        self.register_buffer("low", torch.as_tensor(contract.ACTION_LOW, dtype=torch.float32))
+        self.register_buffer("high", torch.as_tensor(contract.ACTION_HIGH, dtype=torch.float32))
+
+    def normalise(self, obs: torch.Tensor) -> torch.Tensor:
+        return torch.clamp((obs - self.mean) * self.inv_std, -self.clip, self.clip)
+
+    def clip_action(self, a: torch.Tensor) -> torch.Tensor:
+        return torch.minimum(torch.maximum(a, self.low), self.high)
+
+
+class DeterministicPolicy(_BakedContract):
+    """Normalisation, actor mean and clipping as one float32 module (constants baked in)."""
+
+    def __init__(self, agent: Agent):
+        super().__init__(agent)
+        self.actor = agent.actor
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.clip_action(self.actor(self.normalise(obs)))
+
+
+class RecurrentDeterministicPolicy(_BakedContract):
+    """One control step of a recurrent agent as a float32 module: (observation, h_in[, prev_action_in])
+    -> (action, h_out[, prev_action_out]); normalisation and clipping as in DeterministicPolicy."""
+
+    def __init__(self, agent):
+        super().__init__(agent)
         self.prev_action = agent.prev_action
         self.hidden_size = agent.hidden_size
         self.encoder, self.gru, self.actor = agent.encoder, agent.gru, agent.actor
-        self.register_buffer("low", torch.as_tensor(contract.ACTION_LOW, dtype=torch.float32))
-        self.register_buffer("high", torch.as_tensor(contract.ACTION_HIGH, dtype=torch.float32))
 
     def state_names(self) -> list[tuple[str, str, int]]:
         """(input, output, width) of each recurrent state, in the graph's order."""
@@ -76,11 +83,11 @@ class RecurrentDeterministicPolicy(nn.Module):
         return names
 
     def forward(self, obs: torch.Tensor, h: torch.Tensor, prev_action: torch.Tensor | None = None):
-        x = torch.clamp((obs - self.mean) * self.inv_std, -self.clip, self.clip)
+        x = self.normalise(obs)
         if self.prev_action:
             x = torch.cat([x, prev_action], -1)
         y, h_out = self.gru(self.encoder(x).unsqueeze(0), h.unsqueeze(0))
-        action = torch.minimum(torch.maximum(self.actor(y[0]), self.low), self.high)
+        action = self.clip_action(self.actor(y[0]))
         if self.prev_action:
             return action, h_out[0], action.clone()
         return action, h_out[0]

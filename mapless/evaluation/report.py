@@ -81,14 +81,10 @@ def find_controllers(policies_dir: Path, planners: list) -> Controllers:
 
 
 def _shown(path: Path) -> str:
-    """A path as the report prints it: relative to the checkout (or the working directory) when inside it."""
-    path = Path(path).resolve()
-    for base in (Path(__file__).resolve().parents[2], Path.cwd()):
-        try:
-            return str(path.relative_to(base))
-        except ValueError:
-            continue
-    return str(path)
+    """A path as the report prints it (relative to the checkout or the working directory when inside it)."""
+    from mapless.evaluation.suite import shown_path
+
+    return shown_path(path)
 
 
 def _metadata(path: Path) -> dict:
