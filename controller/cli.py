@@ -41,6 +41,9 @@ def add_controller_arguments(p) -> None:
                    help="DISTANCE_SENSOR id of sonar 1 (default 1, the plant-server; ArduSub's rangefinder instances: 0)")
     p.add_argument("--no-stream-requests", action="store_true",
                    help="do not ask the autopilot for ATTITUDE/LOCAL_POSITION_NED/DISTANCE_SENSOR rates")
+    p.add_argument("--no-route", action="store_true",
+                   help="fly the policy straight at each target, without the route planner (controller/routing.py) "
+                        "that remembers the sonar returns and routes round dead ends")
     p.add_argument("--quiet", action="store_true")
 
 
@@ -70,7 +73,7 @@ def config_from_args(args):
         max_time=args.max_time, heartbeat_wait=args.heartbeat_wait, max_steps_per_target=args.max_steps_per_target,
         abort_on_collision=not args.no_collision_abort, json_out=args.json_out, quiet=args.quiet,
         sonar_id_base=args.sonar_id_base, request_streams=not args.no_stream_requests, timing_csv=args.timing_csv,
-        mode=args.mode)
+        mode=args.mode, route=not args.no_route)
 
 
 def _run(args) -> int:

@@ -14,6 +14,10 @@ import numpy as np
 
 N_SONARS = 10
 SONAR_RANGE_M = 20.0
+# sonar i's bearing from the bow, clockwise (deg): the plant's sonar_bearing_deg[i] defaults
+SONAR_BEARING_DEG = (-90.0, -70.0, -50.0, -30.0, -10.0, 10.0, 30.0, 50.0, 70.0, 90.0)
+SONAR_CONE_DEG = 20.0  # each sonar's full cone width (the plant's sonar_width_deg[i]): a range is the
+# distance to the nearest obstacle point anywhere inside the cone
 CONTROL_PERIOD_S = 0.5  # the paper's step: "the planning system can output regularly at 0.5 s"
 
 OBSERVATION_NAMES = (

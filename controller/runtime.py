@@ -70,6 +70,7 @@ class ControllerConfig:
     mode: str = "MANUAL"  # ArduSub flight mode to fly in (MANUAL; ALT_HOLD to let the autopilot hold depth)
     request_streams: bool = True  # SET_MESSAGE_INTERVAL for what the loop needs (ArduSub streams)
     status_period: float = 1.0  # wall seconds between status messages to the ground station
+    route: bool = True  # fly through the route planner (controller/routing.py): a way out of dead ends
 
 
 def _rss_mb() -> float | None:
@@ -136,6 +137,11 @@ class Controller:
         if cfg.max_steps_per_target and not self.mission.max_steps_per_target:
             self.mission.max_steps_per_target = cfg.max_steps_per_target
         self.filter = NavFilter(cfg.filter)
+        self.router = None
+        if cfg.route:
+            from mapless.controller.routing import RoutePlanner
+
+            self.router = RoutePlanner()
         self.failsafe = Failsafe(FailsafeConfig(cfg.sensor_timeout, cfg.link_timeout))
         self.v = VehicleState()
         self.events: list[dict] = []
@@ -279,9 +285,17 @@ class Controller:
             "reached": float(len(self.mission.reached)),
             "dist_m": float(self._target_distance()),
             "failsafe": float(len(self.failsafe.active)),
+            "route": float(self.router.using_route) if self.router is not None else -1.0,
         }
         for name, value in values.items():
             self.gcs.mav.named_value_float_send(ms, name.encode(), value if math.isfinite(value) else -1.0)
+
+    def _forget(self) -> None:
+        """Mission start or a failsafe: the recurrent policy's state and the route planner's
+        obstacle memory start afresh."""
+        self.policy.reset_state()
+        if self.router is not None:
+            self.router.reset()
 
     def _target_distance(self) -> float:
         if not self.filter.initialised or not self.mission.active:
@@ -554,7 +568,11 @@ class Controller:
         if target is not None and est is not None and not reasons:
             if self.policy.recurrent and self.failsafe.engaged:
                 self.policy.reset_state()  # the first tick after a failsafe: from a zero state
-            obs = build_observation(v.sonar, est[0], est[1], est[2], est[3], est[4], est[5], target[0], target[1])
+            goal, sonar = target, v.sonar
+            if self.router is not None:
+                goal = self.router.step(v.sonar, est[0], est[1], est[2], target)  # the target, or a route's subgoal
+                sonar = self.router.policy_sonar(v.sonar, est[0], est[1], target)
+            obs = build_observation(sonar, est[0], est[1], est[2], est[3], est[4], est[5], goal[0], goal[1])
             problems = observation_problems(obs)
             if problems:
                 reasons["observation"] = "bad observation: " + "; ".join(problems[:3])
@@ -570,8 +588,8 @@ class Controller:
             # idle, complete or aborted: stale data is not a failsafe while we hold zero thrust
             reasons = {k2: t for k2, t in reasons.items() if k2 == "link"}
         events = self.failsafe.update(self.clock_since_start(), reasons)
-        if self.policy.recurrent and any(kind == "engaged" for kind, _ in events):
-            self.policy.reset_state()  # a recurrent policy starts afresh after a failsafe
+        if any(kind == "engaged" for kind, _ in events):
+            self._forget()  # after a failsafe: the estimate may have jumped
         if reasons:
             surge = yaw = 0.0
         t_s0 = time.perf_counter()
@@ -614,7 +632,7 @@ class Controller:
                 if m.total:
                     m.max_steps_per_target = m.max_steps_per_target or self.cfg.max_steps_per_target
                     self.mission = m
-                    self.policy.reset_state()  # a new mission: a recurrent policy starts from zero
+                    self._forget()  # a new mission
                     self.log(f"mission from the vehicle: {m.total} targets", status=True)
                 elif self.mission.state == "idle":
                     self.log("the vehicle has no mission: waiting for one (upload it from the ground station)")
@@ -641,7 +659,7 @@ class Controller:
                 return False
             self.armed_by_us = True
             self.v.armed = True
-            self.policy.reset_state()
+            self._forget()
             self.log(f"armed; flying {self.mission.total} targets from {self.mission.source or 'file'}", status=True)
         return True
 
@@ -751,6 +769,8 @@ class Controller:
             "wall_s": wall,
             "lockstep": self.cfg.lockstep,
             **s,
+            "route": ({"used_ticks": self.router.route_ticks, "replans": self.router.replans}
+                      if self.router is not None else None),
             "failsafe_engaged": self.failsafe.engaged_count,
             "failsafe_history": [{"t": t, "kind": k, "text": x} for t, k, x in self.failsafe.history],
             "events": self.events,

@@ -33,6 +33,10 @@ def register(sub) -> None:
                    "policy beside the shipped one (repeatable; recurrent policies with h_in/h_out are fine)")
     p.add_argument("--planner", metavar="NAME", help="classical reactive planner instead of a policy: vfh or apf; with "
                    "--suite: the baseline(s) beside the policies, comma-separated (default vfh; none for none)")
+    p.add_argument("--route", action="store_true",
+                   help="fly through the onboard route planner (controller/routing.py: an obstacle memory from the "
+                        "sonars and a shortest route on it, for dead ends); with --suite: adds a '+route' column "
+                        "for every controller")
     p.add_argument("--episodes", type=_positive_int, default=None, help="episodes (default 100; the paper uses 1000)")
     p.add_argument("--episodes-per-family", metavar="N", default=None,
                    help="--suite: episodes per world family and controller, spread over its worlds (default 200)")
@@ -173,7 +177,7 @@ def _eval(args) -> int:
     spec = EvalSpec(
         scenario=scenario, policy=policy, planner=planner, episodes=args.episodes, seed=args.seed,
         jitter_m=args.jitter_m, jitter_deg=args.jitter_deg, sonar_noise_std=args.sonar_noise, record=record,
-        optimum=not args.no_optimum,
+        optimum=not args.no_optimum, route={} if args.route else None,
     )
     summary, results = evaluate(spec, workers=args.workers, progress=not args.no_progress and sys.stderr.isatty())
     print(f"{scenario.name} ({scenario.source}), {spec.controller_name()}, seed {args.seed}, current "
@@ -211,7 +215,8 @@ def _eval_suite(args) -> int:
     out_json = Path(args.json) if args.json else None
     if out_json is not None and out_json.is_dir():
         raise UserError(f"--json {args.json}: is a directory; give a file name")
-    controllers = S.resolve_controllers(args.policy or [], args.planner, default_policy=not args.no_default_policy)
+    controllers = S.resolve_controllers(args.policy or [], args.planner, default_policy=not args.no_default_policy,
+                                        route=args.route)
     doc = S.run_suite(controllers, n, seed=args.seed, workers=args.workers, sonar_noise_std=args.sonar_noise,
                       jitter_m=args.jitter_m, jitter_deg=args.jitter_deg, optimum=not args.no_optimum,
                       progress=not args.no_progress and sys.stderr.isatty(), suite=args.suite)

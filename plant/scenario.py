@@ -193,22 +193,25 @@ class Scenario:
             "space is too small (or the world is filled with obstacles)"
         )
 
-    def sample_targets(self, rng, n: int | None = None) -> list[Point]:
+    def sample_targets(self, rng, n: int | None = None, max_clearance: float | None = None) -> list[Point]:
         """`n` targets (default: targets.random) drawn uniformly, each at least
-        target_min_clearance from every obstacle and wall."""
+        target_min_clearance from every obstacle and wall (and, with `max_clearance`, at most
+        that far from the nearest one: a target close to a wall)."""
         n = self.target_random if n is None else int(n)
         plant = _plant_for(self)
+        hi = math.inf if max_clearance is None else float(max_clearance)
         out: list[Point] = []
         for k in range(n):
             for _ in range(MAX_TRIES):
                 p = (float(rng.uniform(0.0, self.world_north)), float(rng.uniform(0.0, self.world_east)))
                 c = plant.point_clearance(0, p)
-                if c >= self.target_min_clearance and c > 0.0:
+                if self.target_min_clearance <= c <= hi and c > 0.0:
                     out.append(p)
                     break
             else:
+                band = f" and at most {hi:g} m" if max_clearance is not None else ""
                 raise ScenarioError(
-                    f"{self.source}: targets.min_clearance: no point at least {self.target_min_clearance:g} m "
+                    f"{self.source}: targets.min_clearance: no point at least {self.target_min_clearance:g} m{band} "
                     f"from every obstacle and wall found in {MAX_TRIES} draws (target {k + 1} of {n}): "
                     "the free space is too small"
                 )

@@ -145,6 +145,29 @@ def test_random_current_option():
     assert all(ep.current == (-0.25, 0.0) for ep in env.episodes)
 
 
+def test_near_wall_targets_option():
+    from mapless.plant.scenario import _plant_for
+    from mapless.training.env import NEAR_WALL_BAND_M
+
+    scn = load_scenario("training")
+    plant = _plant_for(scn)
+    lo = scn.target_min_clearance
+
+    def clearances(env):
+        env.reset()
+        return np.array([plant.point_clearance(0, tuple(ep.targets[0])) for ep in env.episodes])
+
+    near = clearances(VectorAUVEnv("training", 48, seed=5, near_wall_targets=1.0))
+    assert near.min() >= lo and near.max() <= lo + NEAR_WALL_BAND_M
+    uniform = clearances(VectorAUVEnv("training", 48, seed=5))
+    assert uniform.min() >= lo and uniform.max() > lo + NEAR_WALL_BAND_M + 5.0
+    half = clearances(VectorAUVEnv("training", 200, seed=6, near_wall_targets=0.5))
+    share = np.mean(half <= lo + NEAR_WALL_BAND_M)
+    assert 0.45 < share < 0.8  # half drawn near a wall, plus the uniform draws that land there
+    with pytest.raises(ValueError, match="near_wall_targets"):
+        VectorAUVEnv("training", 2, near_wall_targets=1.5)
+
+
 def test_vector_env_state_replays_exactly():
     a = VectorAUVEnv("training", 6, seed=3)
     a.reset()

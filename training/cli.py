@@ -24,6 +24,9 @@ def register(sub) -> None:
     p.add_argument("--worlds", default="", metavar="MIXTURE",
                    help="mix generated worlds into training, e.g. 'bars:2,rocks,mixed' (mapless.worlds families)")
     p.add_argument("--world-pool", type=_positive_int, default=48, metavar="K", help="how many generated worlds (default 48)")
+    p.add_argument("--near-wall-targets", type=float, default=0.0, metavar="P",
+                   help="share of random targets drawn within 5 m of the scenario's minimum clearance from a wall "
+                        "or obstacle (default 0: uniform)")
     p.add_argument("--sonar-noise", type=float, default=0.0, metavar="M",
                    help="sonar range noise in training, 1 sigma in m (default 0; `mapless eval` tests with 0.1)")
     p.add_argument("--init-from", metavar="CHECKPOINT",
@@ -87,7 +90,9 @@ def _train(args) -> int:
         raise UserError(f"--init-from {args.init_from}: no such checkpoint file")
     cfg = PPOConfig(scenario=args.scenario, curriculum=args.curriculum, seed=args.seed, random_current=args.random_current,
                     init_from=str(args.init_from) if args.init_from else None, sonar_noise=args.sonar_noise,
-                    worlds=args.worlds, world_pool=args.world_pool)
+                    worlds=args.worlds, world_pool=args.world_pool, near_wall_targets=args.near_wall_targets)
+    if not 0.0 <= cfg.near_wall_targets <= 1.0:
+        raise UserError(f"--near-wall-targets {cfg.near_wall_targets}: must be a share in [0, 1]")
     if not 0.0 <= cfg.sonar_noise <= 5.0:
         raise UserError(f"--sonar-noise {cfg.sonar_noise}: must be in [0, 5] m")
     for opt, name in (("steps", "total_steps"), ("envs", "num_envs"), ("rollout", "num_steps"), ("epochs", "update_epochs"),

@@ -65,6 +65,7 @@ class PPOConfig:
     random_current: float = 0.0  # > 0: a current per episode, any direction, speed U(0, this) m/s
     worlds: str = ""  # family mixture of generated worlds mixed into training, e.g. "bars:2,rocks,mixed"
     world_pool: int = 48  # how many such worlds are generated (seeds >= mapless.worlds HELD_OUT_SEEDS)
+    near_wall_targets: float = 0.0  # share of random targets drawn close to a wall (training/env.py, NEAR_WALL_BAND_M)
     sonar_noise: float = 0.0  # sonar range noise, 1 sigma [m] (the plant's sonar_noise_std; `mapless eval` uses 0.1)
     init_from: str | None = None  # warm start: a checkpoint whose networks, observation normalisation and
     # curriculum state this run starts from (a new run otherwise: fresh optimiser, step count and streams)
@@ -329,7 +330,8 @@ class Trainer:
         self.env = VectorAUVEnv(cfg.scenario, cfg.num_envs, seed=cfg.seed, random_current=cfg.random_current,
                                 reward_scale=cfg.reward_scale(),
                                 plant_parameters={"sonar_noise_std": cfg.sonar_noise} if cfg.sonar_noise else None,
-                                worlds=world_pool(cfg.worlds, cfg.world_pool, cfg.seed))
+                                worlds=world_pool(cfg.worlds, cfg.world_pool, cfg.seed),
+                                near_wall_targets=cfg.near_wall_targets)
         with torch.random.fork_rng():
             torch.manual_seed(cfg.seed)
             self.agent = make_agent(cfg)

@@ -67,11 +67,14 @@ class EvalSpec:
     optimum_episodes: int = 50  # per-episode optimum (random starts/targets): for this many episodes
     clearance_m: float | None = None  # optimum clearance (default: the shell radius)
     controller: object | None = None  # a ready Controller object (in-process runs only: tests, tuning)
+    route: dict | None = None  # run controller.routing's planner in front of the controller (its overrides; {} = defaults)
 
     def controller_name(self) -> str:
         if self.controller is not None:
-            return getattr(self.controller, "name", type(self.controller).__name__)
-        return f"planner:{self.planner}" if self.planner else f"policy:{self.policy}"
+            name = getattr(self.controller, "name", type(self.controller).__name__)
+        else:
+            name = f"planner:{self.planner}" if self.planner else f"policy:{self.policy}"
+        return name + ("+route" if self.route is not None else "")
 
 
 # ------------------------------------------------------------------------------ setups ---
@@ -182,6 +185,13 @@ def run_block(spec: EvalSpec, setups: list[Setup], progress: Callable[[int], Non
     state: list[_Lane | None] = [None] * lanes
     results: list[EpisodeResult] = []
     max_steps = int(scn.max_steps_per_target)
+    routers = None
+    if spec.route is not None:
+        from mapless.controller.routing import RoutePlanner, config_from
+
+        route_cfg = config_from(spec.route)
+        routers = [RoutePlanner(route_cfg) for _ in range(lanes)]
+    goals = np.zeros((lanes, 2))  # what the policy is asked to reach: the target, or the supervisor's subgoal
 
     def start(idx: list[int]) -> None:
         poses, seeds = [], []
@@ -197,6 +207,9 @@ def run_block(spec: EvalSpec, setups: list[Setup], progress: Callable[[int], Non
             seeds.append(s.seed)
         plant.reset(np.asarray(idx), np.asarray(poses), np.asarray(seeds))
         ctrl.reset(idx)
+        if routers is not None:
+            for i in idx:
+                routers[i].reset()
 
     start(list(range(lanes)))
     out = plant.outputs(inputs).copy()
@@ -205,7 +218,15 @@ def run_block(spec: EvalSpec, setups: list[Setup], progress: Callable[[int], Non
             state[i].traj.append((out[i, c_n], out[i, c_e]))
     while any(s is not None for s in state):
         n, e, psi, u, v, r = (out[:, c] for c in c_ins)
-        obs = contract.build_observation(out[:, sonar_cols], n, e, psi, u, v, r, inputs[:, 4], inputs[:, 5])
+        goals[:] = inputs[:, 4:6]
+        sonar = out[:, sonar_cols]
+        if routers is not None:
+            sonar = sonar.copy()
+            for i, s in enumerate(state):
+                if s is not None:
+                    goals[i] = routers[i].step(sonar[i], n[i], e[i], psi[i], inputs[i, 4:6])
+                    sonar[i] = routers[i].policy_sonar(sonar[i], n[i], e[i], inputs[i, 4:6])
+        obs = contract.build_observation(sonar, n, e, psi, u, v, r, goals[:, 0], goals[:, 1])
         act = ctrl.act(obs)
         inputs[:, 0:2] = contract.clip_action(act)
         for i, s in enumerate(state):

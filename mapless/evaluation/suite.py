@@ -93,15 +93,21 @@ class SuiteController:
     kind: str  # "policy" or "planner"
     what: str  # the .onnx path or the planner name
     info: dict = field(default_factory=dict)
+    route: bool = False  # flown through the onboard route planner (controller/routing.py)
 
     def spec_kwargs(self) -> dict:
-        return {"policy": self.what, "planner": None} if self.kind == "policy" else {"policy": None, "planner": self.what}
+        kw = {"policy": self.what, "planner": None} if self.kind == "policy" else {"policy": None, "planner": self.what}
+        kw["route"] = {} if self.route else None
+        return kw
 
 
-def resolve_controllers(policies=(), planners: str | None = "vfh", default_policy: bool = True) -> list[SuiteController]:
+def resolve_controllers(policies=(), planners: str | None = "vfh", default_policy: bool = True,
+                        route: bool = False) -> list[SuiteController]:
     """The suite's columns: the shipped policy (unless `default_policy` is False), every file of
     `policies` (--policy, repeatable), then the planners (--planner, comma-separated; 'none'
-    for none). Every policy is loaded and checked here (PolicyError: a UserError naming it)."""
+    for none); with `route`, each followed by the same controller flown through the route
+    planner (a column NAME+route). Every policy is loaded and checked here (PolicyError: a
+    UserError naming it)."""
     from mapless.controller.policy import DEFAULT_POLICY, load_policy
     from mapless.evaluation.planners import PLANNERS
 
@@ -144,6 +150,15 @@ def resolve_controllers(policies=(), planners: str | None = "vfh", default_polic
         out.append(SuiteController(unique(pl), "planner", pl, {"planner": pl, "tuned": True}))
     if not out:
         raise UserError("--planner none with --no-default-policy and no --policy: nothing to evaluate")
+    if route:
+        from mapless.controller.routing import RouteConfig
+
+        routed = []
+        for c in out:
+            routed.append(c)
+            info = dict(c.info, route=RouteConfig().to_dict())
+            routed.append(SuiteController(unique(c.name + "+route"), c.kind, c.what, info, route=True))
+        out = routed
     return out
 
 

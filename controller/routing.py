@@ -1,0 +1,349 @@
+"""A route out of dead ends: an obstacle memory built from the sonars during the mission, and a
+shortest route on it that gives the policy a subgoal.
+
+The paper's policy is reactive: one sonar scan and the target in, one action out. A wall that
+runs beyond the 20 m sonar range between the vehicle and its target (a pier from the shore, a
+slalom wall, the base of a U) is a local minimum it cannot leave (issue #7, and the paper's own
+"future work"). The vehicle is given no map, but it knows its own pose, so it can remember
+what its sonars returned. This planner sits between the navigation estimate and the policy
+and changes only the point the policy is asked to reach:
+
+* memory: every sonar return is marked in a grid (`cell_m`) fixed to the navigation frame,
+  inflated by `inflate_m` (the vehicle's shell and a margin); nothing else is ever marked:
+  space not seen is assumed free (the optimistic assumption of D*-style navigation in unknown
+  terrain);
+* route: a shortest path (8-connected Dijkstra, scipy.sparse.csgraph) from the target over
+  the free cells of a window round the vehicle and the target (`window_margin_m` beyond their
+  bounding box), with a cost that grows near marked obstacles (`keep_off_m`) so the route
+  stays in open water where it can. It is recomputed when a new return blocks it, when the
+  target changes, and every `replan_steps` ticks;
+* subgoal: while the straight line to the target crosses no marked cell, the policy gets the
+  real target, exactly as without the planner; otherwise it gets the point of the route
+  `lookahead_m` ahead, pushed out along the same bearing to `subgoal_m` so the policy sees a
+  direction to fly rather than a target to slow down for.
+
+One planner flies one vehicle (`step` once per control tick with that tick's sonar ranges
+and pose estimate); `mapless eval --route` runs one per lane and the controller one. It uses
+numpy and scipy only: it runs onboard. Nothing here learns; the parameters were set on
+generated worlds with seeds 700000+ (never the suite's 900000+ or the bundled scenarios).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from mapless.controller.contract import SONAR_BEARING_DEG, SONAR_CONE_DEG, SONAR_RANGE_M
+
+
+@dataclass(frozen=True)
+class RouteConfig:
+    cell_m: float = 2.0  # grid resolution
+    extent_m: float = 1000.0  # the grid spans this square, centred on the mission's first pose
+    inflate_m: float = 4.0  # a return blocks the cells within this distance
+    keep_off_m: float = 12.0  # route cost rises inside this distance of a return ...
+    keep_off_cost: float = 3.0  # ... up to 1 + this, per metre, at the return
+    window_margin_m: float = 120.0  # the route may leave the vehicle/target bounding box by this much
+    replan_steps: int = 10  # recompute at least this often (ticks) while the route is in use
+    lookahead_m: float = 12.0  # subgoal: this far along the route
+    subgoal_m: float = 25.0  # ... pushed out to this distance along its bearing
+    return_m: float = 0.5  # a range within this of the maximum is "no return"
+    free_margin_m: float = 3.0  # a cone is clear up to this short of its range (free evidence)
+    approach_m: float = 12.0  # within this of the target, the policy's sonar ranges read ...
+    approach_bias_m: float = 5.0  # ... this much longer (a wall-shy policy then reaches a target near a wall) ...
+    approach_floor_m: float = 6.0  # ... except ranges under this, which it always gets as they are
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def config_from(values: dict | None) -> RouteConfig:
+    """A RouteConfig from a dict of overrides (an unknown key: ValueError naming it)."""
+    if not values:
+        return RouteConfig()
+    known = set(RouteConfig.__dataclass_fields__)
+    bad = sorted(set(values) - known)
+    if bad:
+        raise ValueError(f"unknown route parameter(s) {', '.join(bad)} (known: {', '.join(sorted(known))})")
+    return RouteConfig(**values)
+
+
+_BEARINGS = np.radians(np.asarray(SONAR_BEARING_DEG, dtype=np.float64))
+_HALF_CONE = math.radians(SONAR_CONE_DEG / 2.0)
+_OFFSETS = ((0, 1), (1, 0), (0, -1), (-1, 0), (1, 1), (1, -1), (-1, 1), (-1, -1))
+
+
+class RoutePlanner:
+    """step(sonar, north, east, psi, target) -> (north, east) the policy should fly to;
+    policy_sonar(sonar, north, east, target) -> the ranges the policy should see."""
+
+    def __init__(self, config: RouteConfig | None = None):
+        self.cfg = config or RouteConfig()
+        c = self.cfg
+        self.n_cells = int(math.ceil(c.extent_m / c.cell_m))
+        r = int(math.ceil(c.inflate_m / c.cell_m))
+        yy, xx = np.mgrid[-r : r + 1, -r : r + 1]
+        self._disk = (yy * yy + xx * xx) * c.cell_m**2 <= c.inflate_m**2  # the inflation's footprint
+        self._r = r
+        # sample points of a cone: its arc at the range (where the return may be) and its inside
+        # (clear: nothing in the cone is nearer than the range), at about half a cell apart
+        n_arc = max(3, int(math.ceil(2 * _HALF_CONE * SONAR_RANGE_M / (0.5 * c.cell_m))) + 1)
+        self._arc = np.linspace(-_HALF_CONE, _HALF_CONE, n_arc)
+        self._inside_r = np.arange(1.0, SONAR_RANGE_M, 0.5 * c.cell_m)
+        self._inside_a = np.linspace(-0.9 * _HALF_CONE, 0.9 * _HALF_CONE, 5)
+        self.reset()
+
+    # -- state ------------------------------------------------------------------------------
+    def reset(self) -> None:
+        """A new mission (or after a failsafe): forget everything."""
+        self.origin = None  # navigation-frame (north, east) of cell (0, 0)
+        # evidence per cell: ticks on which a return's arc covered it, ticks on which a cone's
+        # clear inside covered it; a cell is occupied while the first outweighs the second
+        self.occ = np.zeros((self.n_cells, self.n_cells), dtype=np.int32)
+        self.free = np.zeros((self.n_cells, self.n_cells), dtype=np.int32)
+        self.blocked = np.zeros((self.n_cells, self.n_cells), dtype=bool)  # occupied, inflated
+        self.tick = 0
+        self.replans = 0
+        self.route_ticks = 0  # ticks on which the policy flew to a subgoal rather than the target
+        self.using_route = False
+        self.target = None
+        self._route = None  # (window (i0, j0, h, w), predecessors, cost-to-go) of the last plan
+        self._path = None  # the route being flown: cells from the vehicle to the target
+        self._planned_tick = -10**9
+
+    # -- one tick ---------------------------------------------------------------------------
+    def step(self, sonar, north: float, east: float, psi: float, target) -> tuple[float, float]:
+        cfg = self.cfg
+        north, east, psi = float(north), float(east), float(psi)
+        target = (float(target[0]), float(target[1]))
+        if self.origin is None:
+            half = self.n_cells * cfg.cell_m / 2.0
+            self.origin = (north - half, east - half)
+        self.tick += 1
+        new = self._mark(np.asarray(sonar, dtype=np.float64), north, east, psi)
+        if target != self.target:
+            self.target, self._route, self._path = target, None, None
+        if self._line_clear((north, east), target):
+            self.using_route = False
+            self._path = None
+            return target
+        self.using_route = True
+        self.route_ticks += 1
+        here = self._cell(north, east)
+        path = self._follow(here)
+        due = self.tick - self._planned_tick >= cfg.replan_steps
+        if path is None or due or (new and self._obstructed(path)):
+            # no hysteresis: on generated worlds (seeds 700000+) keeping to the route being flown
+            # (a fresh route had to be 10 % or 25 % cheaper to replace it) cost more in dead
+            # ends, found late, than it saved in dithering between two ways round an obstacle
+            self._plan(here, target)
+            path = self._trace(here)
+        if not path:
+            self._path = None
+            return target  # no route on what has been seen (or off the grid): let the policy try
+        self._path = path
+        return self._subgoal(path, north, east, target)
+
+    def _follow(self, here) -> list | None:
+        """The route being flown, from the point nearest the vehicle (None: none, or strayed)."""
+        path = self._path
+        if not path:
+            return None
+        look = path[: 40]
+        d = [max(abs(c[0] - here[0]), abs(c[1] - here[1])) for c in look]
+        k = int(np.argmin(d))
+        if d[k] > 3:
+            return None  # the vehicle has left the route (the policy avoided something): plan afresh
+        return [here] + path[k + 1 :] if path[k] != here else path[k:]
+
+    def _obstructed(self, path) -> bool:
+        r = int(math.ceil(self.cfg.inflate_m / self.cfg.cell_m)) + 1  # its freed ends (see _plan)
+        return any(self.blocked[c] for c in path[r:-r])
+
+    def policy_sonar(self, sonar, north: float, east: float, target) -> np.ndarray:
+        """The sonar ranges for the policy's observation: as measured, except close to the
+        target (`approach_m`), where ranges above `approach_floor_m` read `approach_bias_m`
+        longer, so a policy that keeps its distance from walls comes close enough to a target
+        that lies near one."""
+        cfg = self.cfg
+        sonar = np.asarray(sonar, dtype=np.float64)
+        if cfg.approach_m <= 0 or math.hypot(target[0] - north, target[1] - east) > cfg.approach_m:
+            return sonar
+        return np.where(sonar >= cfg.approach_floor_m, np.minimum(sonar + cfg.approach_bias_m, SONAR_RANGE_M), sonar)
+
+    # -- memory -----------------------------------------------------------------------------
+    def _cell(self, north: float, east: float) -> tuple[int, int]:
+        c = self.cfg.cell_m
+        return int((north - self.origin[0]) // c), int((east - self.origin[1]) // c)
+
+    def _inside(self, cell) -> bool:
+        return 0 <= cell[0] < self.n_cells and 0 <= cell[1] < self.n_cells
+
+    @property
+    def hits(self) -> np.ndarray:
+        """Cells taken for obstacles: more return evidence than clear evidence."""
+        return self.occ > self.free
+
+    def _cells_of(self, pn, pe):
+        c = self.cfg.cell_m
+        i = ((pn - self.origin[0]) // c).astype(np.int64)
+        j = ((pe - self.origin[1]) // c).astype(np.int64)
+        ok = (i >= 0) & (i < self.n_cells) & (j >= 0) & (j < self.n_cells)
+        return np.unique(i[ok] * self.n_cells + j[ok])
+
+    def _mark(self, sonar, north, east, psi) -> bool:
+        """Add one scan's evidence; True when the inflated obstacles changed."""
+        cfg = self.cfg
+        sonar = np.where(np.isfinite(sonar), sonar, 0.0)  # no reading: no evidence
+        ret = (sonar > 0.0) & (sonar < SONAR_RANGE_M - cfg.return_m)
+        seen = sonar > 0.0
+        # clear inside of every cone up to free_margin_m short of its range (the full range without a return)
+        reach = np.where(ret, sonar - cfg.free_margin_m, SONAR_RANGE_M)
+        rr = self._inside_r[None, :, None]
+        a = (psi + _BEARINGS[:, None, None] + self._inside_a[None, None, :])
+        inside = (rr < reach[:, None, None]) & seen[:, None, None]
+        rr, a, inside = np.broadcast_arrays(rr, a, inside)
+        free_cells = self._cells_of(north + (rr * np.cos(a))[inside], east + (rr * np.sin(a))[inside])
+        occ_cells = np.empty(0, dtype=np.int64)
+        if ret.any():
+            a = psi + _BEARINGS[ret][:, None] + self._arc[None, :]
+            r = sonar[ret][:, None]
+            occ_cells = self._cells_of((north + r * np.cos(a)).ravel(), (east + r * np.sin(a)).ravel())
+        if free_cells.size == 0 and occ_cells.size == 0:
+            return False
+        self.free.ravel()[free_cells] += 1
+        self.occ.ravel()[occ_cells] += 1
+        # re-inflate around what this scan could change: the vehicle's surroundings
+        n = self.n_cells
+        ci, cj = self._cell(north, east)
+        span = int(math.ceil((SONAR_RANGE_M + cfg.inflate_m) / cfg.cell_m)) + 2
+        i0, i1 = max(0, ci - span), min(n, ci + span + 1)
+        j0, j1 = max(0, cj - span), min(n, cj + span + 1)
+        if i0 >= i1 or j0 >= j1:
+            return False
+        r = self._r
+        e0, e1, f0, f1 = max(0, i0 - r), min(n, i1 + r), max(0, j0 - r), min(n, j1 + r)
+        from scipy.ndimage import binary_dilation
+
+        occupied = self.occ[e0:e1, f0:f1] > self.free[e0:e1, f0:f1]
+        grown = binary_dilation(occupied, structure=self._disk) if occupied.any() else occupied
+        inner = grown[i0 - e0 : i1 - e0, j0 - f0 : j1 - f0]
+        changed = bool(np.any(inner != self.blocked[i0:i1, j0:j1]))
+        self.blocked[i0:i1, j0:j1] = inner
+        return changed
+
+    def _line_clear(self, a, b) -> bool:
+        """No blocked cell on the segment a-b (sampled at half a cell)."""
+        n = max(2, int(math.hypot(b[0] - a[0], b[1] - a[1]) / (0.5 * self.cfg.cell_m)) + 1)
+        t = np.linspace(0.0, 1.0, n)
+        c = self.cfg.cell_m
+        i = ((a[0] + t * (b[0] - a[0]) - self.origin[0]) // c).astype(int)
+        j = ((a[1] + t * (b[1] - a[1]) - self.origin[1]) // c).astype(int)
+        ok = (i >= 0) & (i < self.n_cells) & (j >= 0) & (j < self.n_cells)
+        i, j = i[ok], j[ok]
+        if np.any(self.occ[i, j] > self.free[i, j]):
+            return False  # through an obstacle
+        blocked = self.blocked[i, j]
+        # the vehicle may be inside the inflation when it passes close: ignore the stretch of
+        # inflated cells it starts in (no obstacle on it, checked above)
+        if blocked.size and blocked[0]:
+            blocked = blocked[np.argmax(~blocked):] if (~blocked).any() else blocked[:0]
+        return not blocked.any()
+
+    # -- route ------------------------------------------------------------------------------
+    def _plan(self, here, target) -> None:
+        from scipy.ndimage import binary_dilation, distance_transform_edt
+        from scipy.sparse import csr_matrix
+        from scipy.sparse.csgraph import dijkstra
+
+        cfg = self.cfg
+        self.replans += 1
+        self._planned_tick = self.tick
+        goal = self._cell(*target)
+        m = int(math.ceil(cfg.window_margin_m / cfg.cell_m))
+        i0 = max(0, min(here[0], goal[0]) - m)
+        j0 = max(0, min(here[1], goal[1]) - m)
+        i1 = min(self.n_cells, max(here[0], goal[0]) + m + 1)
+        j1 = min(self.n_cells, max(here[1], goal[1]) + m + 1)
+        if not (self._inside(here) and self._inside(goal)):
+            self._route = None
+            return
+        h, w = i1 - i0, j1 - j0
+        free = ~self.blocked[i0:i1, j0:j1]
+        hits = self.occ[i0:i1, j0:j1] > self.free[i0:i1, j0:j1]
+        # the target's and the vehicle's own neighbourhoods are free of the inflation (a target
+        # near a wall, or a vehicle passing close, must not be cut off), but never the returns
+        # themselves or the cells next to them: no route through a thin wall
+        solid = binary_dilation(hits, structure=np.ones((3, 3), dtype=bool))
+        r = int(math.ceil(cfg.inflate_m / cfg.cell_m))
+        for ci, cj in (goal, here):
+            box = (slice(max(0, ci - i0 - r), max(0, ci - i0 + r + 1)), slice(max(0, cj - j0 - r), max(0, cj - j0 + r + 1)))
+            free[box] |= ~solid[box]
+        dist = distance_transform_edt(~hits) * cfg.cell_m if hits.any() else np.full((h, w), np.inf)
+        cost = 1.0 + cfg.keep_off_cost * np.clip(1.0 - dist / cfg.keep_off_m, 0.0, 1.0)
+        idx = np.arange(h * w).reshape(h, w)
+        src, dst, wt = [], [], []
+        for di, dj in _OFFSETS:
+            a = (slice(max(0, -di), h - max(0, di)), slice(max(0, -dj), w - max(0, dj)))
+            b = (slice(max(0, di), h - max(0, -di)), slice(max(0, dj), w - max(0, -dj)))
+            ok = free[a] & free[b]
+            src.append(idx[a][ok])
+            dst.append(idx[b][ok])
+            wt.append(math.hypot(di, dj) * cfg.cell_m * 0.5 * (cost[a][ok] + cost[b][ok]))
+        graph = csr_matrix((np.concatenate(wt), (np.concatenate(src), np.concatenate(dst))), shape=(h * w, h * w))
+        g = (goal[0] - i0) * w + (goal[1] - j0)
+        to_go, pred = dijkstra(graph, directed=True, indices=g, return_predecessors=True)
+        self._route = ((i0, j0, h, w), pred, to_go)
+
+    def _trace(self, here) -> list | None:
+        """The route's cells from `here` to the target (None: no route from here)."""
+        if self._route is None:
+            return None
+        (i0, j0, h, w), pred, to_go = self._route
+        li, lj = here[0] - i0, here[1] - j0
+        if not (0 <= li < h and 0 <= lj < w):
+            return None
+        k = li * w + lj
+        path = []
+        if not np.isfinite(to_go[k]):
+            # the vehicle's cell is cut off (it passes close to a return): start from the best
+            # reachable cell next to it
+            r = int(math.ceil(self.cfg.inflate_m / self.cfg.cell_m)) + 2
+            best, best_cost = None, math.inf
+            for di in range(-r, r + 1):
+                for dj in range(-r, r + 1):
+                    a, b = li + di, lj + dj
+                    if 0 <= a < h and 0 <= b < w and np.isfinite(to_go[a * w + b]):
+                        c = to_go[a * w + b] + self.cfg.cell_m * math.hypot(di, dj)
+                        if c < best_cost:
+                            best, best_cost = a * w + b, c
+            if best is None:
+                return None
+            path.append(here)
+            k = best
+        while k >= 0:
+            path.append((i0 + k // w, j0 + k % w))
+            k = pred[k]
+        return path
+
+    def _subgoal(self, path, north, east, target) -> tuple[float, float]:
+        cfg = self.cfg
+        c = cfg.cell_m
+        point = None
+        for k, cell in enumerate(path):
+            p = (self.origin[0] + (cell[0] + 0.5) * c, self.origin[1] + (cell[1] + 0.5) * c)
+            if k == len(path) - 1:
+                p = target
+            if math.hypot(p[0] - north, p[1] - east) > cfg.lookahead_m:
+                break
+            if k > 0 and not self._line_clear((north, east), p):
+                break  # never aim across a corner of the route: aim at the last point in clear sight
+            point = p
+        if point is None or point == target:
+            return target
+        dn, de = point[0] - north, point[1] - east
+        d = math.hypot(dn, de)
+        if d < 1e-6:
+            return target
+        return north + dn / d * cfg.subgoal_m, east + de / d * cfg.subgoal_m

@@ -1,0 +1,157 @@
+"""The route planner (controller/routing.py): the target passes through in open water, a wall
+seen by the sonars is routed round, a dead end that an obstacle-blind pursuit (and the shipped
+reactive policy) cannot leave is left, memory resets, bad parameters are refused, and the
+controller flies through it."""
+import math
+
+import numpy as np
+import pytest
+
+from mapless.controller import contract
+from mapless.controller.routing import RouteConfig, RoutePlanner, config_from
+from mapless.evaluation.planners import Controller
+from mapless.evaluation.runner import EvalSpec, evaluate
+from mapless.plant.scenario import load_scenario, parse_scenario
+
+FREE = np.full(contract.N_SONARS, contract.SONAR_RANGE_M)
+
+
+class Pursuit(Controller):
+    """Half surge, yaw proportional to the goal's bearing: blind to obstacles, so whatever it
+    avoids, the planner made it avoid."""
+
+    name = "pursuit"
+
+    def act(self, obs):
+        bearing = np.arctan2(obs[:, 11], obs[:, 10])
+        return np.stack([np.full(len(obs), 0.5), np.clip(2.0 * bearing - 2.0 * obs[:, 14], -1, 1)], 1).astype(np.float32)
+
+
+def _world(obstacles, start=(50.0, 20.0, 90.0), target=(50.0, 110.0), max_steps=600):
+    return parse_scenario({
+        "format": 1, "name": "routing-test",
+        "world": {"north": 120.0, "east": 140.0, "walls": True},
+        "start": {"north": start[0], "east": start[1], "heading_deg": start[2]},
+        "targets": {"radius": 3.0, "points": [list(target)]},
+        "episode": {"max_steps_per_target": max_steps},
+        "obstacles": list(obstacles),
+    }, "routing-test.toml")
+
+
+# a pier from the south shore, 80 m long (four sonar ranges), between the start and the target
+PIER = {"kind": "box", "center": [40.0, 65.0], "size": [80.0, 3.0]}
+
+
+def test_sonar_bearings_match_the_plant():
+    from mapless.plant.native import variable
+
+    assert contract.SONAR_BEARING_DEG == tuple(variable(f"sonar_bearing_deg[{i}]").start for i in range(1, 11))
+    assert all(variable(f"sonar_width_deg[{i}]").start == contract.SONAR_CONE_DEG for i in range(1, 11))
+
+
+def test_near_the_target_the_policy_sees_walls_further_off_but_never_close_ones():
+    rp = RoutePlanner(RouteConfig(approach_m=12.0, approach_bias_m=5.0, approach_floor_m=6.0))
+    sonar = np.array([20.0, 15.0, 10.0, 6.0, 5.9, 3.0, 12.0, 16.0, 18.0, 20.0])
+    far = rp.policy_sonar(sonar, 0.0, 0.0, (30.0, 0.0))
+    assert np.array_equal(far, sonar)  # 30 m from the target: as measured
+    near = rp.policy_sonar(sonar, 0.0, 0.0, (8.0, 6.0))  # 10 m from it
+    assert np.array_equal(near, [20.0, 20.0, 15.0, 11.0, 5.9, 3.0, 17.0, 20.0, 20.0, 20.0])
+    off = RoutePlanner(RouteConfig(approach_m=0.0))
+    assert np.array_equal(off.policy_sonar(sonar, 0.0, 0.0, (1.0, 0.0)), sonar)
+
+
+def test_open_water_passes_the_target_through():
+    rp = RoutePlanner()
+    for k in range(20):
+        goal = rp.step(FREE, 10.0 + k, 5.0, 0.3, (200.0, 40.0))
+        assert goal == (200.0, 40.0)
+    assert not rp.using_route and rp.replans == 0 and not rp.hits.any()
+
+
+def _wall_scan(e: float, wall_n: float, west: float, east: float) -> np.ndarray:
+    """The ranges a vehicle at (0, e) heading north reads of a wall along north = wall_n."""
+    sonar = FREE.copy()
+    for i, b in enumerate(contract.SONAR_BEARING_DEG):
+        a = math.radians(b)
+        if math.cos(a) > 0.05:
+            r = wall_n / math.cos(a)
+            if r < contract.SONAR_RANGE_M and west <= e + r * math.sin(a) <= east:
+                sonar[i] = r
+    return sonar
+
+
+@pytest.mark.parametrize("here, way", [(-5.0, -1), (40.0, +1)])
+def test_a_wall_ahead_is_routed_round_its_nearer_end(here, way):
+    """Sonar returns of a wall across the line to the target, seen end to end while driving
+    along it: the subgoal leads round the nearer end, and never through the wall."""
+    rp = RoutePlanner()
+    target, wall_n, west, east = (100.0, 10.0), 12.0, -30.0, 60.0
+    for e in np.arange(-20.0, 50.0, 2.0):
+        rp.step(_wall_scan(e, wall_n, west, east), 0.0, e, 0.0, target)
+    goal = rp.step(_wall_scan(here, wall_n, west, east), 0.0, here, 0.0, target)
+    assert rp.using_route
+    assert way * (goal[1] - here) > 10.0  # towards the nearer end
+    # the straight line to the subgoal stays south of the wall or passes beyond its end
+    if goal[0] > wall_n:
+        crossing = here + (goal[1] - here) * wall_n / goal[0]
+        assert not west - 2.0 <= crossing <= east + 2.0
+
+
+def test_a_dead_end_is_left_with_the_planner():
+    """Obstacle-blind pursuit runs into the pier; through the planner it goes round its tip."""
+    scn = _world([PIER], start=(65.0, 20.0, 90.0), target=(65.0, 110.0))
+    kw = dict(episodes=1, seed=0, jitter_m=0.0, jitter_deg=0.0, sonar_noise_std=0.1, optimum=False)
+    alone, _ = evaluate(EvalSpec(scn, controller=Pursuit(), **kw))
+    assert alone["collision_rate"] == 1.0
+    routed, res = evaluate(EvalSpec(scn, controller=Pursuit(), route={}, **kw))
+    assert routed["success_rate"] == 1.0, res[0].outcome
+    assert routed["controller"] == "pursuit+route"
+    assert res[0].min_clearance_m > 1.0
+
+
+def test_the_shipped_policy_completes_single_target_through_the_planner():
+    """The L-shaped pocket of `single-target` traps the reactive policy (its card); the planner
+    leads it out."""
+    from mapless.controller.policy import DEFAULT_POLICY
+
+    s, res = evaluate(EvalSpec(load_scenario("single-target"), policy=str(DEFAULT_POLICY), route={}, episodes=2,
+                               seed=0, optimum=False), workers=1)
+    assert s["success_rate"] == 1.0, [r.outcome for r in res]
+
+
+def test_reset_forgets_and_a_new_target_replans():
+    rp = RoutePlanner()
+    sonar = FREE.copy()
+    sonar[4] = sonar[5] = 8.0  # something just ahead
+    for _ in range(3):
+        rp.step(sonar, 0.0, 0.0, 0.0, (50.0, 0.0))
+    assert rp.hits.any() and rp.using_route and rp.replans >= 1
+    before = rp.replans
+    rp.step(sonar, 0.0, 0.0, 0.0, (50.0, 1.0))  # another target: a new route at once
+    assert rp.replans == before + 1
+    rp.reset()
+    assert not rp.hits.any() and not rp.blocked.any() and rp.replans == 0 and rp.origin is None
+
+
+def test_bad_parameters_are_refused():
+    with pytest.raises(ValueError, match="unknown route parameter.*inflate"):
+        config_from({"inflate": 3.0})
+    assert config_from({"inflate_m": 5.0}).inflate_m == 5.0
+    assert config_from(None) == RouteConfig()
+
+
+def test_the_controller_flies_through_the_planner_and_forgets_at_a_new_mission(tmp_path):
+    from mapless.controller.runtime import Controller as Onboard, ControllerConfig
+
+    mission = tmp_path / "m.json"
+    mission.write_text('{"targets": [[50, 100]]}')
+    off = Onboard(ControllerConfig(connect="udpin:127.0.0.1:0", mission=str(mission), route=False))
+    assert off.router is None
+    on = Onboard(ControllerConfig(connect="udpin:127.0.0.1:0", mission=str(mission)))
+    assert isinstance(on.router, RoutePlanner)
+    sonar = FREE.copy()
+    sonar[5] = 6.0
+    on.router.step(sonar, 0.0, 0.0, 0.0, (50.0, 100.0))
+    assert on.router.hits.any()
+    on._forget()
+    assert not on.router.hits.any()
