@@ -8,22 +8,30 @@ slalom wall, the base of a U) is a local minimum it cannot leave (issue #7, and 
 what its sonars returned. This planner sits between the navigation estimate and the policy
 and changes only the point the policy is asked to reach:
 
-* memory: every sonar return is marked in a grid (`cell_m`) fixed to the navigation frame,
-  inflated by `inflate_m` (the vehicle's shell and a margin); nothing else is ever marked:
-  space not seen is assumed free (the optimistic assumption of D*-style navigation in unknown
-  terrain);
+* memory: a grid (`cell_m`) fixed to the navigation frame counts, per cell, the evidence of
+  the scans: a range is the nearest obstacle point somewhere in its 20 deg cone, so the cone's
+  arc at that range may hold it and the cone's inside nearer than the range is clear. A cell
+  is occupied while its return evidence outweighs its clear evidence (a wall seen at a slant
+  is over-marked by the arc and taken back by later cones; the wall itself keeps its marks,
+  as no cone sees through it), and occupied cells are inflated by `inflate_m`. Space never
+  seen is assumed free (the optimistic assumption of D*-style navigation in unknown terrain);
 * route: a shortest path (8-connected Dijkstra, scipy.sparse.csgraph) from the target over
   the free cells of a window round the vehicle and the target (`window_margin_m` beyond their
-  bounding box), with a cost that grows near marked obstacles (`keep_off_m`) so the route
-  stays in open water where it can. It is recomputed when a new return blocks it, when the
-  target changes, and every `replan_steps` ticks;
-* subgoal: while the straight line to the target crosses no marked cell, the policy gets the
-  real target, exactly as without the planner; otherwise it gets the point of the route
-  `lookahead_m` ahead, pushed out along the same bearing to `subgoal_m` so the policy sees a
-  direction to fly rather than a target to slow down for.
+  bounding box), with a cost that grows near occupied cells (`keep_off_m`) so the route stays
+  in open water where it can. It is recomputed when a new return blocks it, when the target
+  changes, and every `replan_steps` ticks;
+* subgoal: while the straight line to the target crosses no occupied or inflated cell, the
+  policy gets the real target, exactly as without the planner; otherwise it gets the route's
+  point `lookahead_m` ahead (the last one in clear sight), pushed out along the same bearing
+  to `subgoal_m` so the policy sees a direction to fly rather than a target to slow down for;
+* approach: within `approach_m` of the target the policy's sonar ranges above
+  `approach_floor_m` read `approach_bias_m` longer (`policy_sonar`), so a policy that keeps
+  about 10 m from walls still gets within the 3 m radius of a target that lies near one; the
+  planner's own memory always uses the true ranges.
 
-One planner flies one vehicle (`step` once per control tick with that tick's sonar ranges
-and pose estimate); `mapless eval --route` runs one per lane and the controller one. It uses
+One planner flies one vehicle (`step` and `policy_sonar` once per control tick with that
+tick's sonar ranges and pose estimate); `mapless eval --route` runs one per lane and the
+controller one; docs/routing.md has the measurements. It uses
 numpy and scipy only: it runs onboard. Nothing here learns; the parameters were set on
 generated worlds with seeds 700000+ (never the suite's 900000+ or the bundled scenarios).
 """
