@@ -49,7 +49,7 @@ from mapless.controller.contract import SONAR_BEARING_DEG, SONAR_CONE_DEG, SONAR
 class RouteConfig:
     cell_m: float = 2.0  # grid resolution
     extent_m: float = 1000.0  # the grid spans this square, centred on the mission's first pose
-    inflate_m: float = 4.0  # a return blocks the cells within this distance
+    inflate_m: float = 6.0  # an occupied cell blocks the cells within this distance (4 m: more collisions under current)
     keep_off_m: float = 12.0  # route cost rises inside this distance of a return ...
     keep_off_cost: float = 3.0  # ... up to 1 + this, per metre, at the return
     window_margin_m: float = 120.0  # the route may leave the vehicle/target bounding box by this much
