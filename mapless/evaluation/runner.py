@@ -191,7 +191,7 @@ def run_block(spec: EvalSpec, setups: list[Setup], progress: Callable[[int], Non
 
         route_cfg = config_from(spec.route)
         routers = [RoutePlanner(route_cfg) for _ in range(lanes)]
-    goals = np.zeros((lanes, 2))  # what the policy is asked to reach: the target, or the supervisor's subgoal
+    goals = np.zeros((lanes, 2))  # what the policy is asked to reach: the target, or the route planner's subgoal
 
     def start(idx: list[int]) -> None:
         poses, seeds = [], []
