@@ -41,6 +41,9 @@ import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
+from scipy.ndimage import binary_dilation, distance_transform_edt
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
 
 from mapless.controller.contract import SONAR_BEARING_DEG, SONAR_CONE_DEG, SONAR_RANGE_M
 
@@ -93,7 +96,7 @@ class RoutePlanner:
         r = int(math.ceil(c.inflate_m / c.cell_m))
         yy, xx = np.mgrid[-r : r + 1, -r : r + 1]
         self._disk = (yy * yy + xx * xx) * c.cell_m**2 <= c.inflate_m**2  # the inflation's footprint
-        self._r = r
+        self._r = r  # the inflation radius in cells
         # sample points of a cone: its arc at the range (where the return may be) and its inside
         # (clear: nothing in the cone is nearer than the range), at about half a cell apart
         n_arc = max(3, int(math.ceil(2 * _HALF_CONE * SONAR_RANGE_M / (0.5 * c.cell_m))) + 1)
@@ -166,7 +169,7 @@ class RoutePlanner:
         return [here] + path[k + 1 :] if path[k] != here else path[k:]
 
     def _obstructed(self, path) -> bool:
-        r = int(math.ceil(self.cfg.inflate_m / self.cfg.cell_m)) + 1  # its freed ends (see _plan)
+        r = self._r + 1  # its freed ends (see _plan)
         return any(self.blocked[c] for c in path[r:-r])
 
     def policy_sonar(self, sonar, north: float, east: float, target) -> np.ndarray:
@@ -193,12 +196,17 @@ class RoutePlanner:
         """Cells taken for obstacles: more return evidence than clear evidence."""
         return self.occ > self.free
 
-    def _cells_of(self, pn, pe):
+    def _indices(self, pn, pe):
+        """Grid indices (i, j) of the points that fall on the grid."""
         c = self.cfg.cell_m
         i = ((pn - self.origin[0]) // c).astype(np.int64)
         j = ((pe - self.origin[1]) // c).astype(np.int64)
         ok = (i >= 0) & (i < self.n_cells) & (j >= 0) & (j < self.n_cells)
-        return np.unique(i[ok] * self.n_cells + j[ok])
+        return i[ok], j[ok]
+
+    def _cells_of(self, pn, pe):
+        i, j = self._indices(pn, pe)
+        return np.unique(i * self.n_cells + j)
 
     def _mark(self, sonar, north, east, psi) -> bool:
         """Add one scan's evidence; True when the inflated obstacles changed."""
@@ -232,8 +240,6 @@ class RoutePlanner:
             return False
         r = self._r
         e0, e1, f0, f1 = max(0, i0 - r), min(n, i1 + r), max(0, j0 - r), min(n, j1 + r)
-        from scipy.ndimage import binary_dilation
-
         occupied = self.occ[e0:e1, f0:f1] > self.free[e0:e1, f0:f1]
         grown = binary_dilation(occupied, structure=self._disk) if occupied.any() else occupied
         inner = grown[i0 - e0 : i1 - e0, j0 - f0 : j1 - f0]
@@ -245,11 +251,7 @@ class RoutePlanner:
         """No blocked cell on the segment a-b (sampled at half a cell)."""
         n = max(2, int(math.hypot(b[0] - a[0], b[1] - a[1]) / (0.5 * self.cfg.cell_m)) + 1)
         t = np.linspace(0.0, 1.0, n)
-        c = self.cfg.cell_m
-        i = ((a[0] + t * (b[0] - a[0]) - self.origin[0]) // c).astype(int)
-        j = ((a[1] + t * (b[1] - a[1]) - self.origin[1]) // c).astype(int)
-        ok = (i >= 0) & (i < self.n_cells) & (j >= 0) & (j < self.n_cells)
-        i, j = i[ok], j[ok]
+        i, j = self._indices(a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1]))
         if np.any(self.occ[i, j] > self.free[i, j]):
             return False  # through an obstacle
         blocked = self.blocked[i, j]
@@ -261,10 +263,6 @@ class RoutePlanner:
 
     # -- route ------------------------------------------------------------------------------
     def _plan(self, here, target) -> None:
-        from scipy.ndimage import binary_dilation, distance_transform_edt
-        from scipy.sparse import csr_matrix
-        from scipy.sparse.csgraph import dijkstra
-
         cfg = self.cfg
         self.replans += 1
         self._planned_tick = self.tick
@@ -284,7 +282,7 @@ class RoutePlanner:
         # near a wall, or a vehicle passing close, must not be cut off), but never the returns
         # themselves or the cells next to them: no route through a thin wall
         solid = binary_dilation(hits, structure=np.ones((3, 3), dtype=bool))
-        r = int(math.ceil(cfg.inflate_m / cfg.cell_m))
+        r = self._r
         for ci, cj in (goal, here):
             box = (slice(max(0, ci - i0 - r), max(0, ci - i0 + r + 1)), slice(max(0, cj - j0 - r), max(0, cj - j0 + r + 1)))
             free[box] |= ~solid[box]
@@ -317,7 +315,7 @@ class RoutePlanner:
         if not np.isfinite(to_go[k]):
             # the vehicle's cell is cut off (it passes close to a return): start from the best
             # reachable cell next to it
-            r = int(math.ceil(self.cfg.inflate_m / self.cfg.cell_m)) + 2
+            r = self._r + 2
             best, best_cost = None, math.inf
             for di in range(-r, r + 1):
                 for dj in range(-r, r + 1):
