@@ -28,6 +28,7 @@ class Mission:
     radius: float = DEFAULT_RADIUS
     max_steps_per_target: int | None = None  # abort when a target takes longer (None: never)
     source: str = ""
+    fence: tuple[float, float, float, float] | None = None  # operating area (north_min, north_max, east_min, east_max)
     index: int = 0
     state: str = "idle"
     reached: list[int] = field(default_factory=list)
@@ -120,13 +121,30 @@ def load_mission_file(path) -> Mission:
         radius = data.get("radius", DEFAULT_RADIUS)
         if not isinstance(radius, (int, float)) or radius <= 0:
             raise UserError(f"mission {p}: radius = {radius!r}: expected a positive number of metres")
-        unknown = set(data) - {"targets", "radius", "max_steps_per_target"}
+        unknown = set(data) - {"targets", "radius", "max_steps_per_target", "fence"}
         if unknown:
             raise UserError(f"mission {p}: unknown key(s) {', '.join(sorted(unknown))}")
-        return Mission(targets, float(radius), data.get("max_steps_per_target"), source=str(p))
+        fence = data.get("fence")
+        if fence is not None:
+            if not (isinstance(fence, list) and len(fence) == 4 and all(isinstance(x, (int, float)) for x in fence)
+                    and fence[0] < fence[1] and fence[2] < fence[3]):
+                raise UserError(f"mission {p}: fence = {fence!r}: expected [north_min, north_max, east_min, east_max] "
+                                "in metres, each minimum below its maximum")
+            fence = tuple(float(x) for x in fence)
+            outside = [i for i, (n, e) in enumerate(targets) if not (fence[0] < n < fence[1] and fence[2] < e < fence[3])]
+            if outside:
+                raise UserError(f"mission {p}: targets[{outside[0]}] = {list(targets[outside[0]])} lies outside the fence {list(fence)}")
+        return Mission(targets, float(radius), data.get("max_steps_per_target"), source=str(p), fence=fence)
     from mapless.plant.scenario import load_scenario
 
     scn = load_scenario(path)
     if not scn.target_points:
         raise UserError(f"mission {path}: the scenario has no fixed targets (they are drawn per episode)")
-    return Mission(list(scn.target_points), scn.target_radius, scn.max_steps_per_target, source=scn.source)
+    return Mission(list(scn.target_points), scn.target_radius, scn.max_steps_per_target, source=scn.source,
+                   fence=scenario_fence(scn))
+
+
+def scenario_fence(scn) -> tuple[float, float, float, float] | None:
+    """A walled scenario's operating area: its boundary, which the route planner treats as a wall
+    before the sonars have seen it (an open world: None)."""
+    return (0.0, float(scn.world_north), 0.0, float(scn.world_east)) if scn.walls else None

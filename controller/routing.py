@@ -27,10 +27,22 @@ and changes only the point the policy is asked to reach:
 * approach: within `approach_m` of the target the policy's sonar ranges above
   `approach_floor_m` read `approach_bias_m` longer (`policy_sonar`), so a policy that keeps
   about 10 m from walls still gets within the 3 m radius of a target that lies near one; the
-  planner's own memory always uses the true ranges.
+  planner's own memory always uses the true ranges;
+* operating area: a fence (north_min, north_max, east_min, east_max), when the mission has one
+  (a walled scenario's boundary, or the mission file's "fence"), is a wall to the route before
+  the sonars have seen it, so the route never looks for a wall's end beyond the area's edge;
+* unseen water costs `unknown_cost` more per metre than water seen clear, so of two ways the
+  one already seen open wins unless the unseen one is clearly shorter;
+* narrow gaps: when the full inflation leaves no route, the route is planned again with
+  `narrow_inflate_m` (the keep-off cost still holds it mid-gap) rather than given up;
+* reversing (`guard`): the sonars look ahead only, so backing up is allowed only into water
+  seen clear with no return remembered near the stern;
+* stalls: a vehicle that has not moved `stall_m` in `stall_ticks` ticks sits on a fixed point of
+  the policy; for `unstick_ticks` ticks it then sees its ranges as near the target and a goal
+  astern abeam.
 
-One planner flies one vehicle (`step` and `policy_sonar` once per control tick with that
-tick's sonar ranges and pose estimate); `mapless eval --route` runs one per lane and the
+One planner flies one vehicle (`step`, `policy_sonar` and `guard` once per control tick with
+that tick's sonar ranges and pose estimate); `mapless eval --route` runs one per lane and the
 controller one; docs/routing.md has the measurements. It uses
 numpy and scipy only: it runs onboard. Nothing here learns; the parameters were set on
 generated worlds with seeds 700000+ (never the suite's 900000+ or the bundled scenarios).
@@ -38,6 +50,7 @@ generated worlds with seeds 700000+ (never the suite's 900000+ or the bundled sc
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -64,6 +77,15 @@ class RouteConfig:
     approach_m: float = 12.0  # within this of the target, the policy's sonar ranges read ...
     approach_bias_m: float = 5.0  # ... this much longer (a wall-shy policy then reaches a target near a wall) ...
     approach_floor_m: float = 6.0  # ... except ranges under this, which it always gets as they are
+    unknown_cost: float = 0.5  # route cost per metre of water never seen, on top of 1 for water seen clear
+    narrow_inflate_m: float = 3.0  # no route with inflate_m: plan again with this (0: give up, fly at the target)
+    reverse_guard_m: float = 4.0  # no reversing when a return is remembered within this of the stern (0: off) ...
+    reverse_needs_seen: bool = True  # ... or when that water was never seen clear ...
+    reverse_brake: float = 0.3  # ... then surge this while still moving astern, 0 once stopped
+    stall_ticks: int = 20  # moved under stall_m in this many ticks (0: never): stuck ...
+    stall_m: float = 3.0
+    unstick_ticks: int = 20  # ... then for this many ticks the policy sees ranges as near the target, and a goal
+    unstick_abeam: bool = True  # ... more than 100 deg off the bow is shown abeam, on its side
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -82,6 +104,8 @@ def config_from(values: dict | None) -> RouteConfig:
 
 _BEARINGS = np.radians(np.asarray(SONAR_BEARING_DEG, dtype=np.float64))
 _HALF_CONE = math.radians(SONAR_CONE_DEG / 2.0)
+_STERN_M = 1.1  # the safety shell's stern, behind the centre (plant: 0.73 - 0.105 + 0.5 m)
+_ABEAM_M = np.array([-0.6, 0.0, 0.6])  # samples across the shell's 1 m width
 _OFFSETS = ((0, 1), (1, 0), (0, -1), (-1, 0), (1, 1), (1, -1), (-1, 1), (-1, -1))
 
 
@@ -89,8 +113,9 @@ class RoutePlanner:
     """step(sonar, north, east, psi, target) -> (north, east) the policy should fly to;
     policy_sonar(sonar, north, east, target) -> the ranges the policy should see."""
 
-    def __init__(self, config: RouteConfig | None = None):
+    def __init__(self, config: RouteConfig | None = None, fence=None):
         self.cfg = config or RouteConfig()
+        self.fence = fence  # (north_min, north_max, east_min, east_max) of the operating area, or None
         c = self.cfg
         self.n_cells = int(math.ceil(c.extent_m / c.cell_m))
         r = int(math.ceil(c.inflate_m / c.cell_m))
@@ -122,9 +147,41 @@ class RoutePlanner:
         self._route = None  # (window (i0, j0, h, w), predecessors, cost-to-go) of the last plan
         self._path = None  # the route being flown: cells from the vehicle to the target
         self._planned_tick = -10**9
+        self._trail = deque()  # the last stall_ticks + 1 positions
+        self._unstick_until = -1
+        self.unsticks = 0
 
     # -- one tick ---------------------------------------------------------------------------
     def step(self, sonar, north: float, east: float, psi: float, target) -> tuple[float, float]:
+        goal = self._step(sonar, north, east, psi, target)
+        cfg = self.cfg
+        if cfg.stall_ticks > 0:
+            # a reactive policy has fixed points: hemmed in by walls on all sides, or a goal dead
+            # astern, it holds still until the time runs out. Ranges read as near the target
+            # (policy_sonar) and a goal astern shown abeam move it off them.
+            self._trail.append((float(north), float(east)))
+            if len(self._trail) > cfg.stall_ticks:
+                self._trail.popleft()
+                a = self._trail[0]
+                if not self.unsticking and math.hypot(a[0] - north, a[1] - east) < cfg.stall_m:
+                    self._unstick_until = self.tick + cfg.unstick_ticks
+                    self.unsticks += 1
+                    self._trail.clear()
+            if self.unsticking and cfg.unstick_abeam:
+                dn, de = goal[0] - north, goal[1] - east
+                b = math.atan2(de, dn) - psi
+                b = (b + math.pi) % (2 * math.pi) - math.pi
+                if abs(b) > math.radians(100):
+                    a = psi + math.copysign(math.pi / 2, b)
+                    goal = (north + cfg.subgoal_m * math.cos(a), east + cfg.subgoal_m * math.sin(a))
+        return goal
+
+    @property
+    def unsticking(self) -> bool:
+        """A stall was found within the last unstick_ticks ticks."""
+        return self.tick < self._unstick_until
+
+    def _step(self, sonar, north: float, east: float, psi: float, target) -> tuple[float, float]:
         cfg = self.cfg
         north, east, psi = float(north), float(east), float(psi)
         target = (float(target[0]), float(target[1]))
@@ -179,9 +236,39 @@ class RoutePlanner:
         that lies near one."""
         cfg = self.cfg
         sonar = np.asarray(sonar, dtype=np.float64)
+        if self.unsticking:
+            return np.where(sonar >= cfg.approach_floor_m, np.minimum(sonar + cfg.approach_bias_m, SONAR_RANGE_M), sonar)
         if cfg.approach_m <= 0 or math.hypot(target[0] - north, target[1] - east) > cfg.approach_m:
             return sonar
         return np.where(sonar >= cfg.approach_floor_m, np.minimum(sonar + cfg.approach_bias_m, SONAR_RANGE_M), sonar)
+
+    def guard(self, action, north: float, east: float, psi: float, u: float) -> np.ndarray:
+        """The action with its reversing held back where the stern would go blind into danger.
+
+        The ten sonars cover the bow's +-100 deg only, and the shipped policy backs up when its
+        goal lies astern (a subgoal that swings round does that): on generated worlds (seeds
+        700000+) every collision through the planner was the stern backing into a return the
+        sonars had seen before, or into water they never saw. So surge < 0 is allowed only when
+        the strip `reverse_guard_m` behind the stern (the shell's width) holds no remembered
+        return and, with `reverse_needs_seen`, was seen clear; otherwise the vehicle brakes
+        (surge `reverse_brake` while still moving astern) and turns on the spot with the
+        policy's own yaw."""
+        cfg = self.cfg
+        a = np.array(action, dtype=np.float64)
+        if cfg.reverse_guard_m <= 0 or a[0] >= 0 or self.origin is None:
+            return a
+        d = _STERN_M + np.arange(0.0, cfg.reverse_guard_m + 1e-9, 0.5)  # behind the centre
+        c, s = math.cos(psi), math.sin(psi)
+        pn = north - d[:, None] * c - _ABEAM_M[None, :] * s
+        pe = east - d[:, None] * s + _ABEAM_M[None, :] * c
+        i, j = self._indices(pn.ravel(), pe.ravel())
+        danger = self.occ[i, j] > self.free[i, j]
+        if cfg.reverse_needs_seen:
+            danger |= self.free[i, j] == 0
+        if len(i) == pn.size and not np.any(danger):
+            return a
+        a[0] = cfg.reverse_brake if u < -0.1 else 0.0
+        return a
 
     # -- memory -----------------------------------------------------------------------------
     def _cell(self, north: float, east: float) -> tuple[int, int]:
@@ -276,18 +363,51 @@ class RoutePlanner:
             self._route = None
             return
         h, w = i1 - i0, j1 - j0
-        free = ~self.blocked[i0:i1, j0:j1]
         hits = self.occ[i0:i1, j0:j1] > self.free[i0:i1, j0:j1]
+        edge = None
+        if self.fence is not None:
+            # the operating area's edge is a wall whether or not it has been seen yet
+            cn = self.origin[0] + (np.arange(i0, i1) + 0.5) * cfg.cell_m
+            ce = self.origin[1] + (np.arange(j0, j1) + 0.5) * cfg.cell_m
+            n0, n1, e0, e1 = self.fence
+            edge = np.minimum(np.minimum(cn - n0, n1 - cn)[:, None], np.minimum(ce - e0, e1 - ce)[None, :])
+            hits = hits | (edge < 0.5 * cfg.cell_m)  # edge: distance inside the fence (negative: outside)
+        dist = distance_transform_edt(~hits) * cfg.cell_m if hits.any() else np.full((h, w), np.inf)
+        cost = 1.0 + cfg.keep_off_cost * np.clip(1.0 - dist / cfg.keep_off_m, 0.0, 1.0)
+        if cfg.unknown_cost > 0:
+            unseen = (self.free[i0:i1, j0:j1] == 0) & (self.occ[i0:i1, j0:j1] == 0)
+            cost = cost + cfg.unknown_cost * unseen
         # the target's and the vehicle's own neighbourhoods are free of the inflation (a target
         # near a wall, or a vehicle passing close, must not be cut off), but never the returns
         # themselves or the cells next to them: no route through a thin wall
         solid = binary_dilation(hits, structure=np.ones((3, 3), dtype=bool))
-        r = self._r
-        for ci, cj in (goal, here):
-            box = (slice(max(0, ci - i0 - r), max(0, ci - i0 + r + 1)), slice(max(0, cj - j0 - r), max(0, cj - j0 + r + 1)))
-            free[box] |= ~solid[box]
-        dist = distance_transform_edt(~hits) * cfg.cell_m if hits.any() else np.full((h, w), np.inf)
-        cost = 1.0 + cfg.keep_off_cost * np.clip(1.0 - dist / cfg.keep_off_m, 0.0, 1.0)
+        g = (goal[0] - i0) * w + (goal[1] - j0)
+        li, lj = here[0] - i0, here[1] - j0
+        near = (slice(max(0, li - self._r - 2), li + self._r + 3), slice(max(0, lj - self._r - 2), lj + self._r + 3))
+        for inflate in (cfg.inflate_m, cfg.narrow_inflate_m):
+            if inflate <= 0:
+                continue
+            if inflate == cfg.inflate_m:
+                free = ~self.blocked[i0:i1, j0:j1]
+                if edge is not None:
+                    free &= edge >= inflate
+            else:
+                # no way with the full inflation: a gap narrower than twice it may still let the
+                # vehicle through (the keep-off cost keeps it mid-gap); better than no route at all
+                free = dist >= inflate
+            r = int(math.ceil(inflate / cfg.cell_m))
+            for ci, cj in (goal, here):
+                box = (slice(max(0, ci - i0 - r), max(0, ci - i0 + r + 1)), slice(max(0, cj - j0 - r), max(0, cj - j0 + r + 1)))
+                free[box] |= ~solid[box]
+            to_go, pred = self._solve(free, cost, g)
+            if np.isfinite(to_go.reshape(h, w)[near]).any():
+                break
+        self._route = ((i0, j0, h, w), pred, to_go)
+
+    def _solve(self, free, cost, g):
+        """Cost-to-go to cell g and predecessors over the free cells (8-connected Dijkstra)."""
+        cfg = self.cfg
+        h, w = free.shape
         idx = np.arange(h * w).reshape(h, w)
         src, dst, wt = [], [], []
         for di, dj in _OFFSETS:
@@ -298,9 +418,7 @@ class RoutePlanner:
             dst.append(idx[b][ok])
             wt.append(math.hypot(di, dj) * cfg.cell_m * 0.5 * (cost[a][ok] + cost[b][ok]))
         graph = csr_matrix((np.concatenate(wt), (np.concatenate(src), np.concatenate(dst))), shape=(h * w, h * w))
-        g = (goal[0] - i0) * w + (goal[1] - j0)
-        to_go, pred = dijkstra(graph, directed=True, indices=g, return_predecessors=True)
-        self._route = ((i0, j0, h, w), pred, to_go)
+        return dijkstra(graph, directed=True, indices=g, return_predecessors=True)
 
     def _trace(self, here) -> list | None:
         """The route's cells from `here` to the target (None: no route from here)."""

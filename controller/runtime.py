@@ -141,7 +141,7 @@ class Controller:
         if cfg.route:
             from mapless.controller.routing import RoutePlanner
 
-            self.router = RoutePlanner()
+            self.router = RoutePlanner(fence=self.mission.fence)
         self.failsafe = Failsafe(FailsafeConfig(cfg.sensor_timeout, cfg.link_timeout))
         self.v = VehicleState()
         self.events: list[dict] = []
@@ -296,6 +296,7 @@ class Controller:
         self.policy.reset_state()
         if self.router is not None:
             self.router.reset()
+            self.router.fence = self.mission.fence
 
     def _target_distance(self) -> float:
         if not self.filter.initialised or not self.mission.active:
@@ -582,6 +583,8 @@ class Controller:
                 if not np.all(np.isfinite(action)):
                     reasons["action"] = "the policy returned a non-finite action"
                 else:
+                    if self.router is not None:
+                        action = self.router.guard(action, est[0], est[1], est[2], est[3])  # no backing into a remembered return
                     surge, yaw = float(action[0]), float(action[1])
                     self.last_action = action
         if reasons and not self.mission.active:
@@ -769,7 +772,8 @@ class Controller:
             "wall_s": wall,
             "lockstep": self.cfg.lockstep,
             **s,
-            "route": ({"used_ticks": self.router.route_ticks, "replans": self.router.replans}
+            "route": ({"used_ticks": self.router.route_ticks, "replans": self.router.replans,
+                       "unsticks": self.router.unsticks}
                       if self.router is not None else None),
             "failsafe_engaged": self.failsafe.engaged_count,
             "failsafe_history": [{"t": t, "kind": k, "text": x} for t, k, x in self.failsafe.history],

@@ -239,6 +239,24 @@ def test_mission_files(tmp_path):
         load_mission_file(p)
     m = load_mission_file("multi-target")
     assert m.total == 10 and m.max_steps_per_target
+    assert m.fence == (0.0, m_world("multi-target")[0], 0.0, m_world("multi-target")[1])  # its walls
+    p.write_text('{"targets": [[1, 2]]}')
+    assert load_mission_file(p).fence is None  # none given: none assumed
+    p.write_text('{"targets": [[1, 2]], "fence": [0, 50, -10, 40]}')
+    assert load_mission_file(p).fence == (0.0, 50.0, -10.0, 40.0)
+    p.write_text('{"targets": [[1, 2]], "fence": [0, 50, 40]}')
+    with pytest.raises(UserError, match=r"m.json: fence = \[0, 50, 40\]"):
+        load_mission_file(p)
+    p.write_text('{"targets": [[1, 2], [60, 2]], "fence": [0, 50, -10, 40]}')
+    with pytest.raises(UserError, match=r"targets\[1\] = \[60.0, 2.0\] lies outside the fence"):
+        load_mission_file(p)
+
+
+def m_world(name):
+    from mapless.plant.scenario import load_scenario
+
+    scn = load_scenario(name)
+    return scn.world_north, scn.world_east
 
 
 # -- failsafe ------------------------------------------------------------------------------------

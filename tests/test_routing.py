@@ -155,3 +155,106 @@ def test_the_controller_flies_through_the_planner_and_forgets_at_a_new_mission(t
     assert on.router.hits.any()
     on._forget()
     assert not on.router.hits.any()
+
+
+# ------------------------------------------------------------------ reversing, fence, narrow gaps, stalls
+def _scan_south(wall_distance: float) -> np.ndarray:
+    """Heading south, a wall across the way `wall_distance` ahead (seen by the forward sonars)."""
+    sonar = FREE.copy()
+    for i, b in enumerate(contract.SONAR_BEARING_DEG):
+        r = wall_distance / math.cos(math.radians(b))
+        if abs(b) < 45 and r < contract.SONAR_RANGE_M:
+            sonar[i] = r
+    return sonar
+
+
+def test_reversing_stops_short_of_a_remembered_return_and_of_water_never_seen():
+    """The sonars look ahead only, so backing up goes blind: the planner's memory decides."""
+    back = np.array([-0.2, 0.4])
+    # a wall 5 m to the south, seen while heading south; then the vehicle turns north
+    rp = RoutePlanner()
+    rp.step(_scan_south(5.0), 0.0, 0.0, math.pi, (100.0, 0.0))
+    rp.step(FREE, 0.0, 0.0, 0.0, (100.0, 0.0))
+    assert np.array_equal(rp.guard(back, 0.0, 0.0, 0.0, 0.0), [0.0, 0.4])  # no reversing, the turn is kept
+    assert np.array_equal(rp.guard(back, 0.0, 0.0, 0.0, -0.6), [rp.cfg.reverse_brake, 0.4])  # and brake
+    assert np.array_equal(rp.guard([0.8, -0.3], 0.0, 0.0, 0.0, -0.6), [0.8, -0.3])  # ahead: unchanged
+    # open water seen clear to the south: reversing is allowed
+    rp = RoutePlanner()
+    rp.step(FREE, 0.0, 0.0, math.pi, (100.0, 0.0))
+    rp.step(FREE, 0.0, 0.0, 0.0, (100.0, 0.0))
+    assert np.array_equal(rp.guard(back, 0.0, 0.0, 0.0, -0.6), back)
+    # nothing seen astern yet (the first tick of a mission): no reversing into it
+    rp = RoutePlanner()
+    rp.step(FREE, 0.0, 0.0, 0.0, (100.0, 0.0))
+    assert rp.guard(back, 0.0, 0.0, 0.0, 0.0)[0] == 0.0
+    assert np.array_equal(RoutePlanner(RouteConfig(reverse_guard_m=0.0)).guard(back, 0.0, 0.0, 0.0, -0.6), back)
+
+
+def _two_walls_scan(e: float, wall_n: float, walls) -> np.ndarray:
+    return np.min([_wall_scan(e, wall_n, w, x) for w, x in walls], axis=0)
+
+
+def _drive_along(rp, walls, target, wall_n=10.0, east=(-30.0, 70.0)):
+    for e in np.arange(east[0], east[1], 2.0):
+        rp.step(_two_walls_scan(e, wall_n, walls), 0.0, e, 0.0, target)
+
+
+def test_the_fence_keeps_the_route_inside_the_operating_area():
+    """A wall that runs to the edge of the operating area: without the fence the planner would
+    look for its unseen end beyond the edge; with it, the way round is the other end."""
+    walls = [(-12.0, 100.0)]  # seen from e = -24 on: its west end is in view, its east end never is
+    target = (30.0, 40.0)
+    fenced = RoutePlanner(fence=(-50.0, 50.0, -60.0, 55.0))
+    open_ = RoutePlanner()
+    for rp in (fenced, open_):
+        _drive_along(rp, walls, target, east=(-10.0, 36.0))
+    here = (0.0, 34.0)
+    for rp in (fenced, open_):
+        rp._plan(rp._cell(*here), target)
+    path_f = fenced._trace(fenced._cell(*here))
+    path_o = open_._trace(open_._cell(*here))
+    c = fenced.cfg.cell_m
+    east_of = lambda path: max(fenced.origin[1] + (j + 0.5) * c for _, j in path)
+    west_of = lambda path: min(fenced.origin[1] + (j + 0.5) * c for _, j in path)
+    assert east_of(path_o) > 55.0  # round the unseen east end, past the edge of the area
+    assert east_of(path_f) < 55.0 and west_of(path_f) < -12.0  # round the seen west end
+
+
+def test_a_gap_narrower_than_twice_the_inflation_is_still_a_way():
+    """Two walls with a 10 m gap, fenced in at both ends: the full inflation (6 m) closes the gap,
+    and the planner then plans again with `narrow_inflate_m` rather than give up."""
+    walls = [(-60.0, 18.0), (28.0, 120.0)]
+    target = (30.0, 23.0)
+    fence = (-40.0, 60.0, -45.0, 85.0)
+    wide = RoutePlanner(RouteConfig(narrow_inflate_m=0.0), fence=fence)
+    narrow = RoutePlanner(RouteConfig(narrow_inflate_m=3.0), fence=fence)
+    for rp in (wide, narrow):
+        _drive_along(rp, walls, target, east=(-35.0, 76.0))
+        rp.step(_two_walls_scan(0.0, 10.0, walls), 0.0, 0.0, 0.0, target)
+    assert wide._trace(wide._cell(0.0, 0.0)) is None  # shut with 6 m of inflation
+    path = narrow._trace(narrow._cell(0.0, 0.0))
+    assert path
+    c = narrow.cfg.cell_m
+    crossing = [narrow.origin[1] + (j + 0.5) * c for i, j in path if abs(narrow.origin[0] + (i + 0.5) * c - 10.0) < 1.5]
+    assert crossing and all(18.0 < e < 28.0 for e in crossing)  # through the gap
+
+
+def test_a_stalled_vehicle_is_shown_more_room_and_a_goal_astern_brought_abeam():
+    cfg = RouteConfig(stall_ticks=20, stall_m=3.0, unstick_ticks=20)
+    rp = RoutePlanner(cfg)
+    target = (-100.0, 10.0)  # astern, a little to starboard
+    for k in range(cfg.stall_ticks):
+        assert rp.step(FREE, 0.0, 0.0, 0.0, target) == target and not rp.unsticking
+    goal = rp.step(FREE, 0.0, 0.0, 0.0, target)  # 20 ticks without moving: stuck
+    assert rp.unsticking and rp.unsticks == 1
+    assert goal[0] == pytest.approx(0.0, abs=1e-9) and goal[1] == pytest.approx(cfg.subgoal_m)  # abeam, starboard
+    sonar = np.array([20.0, 15.0, 10.0, 6.0, 5.9, 3.0, 12.0, 16.0, 18.0, 20.0])
+    assert np.array_equal(rp.policy_sonar(sonar, 0.0, 0.0, target), [20.0, 20.0, 15.0, 11.0, 5.9, 3.0, 17.0, 20.0, 20.0, 20.0])
+    for k in range(cfg.unstick_ticks):
+        rp.step(FREE, 0.0, 1.0 * k, 0.0, target)
+    assert not rp.unsticking  # after unstick_ticks: as before
+    assert np.array_equal(rp.policy_sonar(sonar, 0.0, 0.0, target), sonar)
+    moving = RoutePlanner(cfg)
+    for k in range(60):
+        moving.step(FREE, 1.0 * k, 0.0, 0.0, (200.0, 0.0))
+    assert moving.unsticks == 0

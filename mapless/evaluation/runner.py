@@ -190,7 +190,9 @@ def run_block(spec: EvalSpec, setups: list[Setup], progress: Callable[[int], Non
         from mapless.controller.routing import RoutePlanner, config_from
 
         route_cfg = config_from(spec.route)
-        routers = [RoutePlanner(route_cfg) for _ in range(lanes)]
+        from mapless.controller.mission import scenario_fence
+
+        routers = [RoutePlanner(route_cfg, fence=scenario_fence(scn)) for _ in range(lanes)]
     goals = np.zeros((lanes, 2))  # what the policy is asked to reach: the target, or the route planner's subgoal
 
     def start(idx: list[int]) -> None:
@@ -228,6 +230,11 @@ def run_block(spec: EvalSpec, setups: list[Setup], progress: Callable[[int], Non
                     sonar[i] = routers[i].policy_sonar(sonar[i], n[i], e[i], inputs[i, 4:6])
         obs = contract.build_observation(sonar, n, e, psi, u, v, r, goals[:, 0], goals[:, 1])
         act = ctrl.act(obs)
+        if routers is not None:
+            act = np.array(act, dtype=np.float64)
+            for i, s in enumerate(state):
+                if s is not None:
+                    act[i] = routers[i].guard(act[i], n[i], e[i], psi[i], u[i])
         inputs[:, 0:2] = contract.clip_action(act)
         for i, s in enumerate(state):
             if s is None:
