@@ -183,6 +183,8 @@ def test_suite_seeds_are_held_out_and_fixed():
     assert S.episodes_per_world(2) == [1, 1] + [0] * 8 and sum(S.episodes_per_world(57)) == 57
     assert S.episode_seed(0, "bars", 3) == S.episode_seed(0, "bars", 3)
     assert len({S.episode_seed(0, f, j) for f in family_names() for j in range(10)}) == 60
+    dev = S.world_seeds("development")  # where the route planner is tuned: other worlds, also never trained on
+    assert len(dev) == 60 and all(0 <= s < HELD_OUT_SEEDS for s in dev) and not set(dev) & set(seeds)
     assert S.episode_seed(1, "bars", 3) != S.episode_seed(0, "bars", 3)
 
 

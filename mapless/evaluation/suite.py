@@ -40,10 +40,15 @@ import numpy as np
 
 from mapless.errors import UserError
 
-SUITES = ("generalisation",)
 SUITE_VERSION = 1  # bump when the worlds, their episodes or the metrics change
 WORLDS_PER_FAMILY = 10
 WORLD_SEED0 = 900_000
+# name: (first world seed, worlds per family). "generalisation" is the held-out measure of
+# record; "development" (seeds 700000+, never the suite's nor training's) is where controllers
+# and the route planner are tuned: many worlds, one episode each, since a world's episodes fail
+# or succeed together
+SUITE_WORLDS = {"generalisation": (WORLD_SEED0, WORLDS_PER_FAMILY), "development": (700_000, 60)}
+SUITES = tuple(SUITE_WORLDS)
 N_TARGETS = 3
 DEFAULT_EPISODES_PER_FAMILY = 200
 RATE_KEYS = ("success", "collision", "timeout")
@@ -55,9 +60,10 @@ SUMMARY_KEYS = (  # what the JSON keeps per family and controller (metrics.summa
 )
 
 
-def world_seeds() -> tuple[int, ...]:
+def world_seeds(suite: str = "generalisation") -> tuple[int, ...]:
     """The suite's world seeds (the same in every family), all below HELD_OUT_SEEDS."""
-    return tuple(range(WORLD_SEED0, WORLD_SEED0 + WORLDS_PER_FAMILY))
+    seed0, n = SUITE_WORLDS[suite]
+    return tuple(range(seed0, seed0 + n))
 
 
 def suite_families() -> list[str]:
@@ -227,9 +233,9 @@ def run_suite(controllers: list[SuiteController], episodes_per_family: int = DEF
             raise UserError(f"unknown world family {f!r} (families: {', '.join(all_families)})")
     if not controllers:
         raise UserError("no controller to evaluate")
-    seeds = world_seeds()
-    counts = episodes_per_world(episodes_per_family)
-    used = [(f, j, seeds[j], counts[j]) for f in fams for j in range(WORLDS_PER_FAMILY) if counts[j] > 0]
+    seeds = world_seeds(suite)
+    counts = episodes_per_world(episodes_per_family, len(seeds))
+    used = [(f, j, seeds[j], counts[j]) for f in fams for j in range(len(seeds)) if counts[j] > 0]
     workers = default_workers() if workers is None else max(1, int(workers))
     t0 = time.perf_counter()
 
@@ -337,7 +343,7 @@ def run_suite(controllers: list[SuiteController], episodes_per_family: int = DEF
         "held_out_seeds": _held_out(),
         "families": fams,
         "complete": fams == list(all_families),
-        "worlds_per_family": WORLDS_PER_FAMILY,
+        "worlds_per_family": len(seeds),
         "world_seeds": list(seeds),
         "n_targets": N_TARGETS,
         "episodes_per_family": episodes_per_family,
