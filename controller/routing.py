@@ -315,17 +315,19 @@ class RoutePlanner:
             occ_cells = self._cells_of((north + r * np.cos(a)).ravel(), (east + r * np.sin(a)).ravel())
         if free_cells.size == 0 and occ_cells.size == 0:
             return False
+        touched = np.union1d(free_cells, occ_cells)
+        was = self.occ.ravel()[touched] > self.free.ravel()[touched]
         self.free.ravel()[free_cells] += 1
         self.occ.ravel()[occ_cells] += 1
-        # re-inflate around what this scan could change: the vehicle's surroundings
-        n = self.n_cells
-        ci, cj = self._cell(north, east)
-        span = int(math.ceil((SONAR_RANGE_M + cfg.inflate_m) / cfg.cell_m)) + 2
-        i0, i1 = max(0, ci - span), min(n, ci + span + 1)
-        j0, j1 = max(0, cj - span), min(n, cj + span + 1)
-        if i0 >= i1 or j0 >= j1:
-            return False
-        r = self._r
+        flipped = touched[was != (self.occ.ravel()[touched] > self.free.ravel()[touched])]
+        if flipped.size == 0:
+            return False  # no cell changed sides: the inflation is as it was
+        # re-inflate round the cells that changed sides (the inflation is exact everywhere:
+        # every change is followed by this over all the cells it can reach)
+        n, r = self.n_cells, self._r
+        fi, fj = np.divmod(flipped, n)
+        i0, i1 = max(0, int(fi.min()) - r), min(n, int(fi.max()) + r + 1)
+        j0, j1 = max(0, int(fj.min()) - r), min(n, int(fj.max()) + r + 1)
         e0, e1, f0, f1 = max(0, i0 - r), min(n, i1 + r), max(0, j0 - r), min(n, j1 + r)
         occupied = self.occ[e0:e1, f0:f1] > self.free[e0:e1, f0:f1]
         grown = binary_dilation(occupied, structure=self._disk) if occupied.any() else occupied
