@@ -41,6 +41,7 @@ def add_arguments(p) -> None:
     p.add_argument("--sitl-max-time", type=float, default=1500.0, help="simulated seconds of the SITL run at most")
     p.add_argument("--repeats", type=int, default=3, help="SITL runs (median)")
     p.add_argument("--no-sitl", action="store_true")
+    p.add_argument("--no-route", action="store_true", help="SITL with the controller's route planner off")
     p.add_argument("--no-fifo", action="store_true", help="jitter with default scheduling only (no SCHED_FIFO run)")
     p.add_argument("--json")
 
@@ -148,14 +149,15 @@ def _jitter(policy, rate: float, ticks: int) -> dict:
             "loop_overruns": loop.stats.overruns, "loop_ticks": ticks, "loop_rate_hz": rate}
 
 
-def _sitl(policy_path: str, scenario: str, max_time: float, repeats: int) -> dict:
+def _sitl(policy_path: str, scenario: str, max_time: float, repeats: int, route: bool = True) -> dict:
     from mapless.mavlink.sitl import run_sitl
 
     runs = []
     with tempfile.TemporaryDirectory(prefix="mapless-bench-") as tmp:
         for i in range(repeats):
             s = run_sitl(scenario, policy_path, out_dir=os.path.join(tmp, f"run{i}"), show_progress=False, png=False,
-                         controller_extra=["--max-time", repr(max_time), "--no-collision-abort", "--quiet"],
+                         controller_extra=["--max-time", repr(max_time), "--no-collision-abort", "--quiet"]
+                         + ([] if route else ["--no-route"]),
                          server_extra=["--quiet"])
             import json
 
@@ -167,7 +169,7 @@ def _sitl(policy_path: str, scenario: str, max_time: float, repeats: int) -> dic
             "controller_rss_mb": max(r[1] for r in runs if r[1] is not None) if any(r[1] for r in runs) else None,
             "sitl_scenario": scenario, "sitl_simulated_s": last["time_s"], "sitl_targets_reached": last["targets_reached"],
             "sitl_targets_total": last["targets_total"], "sitl_collided": last["collided"],
-            "sitl_work_p99_ms": last["work_p99_ms"]}
+            "sitl_work_p99_ms": last["work_p99_ms"], "sitl_route": route}
 
 
 def bench_controller(args) -> dict:
@@ -200,7 +202,7 @@ def bench_controller(args) -> dict:
             result[k + "_default_sched"] = default[k]
     if not getattr(args, "no_sitl", False):
         sitl_args = (policy_path, getattr(args, "sitl_scenario", "multi-target"), getattr(args, "sitl_max_time", 1500.0),
-                     getattr(args, "repeats", 3))
+                     getattr(args, "repeats", 3), not getattr(args, "no_route", False))
         default_sitl = _sitl(*sitl_args)
         result.update(default_sitl)
         if result["sched"] == "fifo" and set_realtime_priority(10) == "fifo":
