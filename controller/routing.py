@@ -233,12 +233,11 @@ class RoutePlanner:
         """The sonar ranges for the policy's observation: as measured, except close to the
         target (`approach_m`), where ranges above `approach_floor_m` read `approach_bias_m`
         longer, so a policy that keeps its distance from walls comes close enough to a target
-        that lies near one."""
+        that lies near one; and the same while the vehicle is being moved off a stall."""
         cfg = self.cfg
         sonar = np.asarray(sonar, dtype=np.float64)
-        if self.unsticking:
-            return np.where(sonar >= cfg.approach_floor_m, np.minimum(sonar + cfg.approach_bias_m, SONAR_RANGE_M), sonar)
-        if cfg.approach_m <= 0 or math.hypot(target[0] - north, target[1] - east) > cfg.approach_m:
+        near = cfg.approach_m > 0 and math.hypot(target[0] - north, target[1] - east) <= cfg.approach_m
+        if not (near or self.unsticking):
             return sonar
         return np.where(sonar >= cfg.approach_floor_m, np.minimum(sonar + cfg.approach_bias_m, SONAR_RANGE_M), sonar)
 
