@@ -44,6 +44,9 @@ def add_controller_arguments(p) -> None:
     p.add_argument("--no-route", action="store_true",
                    help="fly the policy straight at each target, without the route planner (controller/routing.py) "
                         "that remembers the sonar returns and routes round dead ends")
+    p.add_argument("--route-set", metavar="NAME=VALUE", action="append", default=[],
+                   help="one of the route planner's parameters (RouteConfig in controller/routing.py, docs/routing.md), "
+                        "e.g. shore_run_m=20 in a harbour whose piers stand on the shore; repeatable")
     p.add_argument("--quiet", action="store_true")
 
 
@@ -55,6 +58,14 @@ def config_from_args(args):
 
     if not args.rate > 0:
         raise UserError(f"--rate {args.rate}: must be positive")
+    from mapless.controller.routing import parse_settings
+
+    if args.route_set and args.no_route:
+        raise UserError(f"--route-set {args.route_set[0]}: not with --no-route")
+    try:
+        route_set = parse_settings(args.route_set)
+    except ValueError as e:
+        raise UserError(str(e)) from None
     key = None
     if args.signing_key:
         from mapless.mavlink.link import load_signing_key
@@ -73,7 +84,7 @@ def config_from_args(args):
         max_time=args.max_time, heartbeat_wait=args.heartbeat_wait, max_steps_per_target=args.max_steps_per_target,
         abort_on_collision=not args.no_collision_abort, json_out=args.json_out, quiet=args.quiet,
         sonar_id_base=args.sonar_id_base, request_streams=not args.no_stream_requests, timing_csv=args.timing_csv,
-        mode=args.mode, route=not args.no_route)
+        mode=args.mode, route=not args.no_route, route_set=route_set)
 
 
 def _run(args) -> int:

@@ -31,6 +31,13 @@ and changes only the point the policy is asked to reach:
 * operating area: a fence (north_min, north_max, east_min, east_max), when the mission has one
   (a walled scenario's boundary, or the mission file's "fence"), is a wall to the route before
   the sonars have seen it, so the route never looks for a wall's end beyond the area's edge;
+* shores: a wall seen running straight away from the fence, along the axis it is longer along,
+  is taken to reach the fence through the water not yet seen between them (`shore_run_m`;
+  piers, jetties and slalom walls stand on the shore), unless that water was seen clear; one
+  seen running towards two opposite edges, neither end seen, is taken to stand on the edge its
+  seen part lies nearer to, and kept there. The route tries without this when it leaves no way.
+  Off by default: it wins in a harbour of piers and loses among free-standing U-shaped traps
+  (docs/routing.md step 11);
 * unseen water costs `unknown_cost` more per metre than water seen clear, so of two ways the
   one already seen open wins unless the unseen one is clearly shorter;
 * narrow gaps: when the full inflation leaves no route, the route is planned again with
@@ -54,7 +61,7 @@ from collections import deque
 from dataclasses import asdict, dataclass
 
 import numpy as np
-from scipy.ndimage import binary_dilation, distance_transform_edt
+from scipy.ndimage import binary_dilation, distance_transform_edt, find_objects, label
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
@@ -86,6 +93,7 @@ class RouteConfig:
     stall_m: float = 3.0
     unstick_ticks: int = 20  # ... then for this many ticks the policy sees ranges as near the target, and a goal
     unstick_abeam: bool = True  # ... more than 100 deg off the bow is shown abeam, on its side
+    shore_run_m: float = 0.0  # returns running this far straight away from the fence: a wall from the shore (0: off; 20 in a harbour, docs/routing.md)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -100,6 +108,35 @@ def config_from(values: dict | None) -> RouteConfig:
     if bad:
         raise ValueError(f"unknown route parameter(s) {', '.join(bad)} (known: {', '.join(sorted(known))})")
     return RouteConfig(**values)
+
+
+def parse_settings(items, flag: str = "--route-set") -> dict:
+    """{"name": value} from KEY=VALUE strings (the command line's --route-set), each value read
+    as its parameter's type; a malformed item, an unknown name or a bad value: ValueError naming it."""
+    fields = RouteConfig.__dataclass_fields__
+    out: dict = {}
+    for item in items or ():
+        key, sep, text = str(item).partition("=")
+        key, text = key.strip(), text.strip()
+        if not sep or not key or not text:
+            raise ValueError(f"{flag} {item}: give NAME=VALUE, e.g. shore_run_m=20")
+        if key not in fields:
+            raise ValueError(f"{flag} {item}: unknown route parameter {key!r} (known: {', '.join(sorted(fields))})")
+        kind = type(fields[key].default)
+        try:
+            if kind is bool:
+                if text.lower() not in ("true", "false", "1", "0"):
+                    raise ValueError
+                value = text.lower() in ("true", "1")
+            else:
+                value = kind(text)
+                if kind is float and not math.isfinite(value):
+                    raise ValueError
+        except ValueError:
+            raise ValueError(f"{flag} {item}: {key} takes a {'boolean (true or false)' if kind is bool else kind.__name__}, "
+                             f"not {text!r}") from None
+        out[key] = value
+    return out
 
 
 _BEARINGS = np.radians(np.asarray(SONAR_BEARING_DEG, dtype=np.float64))
@@ -139,6 +176,13 @@ class RoutePlanner:
         self.occ = np.zeros((self.n_cells, self.n_cells), dtype=np.int32)
         self.free = np.zeros((self.n_cells, self.n_cells), dtype=np.int32)
         self.blocked = np.zeros((self.n_cells, self.n_cells), dtype=bool)  # occupied, inflated
+        # water never seen between the fence and a wall running from it (_shore_shadow): the
+        # wall itself, assumed to reach the shore; and that, inflated (both None: none)
+        self.shadow = None
+        self.shade = None
+        # per grid line, the shore a wall on it was taken to stand on when neither end was seen
+        # (-1: south or west, 1: north or east, 0: none yet): [columns, rows]
+        self._shore_side = (np.zeros(self.n_cells, dtype=np.int8), np.zeros(self.n_cells, dtype=np.int8))
         self.tick = 0
         self.replans = 0
         self.route_ticks = 0  # ticks on which the policy flew to a subgoal rather than the target
@@ -190,9 +234,11 @@ class RoutePlanner:
             self.origin = (north - half, east - half)
         self.tick += 1
         new = self._mark(np.asarray(sonar, dtype=np.float64), north, east, psi)
+        if new:
+            self._shore_shadow()
         if target != self.target:
             self.target, self._route, self._path = target, None, None
-        if self._line_clear((north, east), target):
+        if self._line_clear((north, east), target, shade=True):
             self.using_route = False
             self._path = None
             return target
@@ -335,19 +381,122 @@ class RoutePlanner:
         self.blocked[i0:i1, j0:j1] = inner
         return changed
 
-    def _line_clear(self, a, b) -> bool:
-        """No blocked cell on the segment a-b (sampled at half a cell)."""
+    def _line_clear(self, a, b, shade: bool = False) -> bool:
+        """No blocked cell on the segment a-b (sampled at half a cell); with `shade`, nor a wall
+        assumed to run on to the shore."""
         n = max(2, int(math.hypot(b[0] - a[0], b[1] - a[1]) / (0.5 * self.cfg.cell_m)) + 1)
         t = np.linspace(0.0, 1.0, n)
         i, j = self._indices(a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1]))
         if np.any(self.occ[i, j] > self.free[i, j]):
             return False  # through an obstacle
+        if shade and self.shade is not None and np.any(self.shade[i, j]):
+            return False
         blocked = self.blocked[i, j]
         # the vehicle may be inside the inflation when it passes close: ignore the stretch of
         # inflated cells it starts in (no obstacle on it, checked above)
         if blocked.size and blocked[0]:
             blocked = blocked[np.argmax(~blocked):] if (~blocked).any() else blocked[:0]
         return not blocked.any()
+
+    def _shore_shadow(self) -> None:
+        """Assume that a wall seen running straight away from the fence reaches it.
+
+        Piers, jetties and slalom walls stand on the shore; a reactive vehicle that sees one
+        from the side cannot tell its free end from its shore end, and the optimistic route
+        (unseen water is free) sends it to look for a way round at the shore end as often as
+        at the free one. So, along every grid line at right angles to an edge of the fence,
+        the water between the edge and the first cell seen on that line is taken for wall
+        (`shadow`) when that cell is a return and the returns run on from it, away from the
+        edge, for `shore_run_m` (within one cell either side: a wall's face, not a rock's end
+        seen head-on). Any water seen clear on the line ends the assumption there. The route
+        uses it first and plans without it when it leaves no way (_plan)."""
+        cfg = self.cfg
+        if self.fence is None or cfg.shore_run_m <= 0 or self.origin is None:
+            self.shadow = self.shade = None
+            return
+        c, (o_n, o_e) = cfg.cell_m, self.origin
+        n0, n1, e0, e1 = self.fence
+        i0, i1 = max(0, math.ceil((n0 - o_n) / c - 0.5)), min(self.n_cells, math.floor((n1 - o_n) / c - 0.5) + 1)
+        j0, j1 = max(0, math.ceil((e0 - o_e) / c - 0.5)), min(self.n_cells, math.floor((e1 - o_e) / c - 0.5) + 1)
+        if i1 - i0 < 3 or j1 - j0 < 3:
+            self.shadow = self.shade = None
+            return
+        occ, free = self.occ[i0:i1, j0:j1], self.free[i0:i1, j0:j1]
+        hit, seen = occ > free, (occ > 0) | (free > 0)
+        # the area's own boundary, where the sonars see it, is a wall along the fence, not one
+        # running from it
+        b = max(1, int(math.ceil(cfg.inflate_m / c)))
+        hit[:b] = hit[-b:] = False
+        hit[:, :b] = hit[:, -b:] = False
+        # water seen clear, away from any return (the cells beside a wall's face hold evidence
+        # both ways)
+        clear = seen & ~hit & ~binary_dilation(hit, structure=np.ones((3, 3), dtype=bool))
+        # a wall stands on the shore at one end, so it is taken to run on along its length,
+        # not across it: the returns of one obstacle (those within a cell of each other) may
+        # run on along the lines of the axis it is longer along (a pier, not its T-head)
+        groups, n_groups = label(binary_dilation(hit, structure=np.ones((3, 3), dtype=bool)) & seen)
+        along = [np.ones(1, dtype=bool), np.ones(1, dtype=bool)]  # [N-S lines, E-W lines] per group (0: none)
+        if n_groups:
+            ext = np.array([(a.stop - a.start, b.stop - b.start) for a, b in find_objects(groups)])
+            along = [np.r_[True, ext[:, 0] >= ext[:, 1]], np.r_[True, ext[:, 1] >= ext[:, 0]]]
+        k = max(2, int(round(cfg.shore_run_m / c)))
+        box = np.zeros_like(hit)
+        # walk in from both edges of one axis at a time: along axis 0 of the views from the
+        # south and the north, then of those from the west and the east
+        for axis, (lo, hi) in enumerate(((lambda x: x, lambda x: x[::-1]), (lambda x: x.T, lambda x: x.T[::-1]))):
+            found = []
+            for view in (lo, hi):
+                h_, c_, g_ = view(hit), view(clear), view(groups)
+                n_ = h_.shape[0]
+                first = np.where(h_.any(axis=0), np.argmax(h_, axis=0), n_)  # the line's first return from this edge
+                opened = np.where(c_.any(axis=0), np.argmax(c_, axis=0), n_)  # ... and its first water seen clear
+                cols = np.arange(h_.shape[1])
+                band = h_.copy()
+                band[:, 1:] |= h_[:, :-1]
+                band[:, :-1] |= h_[:, 1:]
+                run = np.concatenate([np.zeros((1, h_.shape[1]), dtype=np.int64), np.cumsum(band, axis=0)])
+                at = np.minimum(first, n_ - 1)
+                end = np.minimum(at + k, n_)
+                ok = (first > 0) & (first < opened) & (run[end, cols] - run[at, cols] >= k - 1)
+                ok &= along[axis][g_[at, cols]]
+                found.append((ok, first, np.arange(n_)[:, None] < first[None, :]))
+            (ok_lo, first_lo, before_lo), (ok_hi, first_hi, before_hi) = found
+            # a wall seen running towards both edges, neither end seen, stands on one shore:
+            # more likely the one its seen part lies nearer to (a wall from an edge covers the
+            # stretch from the edge to its free end, and the seen part lies within it). Decided
+            # per wall (the neighbouring lines its returns cover) and then kept for those lines
+            # (`_shore_side`), so that the route does not swing between the two ends as more of
+            # the wall is seen; equally near and nothing decided yet: no assumption
+            side = self._shore_side[axis][(j0, i0)[axis]:][: ok_lo.size]
+            keep_lo, keep_hi = ok_lo.copy(), ok_hi.copy()
+            any_ = ok_lo | ok_hi
+            starts = np.flatnonzero(any_ & ~np.r_[False, any_[:-1]])
+            ends = np.flatnonzero(any_ & ~np.r_[any_[1:], False]) + 1
+            for a, z in zip(starts, ends):
+                if not (ok_lo[a:z].any() and ok_hi[a:z].any()):
+                    continue
+                known = side[a:z][side[a:z] != 0]
+                if known.size:
+                    lo_wins = known.sum() < 0
+                    hi_wins = known.sum() > 0
+                else:
+                    near_lo, near_hi = first_lo[a:z][ok_lo[a:z]].min(), first_hi[a:z][ok_hi[a:z]].min()
+                    lo_wins, hi_wins = near_lo < near_hi, near_hi < near_lo
+                    if lo_wins or hi_wins:
+                        side[a:z] = -1 if lo_wins else 1
+                keep_lo[a:z] &= lo_wins
+                keep_hi[a:z] &= hi_wins
+            lo(box)[...] |= before_lo & keep_lo[None, :]
+            hi(box)[...] |= before_hi & keep_hi[None, :]
+        if not box.any():
+            self.shadow = self.shade = None
+            return
+        self.shadow = np.zeros_like(self.blocked)
+        self.shadow[i0:i1, j0:j1] = box
+        r = self._r
+        a0, a1, b0, b1 = max(0, i0 - r), min(self.n_cells, i1 + r), max(0, j0 - r), min(self.n_cells, j1 + r)
+        self.shade = np.zeros_like(self.blocked)
+        self.shade[a0:a1, b0:b1] = binary_dilation(self.shadow[a0:a1, b0:b1], structure=self._disk)
 
     # -- route ------------------------------------------------------------------------------
     def _plan(self, here, target) -> None:
@@ -385,21 +534,29 @@ class RoutePlanner:
         g = (goal[0] - i0) * w + (goal[1] - j0)
         li, lj = here[0] - i0, here[1] - j0
         near = (slice(max(0, li - self._r - 2), li + self._r + 3), slice(max(0, lj - self._r - 2), lj + self._r + 3))
-        for inflate in (cfg.inflate_m, cfg.narrow_inflate_m):
-            if inflate <= 0:
-                continue
+        # walls assumed to run on to the shore first (a way round a pier's free end, not its
+        # shore end), then without them (they were wrong: a rock, not a pier)
+        shadow = None if self.shadow is None else self.shadow[i0:i1, j0:j1]
+        if shadow is not None and not shadow.any():
+            shadow = None
+        variants = [(inflate, shore) for shore in ((True, False) if shadow is not None else (False,))
+                    for inflate in (cfg.inflate_m, cfg.narrow_inflate_m) if inflate > 0]
+        for inflate, shore in variants:
             if inflate == cfg.inflate_m:
                 free = ~self.blocked[i0:i1, j0:j1]
                 if edge is not None:
                     free &= edge >= inflate
+                if shore:
+                    free &= ~self.shade[i0:i1, j0:j1]
             else:
                 # no way with the full inflation: a gap narrower than twice it may still let the
                 # vehicle through (the keep-off cost keeps it mid-gap); better than no route at all
-                free = dist >= inflate
+                free = (distance_transform_edt(~(hits | shadow)) * cfg.cell_m if shore else dist) >= inflate
+            wall = solid | binary_dilation(shadow, structure=np.ones((3, 3), dtype=bool)) if shore else solid
             r = int(math.ceil(inflate / cfg.cell_m))
             for ci, cj in (goal, here):
                 box = (slice(max(0, ci - i0 - r), max(0, ci - i0 + r + 1)), slice(max(0, cj - j0 - r), max(0, cj - j0 + r + 1)))
-                free[box] |= ~solid[box]
+                free[box] |= ~wall[box]
             to_go, pred = self._solve(free, cost, g)
             if np.isfinite(to_go.reshape(h, w)[near]).any():
                 break

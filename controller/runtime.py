@@ -71,6 +71,7 @@ class ControllerConfig:
     request_streams: bool = True  # SET_MESSAGE_INTERVAL for what the loop needs (ArduSub streams)
     status_period: float = 1.0  # wall seconds between status messages to the ground station
     route: bool = True  # fly through the route planner (controller/routing.py): a way out of dead ends
+    route_set: dict = field(default_factory=dict)  # ... with these of its parameters changed (RouteConfig)
 
 
 def _rss_mb() -> float | None:
@@ -139,9 +140,9 @@ class Controller:
         self.filter = NavFilter(cfg.filter)
         self.router = None
         if cfg.route:
-            from mapless.controller.routing import RoutePlanner
+            from mapless.controller.routing import RoutePlanner, config_from
 
-            self.router = RoutePlanner(fence=self.mission.fence)
+            self.router = RoutePlanner(config_from(cfg.route_set), fence=self.mission.fence)
         self.failsafe = Failsafe(FailsafeConfig(cfg.sensor_timeout, cfg.link_timeout))
         self.v = VehicleState()
         self.events: list[dict] = []

@@ -38,6 +38,9 @@ def register(sub) -> None:
                    help="fly through the onboard route planner (controller/routing.py: an obstacle memory from the "
                         "sonars and a shortest route on it, for dead ends); with --suite: adds a '+route' column "
                         "for every controller")
+    p.add_argument("--route-set", metavar="NAME=VALUE", action="append", default=[],
+                   help="with --route: one of the route planner's parameters (controller/routing.py RouteConfig, "
+                        "docs/routing.md), e.g. shore_run_m=20; repeatable")
     p.add_argument("--episodes", type=_positive_int, default=None, help="episodes (default 100; the paper uses 1000)")
     p.add_argument("--episodes-per-family", metavar="N", default=None,
                    help="--suite: episodes per world family and controller, spread over its worlds (default 200)")
@@ -178,7 +181,7 @@ def _eval(args) -> int:
     spec = EvalSpec(
         scenario=scenario, policy=policy, planner=planner, episodes=args.episodes, seed=args.seed,
         jitter_m=args.jitter_m, jitter_deg=args.jitter_deg, sonar_noise_std=args.sonar_noise, record=record,
-        optimum=not args.no_optimum, route={} if args.route else None,
+        optimum=not args.no_optimum, route=_route_settings(args),
     )
     summary, results = evaluate(spec, workers=args.workers, progress=not args.no_progress and sys.stderr.isatty())
     print(f"{scenario.name} ({scenario.source}), {spec.controller_name()}, seed {args.seed}, current "
@@ -196,6 +199,20 @@ def _eval(args) -> int:
         plot_scenario(scenario, out_png, trajectories=trajs)
         print(f"wrote {out_png}")
     return 0
+
+
+def _route_settings(args) -> dict | None:
+    """--route's planner overrides ({} for its defaults), or None without --route."""
+    from mapless.controller.routing import parse_settings
+
+    if args.route_set and not args.route:
+        raise UserError(f"--route-set {args.route_set[0]}: only with --route")
+    if not args.route:
+        return None
+    try:
+        return parse_settings(args.route_set)
+    except ValueError as e:
+        raise UserError(str(e)) from None
 
 
 def _eval_suite(args) -> int:
@@ -217,7 +234,7 @@ def _eval_suite(args) -> int:
     if out_json is not None and out_json.is_dir():
         raise UserError(f"--json {args.json}: is a directory; give a file name")
     controllers = S.resolve_controllers(args.policy or [], args.planner, default_policy=not args.no_default_policy,
-                                        route=args.route)
+                                        route=_route_settings(args))
     doc = S.run_suite(controllers, n, seed=args.seed, workers=args.workers, sonar_noise_std=args.sonar_noise,
                       jitter_m=args.jitter_m, jitter_deg=args.jitter_deg, optimum=not args.no_optimum,
                       progress=not args.no_progress and sys.stderr.isatty(), suite=args.suite)

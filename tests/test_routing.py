@@ -258,3 +258,136 @@ def test_a_stalled_vehicle_is_shown_more_room_and_a_goal_astern_brought_abeam():
     for k in range(60):
         moving.step(FREE, 1.0 * k, 0.0, 0.0, (200.0, 0.0))
     assert moving.unsticks == 0
+
+
+SHORE = RouteConfig(shore_run_m=20.0)  # step 11, off by default
+
+
+def _east_of(rp, path):
+    return max(rp.origin[1] + (j + 0.5) * rp.cfg.cell_m for _, j in path)
+
+
+def _west_of(rp, path):
+    return min(rp.origin[1] + (j + 0.5) * rp.cfg.cell_m for _, j in path)
+
+
+def test_a_wall_running_to_the_shore_is_taken_to_reach_it():
+    """A wall from the east edge of the area, seen from its free west end on: the water between
+    its seen part and the edge was never seen, and the optimistic route looks for a way round
+    there, the shorter way if the wall stopped short. Taken to stand on the shore
+    (`shore_run_m`), the wall is gone round its seen free end."""
+    walls = [(-12.0, 200.0)]  # seen from e = -12 (its free end) to about e = 36
+    target = (30.0, 70.0)
+    fence = (-50.0, 50.0, -60.0, 110.0)
+    shore = RoutePlanner(SHORE, fence=fence)
+    blind = RoutePlanner(fence=fence)
+    here = (0.0, 18.0)
+    for rp in (shore, blind):
+        _drive_along(rp, walls, target, east=(-10.0, 20.0))
+        rp._plan(rp._cell(*here), target)
+    assert blind.shadow is None
+    path_b = blind._trace(blind._cell(*here))
+    assert _east_of(blind, path_b) > 40.0 and _west_of(blind, path_b) > -12.0  # east, through the unseen
+    c = shore.cfg.cell_m
+    row = shore._cell(10.0, 0.0)[0]
+    assumed = [shore.origin[1] + (j + 0.5) * c for j in np.flatnonzero(shore.shadow[row])]
+    assert assumed and min(assumed) > 30.0 and max(assumed) > 100.0  # from the seen part to the edge
+    path_s = shore._trace(shore._cell(*here))
+    assert _west_of(shore, path_s) < -12.0  # round the free end
+    # the assumption keeps the policy off the straight line too
+    assert shore._line_clear(here, (9.0, 60.0)) and not shore._line_clear(here, (9.0, 60.0), shade=True)
+
+
+def test_a_wall_seen_in_its_middle_is_taken_to_stand_on_the_nearer_shore_and_kept_there():
+    """Neither end of the wall seen: it is taken to stand on the edge its seen part lies nearer
+    to (a wall from a shore covers the stretch from the shore to its free end), and that choice
+    is kept as more of it is seen, so that the route does not swing between the two ends."""
+    walls = [(-200.0, 200.0)]  # beyond both edges
+    target = (30.0, 70.0)
+    fence = (-50.0, 50.0, -60.0, 110.0)
+    rp = RoutePlanner(SHORE, fence=fence)
+    c = rp.cfg.cell_m
+
+    def assumed():
+        row = rp._cell(10.0, 0.0)[0]
+        return [rp.origin[1] + (j + 0.5) * c for j in np.flatnonzero(rp.shadow[row])]
+
+    _drive_along(rp, walls, target, east=(10.0, 20.0))  # seen from about e = -7 to 37: nearer the west edge
+    here = (0.0, 18.0)
+    rp._plan(rp._cell(*here), target)
+    west = assumed()
+    assert west and max(west) < 5.0 and min(west) < -55.0
+    assert _east_of(rp, rp._trace(rp._cell(*here))) > 40.0  # so the way is round the east end
+    _drive_along(rp, walls, target, east=(20.0, 60.0))  # now seen to about e = 77: nearer the east edge
+    assert assumed() == west
+
+
+def test_a_pier_is_taken_to_run_on_to_the_shore_along_its_length_not_across_its_head():
+    """Memory as the sonars would leave it: a pier from the south edge, seen from north = 40 to
+    its T-head at north = 70 (20 m across), the water beyond the head seen clear. The unseen
+    water between the pier and the south edge is taken for the pier; the head, although it too
+    runs straight at the west and east edges, is part of an obstacle longer north-south and
+    is not taken to reach them."""
+    rp = RoutePlanner(SHORE, fence=(0.0, 100.0, 0.0, 100.0))
+    rp.step(np.zeros(contract.N_SONARS), 50.0, 50.0, 0.0, (90.0, 90.0))  # fixes the grid, no evidence
+    cell = lambda n, e: rp._cell(n, e)
+    for n in np.arange(40.0, 71.0, 2.0):
+        rp.occ[cell(n, 50.0)] = 5
+    for e in np.arange(40.0, 61.0, 2.0):
+        rp.occ[cell(70.0, e)] = 5
+    for n in np.arange(76.0, 90.0, 2.0):
+        for e in np.arange(30.0, 71.0, 2.0):
+            rp.free[cell(n, e)] = 5
+    rp._shore_shadow()
+    assert rp.shadow is not None
+    assert all(rp.shadow[cell(n, 50.0)] for n in np.arange(8.0, 38.0, 2.0))  # down to the south edge
+    assert not rp.shadow[cell(80.0, 50.0)]  # the head's side was seen clear
+    assert not any(rp.shadow[cell(70.0, e)] for e in (10.0, 30.0, 36.0, 64.0, 90.0))  # not across the head
+
+
+def test_route_settings_from_the_command_line_are_typed_and_checked(tmp_path, capsys):
+    from mapless.cli import main
+    from mapless.controller.routing import parse_settings
+
+    assert parse_settings(["shore_run_m=20", "replan_steps=5", "unstick_abeam=false"]) == {
+        "shore_run_m": 20.0, "replan_steps": 5, "unstick_abeam": False}
+    for bad, says in (("shore_run_m", "NAME=VALUE"), ("shore=3", "unknown route parameter 'shore'"),
+                      ("replan_steps=2.5", "takes a int"), ("shore_run_m=nan", "takes a float"),
+                      ("unstick_abeam=maybe", "boolean")):
+        with pytest.raises(ValueError, match=says):
+            parse_settings([bad])
+    # mapless eval: passed to the planner and shown in the JSON, refused without --route or when unknown
+    out = tmp_path / "r.json"
+    argv = ["eval", "--scenario", "single-target", "--episodes", "1", "--no-progress", "--workers", "1", "--no-optimum"]
+    assert main(argv + ["--route", "--route-set", "shore_run_m=20", "--json", str(out)]) == 0
+    capsys.readouterr()
+    assert main(argv + ["--route-set", "shore_run_m=20"]) == 2
+    assert "--route-set shore_run_m=20: only with --route" in capsys.readouterr().err
+    assert main(argv + ["--route", "--route-set", "shore=1"]) == 2
+    assert "unknown route parameter 'shore'" in capsys.readouterr().err
+    # the suite's routed columns carry the overrides
+    from mapless.evaluation.suite import resolve_controllers
+
+    cols = resolve_controllers([], "none", route={"shore_run_m": 20.0})
+    assert [c.name for c in cols] == ["default", "default+route"]
+    assert cols[1].spec_kwargs()["route"] == {"shore_run_m": 20.0} and cols[1].info["route"]["shore_run_m"] == 20.0
+    assert cols[0].spec_kwargs()["route"] is None
+
+
+def test_the_controller_takes_route_settings_and_refuses_bad_ones():
+    import subprocess
+    import sys
+
+    import argparse
+
+    from mapless.controller.cli import add_controller_arguments, config_from_args
+
+    p = argparse.ArgumentParser()
+    add_controller_arguments(p)
+    cfg = config_from_args(p.parse_args(["--connect", "udpin:127.0.0.1:1", "--tlog", "none",
+                                         "--route-set", "shore_run_m=20", "--route-set", "inflate_m=5"]))
+    assert cfg.route_set == {"shore_run_m": 20.0, "inflate_m": 5.0}
+    r = subprocess.run([sys.executable, "-m", "mapless.cli", "controller", "--connect", "udpin:127.0.0.1:1",
+                        "--route-set", "inflate_m=big", "--tlog", "none"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "--route-set inflate_m=big: inflate_m takes a float" in r.stderr
+    assert "Traceback" not in r.stderr

@@ -99,20 +99,20 @@ class SuiteController:
     kind: str  # "policy" or "planner"
     what: str  # the .onnx path or the planner name
     info: dict = field(default_factory=dict)
-    route: bool = False  # flown through the onboard route planner (controller/routing.py)
+    route: dict | None = None  # flown through the onboard route planner (controller/routing.py), with these overrides
 
     def spec_kwargs(self) -> dict:
         kw = {"policy": self.what, "planner": None} if self.kind == "policy" else {"policy": None, "planner": self.what}
-        kw["route"] = {} if self.route else None
+        kw["route"] = dict(self.route) if self.route is not None else None
         return kw
 
 
 def resolve_controllers(policies=(), planners: str | None = "vfh", default_policy: bool = True,
-                        route: bool = False) -> list[SuiteController]:
+                        route: dict | bool | None = None) -> list[SuiteController]:
     """The suite's columns: the shipped policy (unless `default_policy` is False), every file of
     `policies` (--policy, repeatable), then the planners (--planner, comma-separated; 'none'
-    for none); with `route`, each followed by the same controller flown through the route
-    planner (a column NAME+route). Every policy is loaded and checked here (PolicyError: a
+    for none); with `route` (True, or a dict of the planner's overrides), each followed by the
+    same controller flown through the route planner (a column NAME+route). Every policy is loaded and checked here (PolicyError: a
     UserError naming it)."""
     from mapless.controller.policy import DEFAULT_POLICY, load_policy
     from mapless.evaluation.planners import PLANNERS
@@ -156,14 +156,15 @@ def resolve_controllers(policies=(), planners: str | None = "vfh", default_polic
         out.append(SuiteController(unique(pl), "planner", pl, {"planner": pl, "tuned": True}))
     if not out:
         raise UserError("--planner none with --no-default-policy and no --policy: nothing to evaluate")
-    if route:
-        from mapless.controller.routing import RouteConfig
+    if route is not None and route is not False:
+        from mapless.controller.routing import config_from
 
+        overrides = {} if route is True else dict(route)
         routed = []
         for c in out:
             routed.append(c)
-            info = dict(c.info, route=RouteConfig().to_dict())
-            routed.append(SuiteController(unique(c.name + "+route"), c.kind, c.what, info, route=True))
+            info = dict(c.info, route=config_from(overrides).to_dict())
+            routed.append(SuiteController(unique(c.name + "+route"), c.kind, c.what, info, route=overrides))
         out = routed
     return out
 
