@@ -539,8 +539,8 @@ class RoutePlanner:
         shadow = None if self.shadow is None else self.shadow[i0:i1, j0:j1]
         if shadow is not None and not shadow.any():
             shadow = None
-        variants = [(inflate, shore) for shore in ((True, False) if shadow is not None else (False,))
-                    for inflate in (cfg.inflate_m, cfg.narrow_inflate_m) if inflate > 0]
+        variants = [(inflate, shore) for inflate in (cfg.inflate_m, cfg.narrow_inflate_m) if inflate > 0
+                    for shore in ((True, False) if shadow is not None else (False,))]
         for inflate, shore in variants:
             if inflate == cfg.inflate_m:
                 free = ~self.blocked[i0:i1, j0:j1]
