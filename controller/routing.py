@@ -405,11 +405,12 @@ class RoutePlanner:
         from the side cannot tell its free end from its shore end, and the optimistic route
         (unseen water is free) sends it to look for a way round at the shore end as often as
         at the free one. So, along every grid line at right angles to an edge of the fence,
-        the water between the edge and the first cell seen on that line is taken for wall
-        (`shadow`) when that cell is a return and the returns run on from it, away from the
-        edge, for `shore_run_m` (within one cell either side: a wall's face, not a rock's end
-        seen head-on). Any water seen clear on the line ends the assumption there. The route
-        uses it first and plans without it when it leaves no way (_plan)."""
+        the cells between the edge and the line's first return are taken for wall (`shadow`)
+        when the returns run on from it, away from the edge, for `shore_run_m` (straight within
+        one cell either side: a wall's face, not a rock's curve), the obstacle they belong to
+        is longer along the line than across it, and no water on the line before the return
+        was seen clear. `shade` is the shadow inflated like the returns. At each inflation
+        the route uses it first and plans without it when it leaves no way (_plan)."""
         cfg = self.cfg
         if self.fence is None or cfg.shore_run_m <= 0 or self.origin is None:
             self.shadow = self.shade = None
@@ -534,8 +535,9 @@ class RoutePlanner:
         g = (goal[0] - i0) * w + (goal[1] - j0)
         li, lj = here[0] - i0, here[1] - j0
         near = (slice(max(0, li - self._r - 2), li + self._r + 3), slice(max(0, lj - self._r - 2), lj + self._r + 3))
-        # walls assumed to run on to the shore first (a way round a pier's free end, not its
-        # shore end), then without them (they were wrong: a rock, not a pier)
+        # at each inflation, walls assumed to run on to the shore first (a way round a pier's
+        # free end, not its shore end), then without them (the guess fenced the target in: the
+        # arms of a U, not two piers); dropping the guess comes before squeezing through a gap
         shadow = None if self.shadow is None else self.shadow[i0:i1, j0:j1]
         if shadow is not None and not shadow.any():
             shadow = None
