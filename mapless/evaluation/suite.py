@@ -108,12 +108,12 @@ class SuiteController:
 
 
 def resolve_controllers(policies=(), planners: str | None = "vfh", default_policy: bool = True,
-                        route: dict | bool | None = None) -> list[SuiteController]:
+                        route: dict | None = None) -> list[SuiteController]:
     """The suite's columns: the shipped policy (unless `default_policy` is False), every file of
     `policies` (--policy, repeatable), then the planners (--planner, comma-separated; 'none'
-    for none); with `route` (True, or a dict of the planner's overrides), each followed by the
-    same controller flown through the route planner (a column NAME+route). Every policy is loaded and checked here (PolicyError: a
-    UserError naming it)."""
+    for none); with `route` (the planner's overrides, {} for its defaults), each followed by the
+    same controller flown through the route planner (a column NAME+route). Every policy is
+    loaded and checked here (PolicyError: a UserError naming it)."""
     from mapless.controller.policy import DEFAULT_POLICY, load_policy
     from mapless.evaluation.planners import PLANNERS
 
@@ -156,10 +156,10 @@ def resolve_controllers(policies=(), planners: str | None = "vfh", default_polic
         out.append(SuiteController(unique(pl), "planner", pl, {"planner": pl, "tuned": True}))
     if not out:
         raise UserError("--planner none with --no-default-policy and no --policy: nothing to evaluate")
-    if route is not None and route is not False:
+    if route is not None:
         from mapless.controller.routing import config_from
 
-        overrides = {} if route is True else dict(route)
+        overrides = dict(route)
         routed = []
         for c in out:
             routed.append(c)
