@@ -93,6 +93,7 @@ class RouteConfig:
     stall_m: float = 3.0
     unstick_ticks: int = 20  # ... then for this many ticks the policy sees ranges as near the target, and a goal
     unstick_abeam: bool = True  # ... more than 100 deg off the bow is shown abeam, on its side
+    gap_cost: float = 0.0  # > 0: one plan with narrow_inflate_m, a gap narrower than 2 x inflate_m costing up to this much more per metre (0: only when nothing else is left)
     shore_run_m: float = 0.0  # returns running this far straight away from the fence: a wall from the shore (0: off; 20 in a harbour, docs/routing.md)
 
     def to_dict(self) -> dict:
@@ -430,8 +431,12 @@ class RoutePlanner:
         hit[:b] = hit[-b:] = False
         hit[:, :b] = hit[:, -b:] = False
         # water seen clear, away from any return (the cells beside a wall's face hold evidence
-        # both ways)
+        # both ways); not the band just cleared of the boundary's returns, where a wall that
+        # stands on the shore meets it (counted clear, it made the wall's own shore end look
+        # open, and the wall was then taken to run to the far shore instead)
         clear = seen & ~hit & ~binary_dilation(hit, structure=np.ones((3, 3), dtype=bool))
+        clear[:b] = clear[-b:] = False
+        clear[:, :b] = clear[:, -b:] = False
         # a wall stands on the shore at one end, so it is taken to run on along its length,
         # not across it: the returns of one obstacle (those within a cell of each other) may
         # run on along the lines of the axis it is longer along (a pier, not its T-head)
@@ -477,7 +482,13 @@ class RoutePlanner:
                 if not (ok_lo[a:z].any() and ok_hi[a:z].any()):
                     continue
                 known = side[a:z][side[a:z] != 0]
-                if known.size:
+                # a wall seen to reach one edge (its returns run on from the band along the
+                # boundary) stands on that shore, whatever was guessed before
+                at_lo, at_hi = (ok_lo[a:z] & (first_lo[a:z] <= b + 1)).any(), (ok_hi[a:z] & (first_hi[a:z] <= b + 1)).any()
+                if at_lo != at_hi:
+                    lo_wins, hi_wins = at_lo, at_hi
+                    side[a:z] = -1 if lo_wins else 1
+                elif known.size:
                     lo_wins = known.sum() < 0
                     hi_wins = known.sum() > 0
                 else:
@@ -541,15 +552,37 @@ class RoutePlanner:
         shadow = None if self.shadow is None else self.shadow[i0:i1, j0:j1]
         if shadow is not None and not shadow.any():
             shadow = None
-        variants = [(inflate, shore) for inflate in (cfg.inflate_m, cfg.narrow_inflate_m) if inflate > 0
-                    for shore in ((True, False) if shadow is not None else (False,))]
-        for inflate, shore in variants:
+        priced = cfg.gap_cost > 0 and 0 < cfg.narrow_inflate_m < cfg.inflate_m
+        if priced:
+            # one inflation: gaps are priced, not closed. The guess is kept only where it leaves
+            # a way with the full inflation (as without pricing: a U's arms taken for piers fence
+            # the target in, and then a priced squeeze beside the guess is no way out)
+            variants = [(cfg.inflate_m, True, "check"), (cfg.narrow_inflate_m, True, "plan")] if shadow is not None else []
+            variants.append((cfg.narrow_inflate_m, False, "plan"))
+        else:
+            variants = [(inflate, shore, "plan") for inflate in (cfg.inflate_m, cfg.narrow_inflate_m) if inflate > 0
+                        for shore in ((True, False) if shadow is not None else (False,))]
+        skip = False
+        for inflate, shore, role in variants:
+            if skip:
+                skip = False
+                continue
+            step_cost = cost
             if inflate == cfg.inflate_m:
                 free = ~self.blocked[i0:i1, j0:j1]
                 if edge is not None:
                     free &= edge >= inflate
                 if shore:
                     free &= ~self.shade[i0:i1, j0:j1]
+            elif priced:
+                # a gap narrower than twice inflate_m costs more per metre the narrower it is,
+                # so the route takes it when the way round is much longer, not only when there
+                # is no other way (unseen water always offers one: a pier's shore end). Only gaps
+                # between returns: a wall assumed to reach the shore keeps the full inflation
+                free = dist >= inflate
+                if shore:
+                    free &= ~self.shade[i0:i1, j0:j1]
+                step_cost = cost + cfg.gap_cost * np.clip((cfg.inflate_m - dist) / (cfg.inflate_m - inflate), 0.0, 1.0)
             else:
                 # no way with the full inflation: a gap narrower than twice it may still let the
                 # vehicle through (the keep-off cost keeps it mid-gap); better than no route at all
@@ -559,8 +592,11 @@ class RoutePlanner:
             for ci, cj in (goal, here):
                 box = (slice(max(0, ci - i0 - r), max(0, ci - i0 + r + 1)), slice(max(0, cj - j0 - r), max(0, cj - j0 + r + 1)))
                 free[box] |= ~wall[box]
-            to_go, pred = self._solve(free, cost, g)
-            if np.isfinite(to_go.reshape(h, w)[near]).any():
+            to_go, pred = self._solve(free, step_cost, g)
+            found = np.isfinite(to_go.reshape(h, w)[near]).any()
+            if role == "check":
+                skip = not found  # no way with the guess: drop it
+            elif found:
                 break
         self._route = ((i0, j0, h, w), pred, to_go)
 

@@ -239,6 +239,30 @@ def test_a_gap_narrower_than_twice_the_inflation_is_still_a_way():
     assert crossing and all(18.0 < e < 28.0 for e in crossing)  # through the gap
 
 
+def test_a_priced_gap_is_taken_when_the_way_round_is_much_longer():
+    """The same 10 m gap, but the east wall ends at e = 120, short of the area's edge: with the
+    full inflation there is a way, past the seen part of that wall into water never seen, so the gap is never tried. With
+    `gap_cost` the planner prices narrow water instead of closing it, and the 35 m way through
+    the gap beats the 200 m one round the unseen part."""
+    walls = [(-60.0, 18.0), (28.0, 120.0)]
+    target = (30.0, 23.0)
+    fence = (-40.0, 60.0, -45.0, 170.0)
+    closed = RoutePlanner(RouteConfig(), fence=fence)
+    priced = RoutePlanner(RouteConfig(gap_cost=4.0), fence=fence)
+    for rp in (closed, priced):
+        _drive_along(rp, walls, target, east=(-35.0, 76.0))
+        rp.step(_two_walls_scan(0.0, 10.0, walls), 0.0, 0.0, 0.0, target)
+
+    def crossing(rp):
+        path = rp._trace(rp._cell(0.0, 0.0))
+        assert path
+        c = rp.cfg.cell_m
+        return [rp.origin[1] + (j + 0.5) * c for i, j in path if abs(rp.origin[0] + (i + 0.5) * c - 10.0) < 1.5]
+
+    assert crossing(closed) and min(crossing(closed)) > 80.0  # past the seen part of the wall, into the unseen
+    assert crossing(priced) and all(18.0 < e < 28.0 for e in crossing(priced))  # through the gap
+
+
 def test_a_stalled_vehicle_is_shown_more_room_and_a_goal_astern_brought_abeam():
     cfg = RouteConfig(stall_ticks=20, stall_m=3.0, unstick_ticks=20)
     rp = RoutePlanner(cfg)
@@ -343,6 +367,28 @@ def test_a_pier_is_taken_to_run_on_to_the_shore_along_its_length_not_across_its_
     assert all(rp.shadow[cell(n, 50.0)] for n in np.arange(8.0, 38.0, 2.0))  # down to the south edge
     assert not rp.shadow[cell(80.0, 50.0)]  # the head's side was seen clear
     assert not any(rp.shadow[cell(70.0, e)] for e in (10.0, 30.0, 36.0, 64.0, 90.0))  # not across the head
+
+
+def test_a_pier_seen_reaching_one_shore_is_not_taken_to_reach_the_other():
+    """Memory as the sonars would leave it: a pier from the north edge, seen all the way from
+    its free end at north = 60 up to the boundary, the boundary's own band seen too. The band
+    is cleared of returns (the boundary is not a wall running from the edge), but it is not
+    water seen clear either: the pier is known to stand on the north shore, so the unseen water
+    between it and the south edge stays free (the way round its free end)."""
+    rp = RoutePlanner(SHORE, fence=(0.0, 100.0, 0.0, 100.0))
+    rp.step(np.zeros(contract.N_SONARS), 50.0, 30.0, 0.0, (20.0, 90.0))  # fixes the grid, no evidence
+    cell = lambda n, e: rp._cell(n, e)
+    for n in np.arange(60.0, 100.0, 2.0):
+        rp.occ[cell(n, 50.0)] = 5
+        for e in np.arange(30.0, 47.0, 2.0):
+            rp.free[cell(n, e)] = 5  # the water along its west face, up to the boundary
+    for n in (96.0, 98.0):
+        rp.free[cell(n, 50.0)] = 1  # the band where it meets the boundary, seen both ways
+    rp._shore_shadow()
+    assert rp.shadow is None or not any(rp.shadow[cell(n, 50.0)] for n in np.arange(8.0, 56.0, 2.0))
+    rp._plan(cell(50.0, 30.0), (20.0, 90.0))
+    path = rp._trace(cell(50.0, 30.0))
+    assert path and min(rp.origin[0] + (i + 0.5) * rp.cfg.cell_m for i, _ in path) < 56.0  # round the free end
 
 
 def test_route_settings_from_the_command_line_are_typed_and_checked(tmp_path, capsys):
