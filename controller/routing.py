@@ -93,7 +93,7 @@ class RouteConfig:
     stall_m: float = 3.0
     unstick_ticks: int = 20  # ... then for this many ticks the policy sees ranges as near the target, and a goal
     unstick_abeam: bool = True  # ... more than 100 deg off the bow is shown abeam, on its side
-    gap_cost: float = 0.0  # > 0: one plan with narrow_inflate_m, a gap narrower than 2 x inflate_m costing up to this much more per metre (0: only when nothing else is left)
+    gap_cost: float = 12.0  # > 0: one plan with narrow_inflate_m, a gap narrower than 2 x inflate_m costing up to this much more per metre (0: tried only when nothing else is left)
     shore_run_m: float = 0.0  # returns running this far straight away from the fence: a wall from the shore (0: off; 20 in a harbour, docs/routing.md)
 
     def to_dict(self) -> dict:
@@ -578,8 +578,11 @@ class RoutePlanner:
                 # a gap narrower than twice inflate_m costs more per metre the narrower it is,
                 # so the route takes it when the way round is much longer, not only when there
                 # is no other way (unseen water always offers one: a pier's shore end). Only gaps
-                # between returns: a wall assumed to reach the shore keeps the full inflation
-                free = dist >= inflate
+                # between returns, and seen open: a wall assumed to reach the shore keeps the
+                # full inflation, and so does water never seen (the unseen stretch between a
+                # wall's last return and the shore is most often more wall)
+                seen_clear = (self.free[i0:i1, j0:j1] > 0) & ~hits
+                free = (dist >= cfg.inflate_m) | ((dist >= inflate) & seen_clear)
                 if shore:
                     free &= ~self.shade[i0:i1, j0:j1]
                 step_cost = cost + cfg.gap_cost * np.clip((cfg.inflate_m - dist) / (cfg.inflate_m - inflate), 0.0, 1.0)

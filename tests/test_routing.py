@@ -241,14 +241,14 @@ def test_a_gap_narrower_than_twice_the_inflation_is_still_a_way():
 
 def test_a_priced_gap_is_taken_when_the_way_round_is_much_longer():
     """The same 10 m gap, but the east wall ends at e = 120, short of the area's edge: with the
-    full inflation there is a way, past the seen part of that wall into water never seen, so the gap is never tried. With
-    `gap_cost` the planner prices narrow water instead of closing it, and the 35 m way through
+    full inflation there is a way, past the seen part of that wall into water never seen, and
+    with `gap_cost=0` the gap is never tried. With `gap_cost` (12, the default) the planner prices narrow water instead of closing it, and the 35 m way through
     the gap beats the 200 m one round the unseen part."""
     walls = [(-60.0, 18.0), (28.0, 120.0)]
     target = (30.0, 23.0)
     fence = (-40.0, 60.0, -45.0, 170.0)
-    closed = RoutePlanner(RouteConfig(), fence=fence)
-    priced = RoutePlanner(RouteConfig(gap_cost=4.0), fence=fence)
+    closed = RoutePlanner(RouteConfig(gap_cost=0.0), fence=fence)
+    priced = RoutePlanner(RouteConfig(), fence=fence)  # gap_cost 12, the default
     for rp in (closed, priced):
         _drive_along(rp, walls, target, east=(-35.0, 76.0))
         rp.step(_two_walls_scan(0.0, 10.0, walls), 0.0, 0.0, 0.0, target)
