@@ -346,15 +346,21 @@ def test_a_wall_seen_in_its_middle_is_taken_to_stand_on_the_nearer_shore_and_kep
     assert assumed() == west
 
 
+def _blank_shore_memory(here, target):
+    """A shore-option planner in a 100 m square fence whose grid is fixed at `here` and holds no
+    evidence yet (the tests set its memory directly), and its cell lookup."""
+    rp = RoutePlanner(SHORE, fence=(0.0, 100.0, 0.0, 100.0))
+    rp.step(np.zeros(contract.N_SONARS), here[0], here[1], 0.0, target)
+    return rp, rp._cell
+
+
 def test_a_pier_is_taken_to_run_on_to_the_shore_along_its_length_not_across_its_head():
     """Memory as the sonars would leave it: a pier from the south edge, seen from north = 40 to
     its T-head at north = 70 (20 m across), the water beyond the head seen clear. The unseen
     water between the pier and the south edge is taken for the pier; the head, although it too
     runs straight at the west and east edges, is part of an obstacle longer north-south and
     is not taken to reach them."""
-    rp = RoutePlanner(SHORE, fence=(0.0, 100.0, 0.0, 100.0))
-    rp.step(np.zeros(contract.N_SONARS), 50.0, 50.0, 0.0, (90.0, 90.0))  # fixes the grid, no evidence
-    cell = lambda n, e: rp._cell(n, e)
+    rp, cell = _blank_shore_memory((50.0, 50.0), (90.0, 90.0))
     for n in np.arange(40.0, 71.0, 2.0):
         rp.occ[cell(n, 50.0)] = 5
     for e in np.arange(40.0, 61.0, 2.0):
@@ -375,9 +381,7 @@ def test_a_pier_seen_reaching_one_shore_is_not_taken_to_reach_the_other():
     is cleared of returns (the boundary is not a wall running from the edge), but it is not
     water seen clear either: the pier is known to stand on the north shore, so the unseen water
     between it and the south edge stays free (the way round its free end)."""
-    rp = RoutePlanner(SHORE, fence=(0.0, 100.0, 0.0, 100.0))
-    rp.step(np.zeros(contract.N_SONARS), 50.0, 30.0, 0.0, (20.0, 90.0))  # fixes the grid, no evidence
-    cell = lambda n, e: rp._cell(n, e)
+    rp, cell = _blank_shore_memory((50.0, 30.0), (20.0, 90.0))
     for n in np.arange(60.0, 100.0, 2.0):
         rp.occ[cell(n, 50.0)] = 5
         for e in np.arange(30.0, 47.0, 2.0):
