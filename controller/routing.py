@@ -428,15 +428,15 @@ class RoutePlanner:
         # the area's own boundary, where the sonars see it, is a wall along the fence, not one
         # running from it
         b = max(1, int(math.ceil(cfg.inflate_m / c)))
-        hit[:b] = hit[-b:] = False
-        hit[:, :b] = hit[:, -b:] = False
+        band = np.zeros_like(hit)
+        band[:b] = band[-b:] = True
+        band[:, :b] = band[:, -b:] = True
+        hit &= ~band
         # water seen clear, away from any return (the cells beside a wall's face hold evidence
         # both ways); not the band just cleared of the boundary's returns, where a wall that
         # stands on the shore meets it (counted clear, it made the wall's own shore end look
         # open, and the wall was then taken to run to the far shore instead)
-        clear = seen & ~hit & ~binary_dilation(hit, structure=np.ones((3, 3), dtype=bool))
-        clear[:b] = clear[-b:] = False
-        clear[:, :b] = clear[:, -b:] = False
+        clear = seen & ~hit & ~band & ~binary_dilation(hit, structure=np.ones((3, 3), dtype=bool))
         # a wall stands on the shore at one end, so it is taken to run on along its length,
         # not across it: the returns of one obstacle (those within a cell of each other) may
         # run on along the lines of the axis it is longer along (a pier, not its T-head)
@@ -553,20 +553,10 @@ class RoutePlanner:
         if shadow is not None and not shadow.any():
             shadow = None
         priced = cfg.gap_cost > 0 and 0 < cfg.narrow_inflate_m < cfg.inflate_m
-        if priced:
-            # one inflation: gaps are priced, not closed. The guess is kept only where it leaves
-            # a way with the full inflation (as without pricing: a U's arms taken for piers fence
-            # the target in, and then a priced squeeze beside the guess is no way out)
-            variants = [(cfg.inflate_m, True, "check"), (cfg.narrow_inflate_m, True, "plan")] if shadow is not None else []
-            variants.append((cfg.narrow_inflate_m, False, "plan"))
-        else:
-            variants = [(inflate, shore, "plan") for inflate in (cfg.inflate_m, cfg.narrow_inflate_m) if inflate > 0
-                        for shore in ((True, False) if shadow is not None else (False,))]
-        skip = False
-        for inflate, shore, role in variants:
-            if skip:
-                skip = False
-                continue
+
+        def attempt(inflate, shore):
+            """Cost-to-go over the cells free at this inflation, with or without the guess, and
+            whether the vehicle's neighbourhood reaches the target."""
             step_cost = cost
             if inflate == cfg.inflate_m:
                 free = ~self.blocked[i0:i1, j0:j1]
@@ -596,11 +586,21 @@ class RoutePlanner:
                 box = (slice(max(0, ci - i0 - r), max(0, ci - i0 + r + 1)), slice(max(0, cj - j0 - r), max(0, cj - j0 + r + 1)))
                 free[box] |= ~wall[box]
             to_go, pred = self._solve(free, step_cost, g)
-            found = np.isfinite(to_go.reshape(h, w)[near]).any()
-            if role == "check":
-                skip = not found  # no way with the guess: drop it
-            elif found:
-                break
+            return to_go, pred, bool(np.isfinite(to_go.reshape(h, w)[near]).any())
+
+        if priced:
+            # one inflation: gaps are priced, not closed. The guess is kept only where it leaves
+            # a way with the full inflation (as without pricing: a U's arms taken for piers fence
+            # the target in, and then a priced squeeze beside the guess is no way out)
+            keep = shadow is not None and attempt(cfg.inflate_m, True)[2]
+            to_go, pred, _ = attempt(cfg.narrow_inflate_m, keep)
+        else:
+            variants = [(inflate, shore) for inflate in (cfg.inflate_m, cfg.narrow_inflate_m) if inflate > 0
+                        for shore in ((True, False) if shadow is not None else (False,))]
+            for inflate, shore in variants:
+                to_go, pred, found = attempt(inflate, shore)
+                if found:
+                    break
         self._route = ((i0, j0, h, w), pred, to_go)
 
     def _solve(self, free, cost, g):
