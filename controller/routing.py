@@ -86,6 +86,7 @@ class RouteConfig:
     approach_floor_m: float = 6.0  # ... except ranges under this, which it always gets as they are
     unknown_cost: float = 0.5  # route cost per metre of water never seen, on top of 1 for water seen clear
     narrow_inflate_m: float = 3.0  # no route with inflate_m: plan again with this (0: give up, fly at the target)
+    last_inflate_m: float = 2.5  # still no route: plan once more this close to the returns (not touching one), water never seen included (0: give up)
     reverse_guard_m: float = 4.0  # no reversing when a return is remembered within this of the stern (0: off) ...
     reverse_needs_seen: bool = True  # ... or when that water was never seen clear ...
     reverse_brake: float = 0.3  # ... then surge this while still moving astern, 0 once stopped
@@ -94,7 +95,8 @@ class RouteConfig:
     unstick_ticks: int = 20  # ... then for this many ticks the policy sees ranges as near the target, and a goal
     unstick_abeam: bool = True  # ... more than 100 deg off the bow is shown abeam, on its side
     gap_cost: float = 12.0  # > 0: one plan with narrow_inflate_m, a gap narrower than 2 x inflate_m costing up to this much more per metre (0: tried only when nothing else is left)
-    shore_run_m: float = 0.0  # returns running this far straight away from the fence: a wall from the shore (0: off; 20 in a harbour, docs/routing.md)
+    shore_run_m: float = 20.0  # returns running this far straight away from the fence: a wall from the shore (0: off; docs/routing.md)
+    shore_proof: bool = True  # ... assumed only once a wall has been seen standing on the shore in this mission (False: from the start)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -184,6 +186,7 @@ class RoutePlanner:
         # per grid line, the shore a wall on it was taken to stand on when neither end was seen
         # (-1: south or west, 1: north or east, 0: none yet): [columns, rows]
         self._shore_side = (np.zeros(self.n_cells, dtype=np.int8), np.zeros(self.n_cells, dtype=np.int8))
+        self._shore_proven = False  # a wall has been seen standing on the shore (shore_proof)
         self.tick = 0
         self.replans = 0
         self.route_ticks = 0  # ticks on which the policy flew to a subgoal rather than the target
@@ -449,7 +452,9 @@ class RoutePlanner:
         box = np.zeros_like(hit)
         # walk in from both edges of one axis at a time: along axis 0 of the views from the
         # south and the north, then of those from the west and the east
-        for axis, (lo, hi) in enumerate(((lambda x: x, lambda x: x[::-1]), (lambda x: x.T, lambda x: x.T[::-1]))):
+        views = ((lambda x: x, lambda x: x[::-1]), (lambda x: x.T, lambda x: x.T[::-1]))
+        per_axis = []
+        for axis, (lo, hi) in enumerate(views):
             found = []
             for view in (lo, hi):
                 h_, c_, g_ = view(hit), view(clear), view(groups)
@@ -466,6 +471,15 @@ class RoutePlanner:
                 ok = (first > 0) & (first < opened) & (run[end, cols] - run[at, cols] >= k - 1)
                 ok &= along[axis][g_[at, cols]]
                 found.append((ok, first, np.arange(n_)[:, None] < first[None, :]))
+            per_axis.append(found)
+        # a wall seen reaching an edge: its returns run on straight from the band along the
+        # boundary (with `shore_proof`, the water is taken for a harbour only from then on)
+        if not self._shore_proven:
+            self._shore_proven = any(bool((ok & (first <= b + 1)).any()) for found in per_axis for ok, first, _ in found)
+        if cfg.shore_proof and not self._shore_proven:
+            self.shadow = self.shade = None
+            return
+        for axis, ((lo, hi), found) in enumerate(zip(views, per_axis)):
             (ok_lo, first_lo, before_lo), (ok_hi, first_hi, before_hi) = found
             # a wall seen running towards both edges, neither end seen, stands on one shore:
             # more likely the one its seen part lies nearer to (a wall from an edge covers the
@@ -564,6 +578,18 @@ class RoutePlanner:
                     free &= edge >= inflate
                 if shore:
                     free &= ~self.shade[i0:i1, j0:j1]
+            elif inflate < cfg.narrow_inflate_m:
+                # the last resort, when the vehicle is cut off at every other inflation: a way
+                # out of a slip whose one exit (a 14 m gap between the shore and a pier's
+                # T-head) the smeared arcs of returns seen from afar have closed. Any cell not
+                # touching a return and never covered by a return's arc, seen or not, at the
+                # price of the narrowest gap: flying there, the sonars see through the gap and
+                # take the smear back (flying at the target instead, the policy holds still
+                # against the pier until time runs out). Not a cell an arc ever covered: a
+                # wall seen at a slant from close by keeps holes where glancing cones
+                # outweighed its returns, and the route must not go through them
+                free = (dist >= inflate) & (self.occ[i0:i1, j0:j1] == 0)
+                step_cost = cost + cfg.gap_cost * np.clip((cfg.inflate_m - dist) / (cfg.inflate_m - inflate), 0.0, 1.0)
             elif priced:
                 # a gap narrower than twice inflate_m costs more per metre the narrower it is,
                 # so the route takes it when the way round is much longer, not only when there
@@ -593,7 +619,7 @@ class RoutePlanner:
             # a way with the full inflation (as without pricing: a U's arms taken for piers fence
             # the target in, and then a priced squeeze beside the guess is no way out)
             keep = shadow is not None and attempt(cfg.inflate_m, True)[2]
-            to_go, pred, _ = attempt(cfg.narrow_inflate_m, keep)
+            to_go, pred, found = attempt(cfg.narrow_inflate_m, keep)
         else:
             variants = [(inflate, shore) for inflate in (cfg.inflate_m, cfg.narrow_inflate_m) if inflate > 0
                         for shore in ((True, False) if shadow is not None else (False,))]
@@ -601,6 +627,8 @@ class RoutePlanner:
                 to_go, pred, found = attempt(inflate, shore)
                 if found:
                     break
+        if not found and 0 < cfg.last_inflate_m < (cfg.narrow_inflate_m or cfg.inflate_m):
+            to_go, pred, found = attempt(cfg.last_inflate_m, False)
         self._route = ((i0, j0, h, w), pred, to_go)
 
     def _solve(self, free, cost, g):

@@ -226,7 +226,7 @@ def test_a_gap_narrower_than_twice_the_inflation_is_still_a_way():
     walls = [(-60.0, 18.0), (28.0, 120.0)]
     target = (30.0, 23.0)
     fence = (-40.0, 60.0, -45.0, 85.0)
-    wide = RoutePlanner(RouteConfig(narrow_inflate_m=0.0), fence=fence)
+    wide = RoutePlanner(RouteConfig(narrow_inflate_m=0.0, last_inflate_m=0.0), fence=fence)
     narrow = RoutePlanner(RouteConfig(narrow_inflate_m=3.0), fence=fence)
     for rp in (wide, narrow):
         _drive_along(rp, walls, target, east=(-35.0, 76.0))
@@ -284,7 +284,7 @@ def test_a_stalled_vehicle_is_shown_more_room_and_a_goal_astern_brought_abeam():
     assert moving.unsticks == 0
 
 
-SHORE = RouteConfig(shore_run_m=20.0)  # step 11, off by default
+SHORE = RouteConfig(shore_run_m=20.0, shore_proof=False)  # step 11, the guess made from the start
 
 
 def _east_of(rp, path):
@@ -346,10 +346,10 @@ def test_a_wall_seen_in_its_middle_is_taken_to_stand_on_the_nearer_shore_and_kep
     assert assumed() == west
 
 
-def _blank_shore_memory(here, target):
-    """A shore-option planner in a 100 m square fence whose grid is fixed at `here` and holds no
-    evidence yet (the tests set its memory directly), and its cell lookup."""
-    rp = RoutePlanner(SHORE, fence=(0.0, 100.0, 0.0, 100.0))
+def _blank_shore_memory(here, target, cfg=SHORE):
+    """A planner (the shore option by default) in a 100 m square fence whose grid is fixed at
+    `here` and holds no evidence yet (the tests set its memory directly), and its cell lookup."""
+    rp = RoutePlanner(cfg, fence=(0.0, 100.0, 0.0, 100.0))
     rp.step(np.zeros(contract.N_SONARS), here[0], here[1], 0.0, target)
     return rp, rp._cell
 
@@ -393,6 +393,54 @@ def test_a_pier_seen_reaching_one_shore_is_not_taken_to_reach_the_other():
     rp._plan(cell(50.0, 30.0), (20.0, 90.0))
     path = rp._trace(cell(50.0, 30.0))
     assert path and min(rp.origin[0] + (i + 0.5) * rp.cfg.cell_m for i, _ in path) < 56.0  # round the free end
+
+
+def test_with_shore_proof_walls_are_taken_to_reach_the_shore_only_once_one_was_seen_to():
+    """`shore_proof`: a pier seen in its middle, neither end seen, is not taken to reach a shore
+    until the sonars have seen some wall stand on one (its returns run on from the band along
+    the boundary); from then on the water is taken for a harbour, that pier included."""
+    rp, cell = _blank_shore_memory((50.0, 30.0), (90.0, 90.0), RouteConfig(shore_run_m=20.0, shore_proof=True))
+    for n in np.arange(40.0, 71.0, 2.0):
+        rp.occ[cell(n, 50.0)] = 5  # a pier seen from north = 40 to 70
+    rp._shore_shadow()
+    assert rp.shadow is None and not rp._shore_proven
+    always, cell_a = _blank_shore_memory((50.0, 30.0), (90.0, 90.0))
+    always.occ[...] = rp.occ
+    always._shore_shadow()
+    assert always.shadow is not None and always.shadow.any()  # without the proof: guessed at once
+    for n in np.arange(6.0, 41.0, 2.0):
+        rp.occ[cell(n, 80.0)] = 5  # a second wall, seen from the south boundary's band on
+    rp._shore_shadow()
+    assert rp._shore_proven and rp.shadow is not None
+    assert rp.shadow[cell(80.0, 50.0)] or rp.shadow[cell(20.0, 50.0)]  # the first pier: one shore now
+
+
+def test_a_vehicle_cut_off_in_a_slip_takes_a_gap_the_smear_closed():
+    """A slip between the west boundary and a pier that runs to the north boundary, closed at the
+    south by the pier's T-head, 8 m short of the boundary: the gap's water was never seen
+    clear and lies within 4 m of a return, so every inflation shuts it, and the planner had
+    no route (the policy then pressed on at the target, against the pier, until time ran out).
+    The last resort (`last_inflate_m`) takes the gap."""
+    routes = {}
+    for last in (0.0, 2.5):
+        rp, cell = _blank_shore_memory((50.0, 10.0), (10.0, 90.0), RouteConfig(last_inflate_m=last))
+        for n in np.arange(30.0, 100.0, 2.0):
+            rp.occ[cell(n, 20.0)] = 5  # the pier, seen all along the slip
+            for e in np.arange(2.0, 19.0, 2.0):
+                if n > 34.0:
+                    rp.free[cell(n, e)] = 5  # the slip, seen clear
+        for e in np.arange(8.0, 31.0, 2.0):
+            rp.occ[cell(30.0, e)] = 5  # the T-head
+        rp._plan(cell(50.0, 10.0), (10.0, 90.0))
+        routes[last] = rp._trace(cell(50.0, 10.0))
+    assert routes[0.0] is None  # no route: cut off
+    path = routes[2.5]
+    assert path
+    north = [rp.origin[0] + (i + 0.5) * rp.cfg.cell_m for i, _ in path]
+    east = [rp.origin[1] + (j + 0.5) * rp.cfg.cell_m for _, j in path]
+    crossing = [n for n, e in zip(north, east) if 18.0 < e < 22.0]
+    assert crossing and max(crossing) < 30.0  # out by the gap, below the head, not through the pier
+    assert min(e for n, e in zip(north, east) if 29.0 < n < 33.0) < 8.0
 
 
 def test_route_settings_from_the_command_line_are_typed_and_checked(tmp_path, capsys):
