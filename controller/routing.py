@@ -36,12 +36,16 @@ and changes only the point the policy is asked to reach:
   piers, jetties and slalom walls stand on the shore), unless that water was seen clear; one
   seen running towards two opposite edges, neither end seen, is taken to stand on the edge its
   seen part lies nearer to, and kept there. The route tries without this when it leaves no way.
-  Off by default: it wins in a harbour of piers and loses among free-standing U-shaped traps
-  (docs/routing.md step 11);
+  With `shore_proof` (the default) the guess waits until some wall has been seen standing on
+  the shore in this mission: it wins in a harbour of piers and loses among free-standing
+  obstacles, which never give that proof (docs/routing.md step 11);
 * unseen water costs `unknown_cost` more per metre than water seen clear, so of two ways the
   one already seen open wins unless the unseen one is clearly shorter;
-* narrow gaps: when the full inflation leaves no route, the route is planned again with
-  `narrow_inflate_m` (the keep-off cost still holds it mid-gap) rather than given up;
+* narrow gaps: water seen clear closer than `inflate_m` to a return is priced (`gap_cost`)
+  and open down to `narrow_inflate_m`, so a gap is taken when the way round is much longer
+  (the keep-off cost still holds the route mid-gap); when no inflation leaves a way, a last
+  plan goes as close as `last_inflate_m` to returns, through water never covered by a
+  return's arc, rather than give up;
 * reversing (`guard`): the sonars look ahead only, so backing up is allowed only into water
   seen clear with no return remembered near the stern;
 * stalls: a vehicle that has not moved `stall_m` in `stall_ticks` ticks sits on a fixed point of
@@ -414,7 +418,9 @@ class RoutePlanner:
         one cell either side: a wall's face, not a rock's curve), the obstacle they belong to
         is longer along the line than across it, and no water on the line before the return
         was seen clear. `shade` is the shadow inflated like the returns. At each inflation
-        the route uses it first and plans without it when it leaves no way (_plan)."""
+        the route uses it first and plans without it when it leaves no way (_plan). With
+        `shore_proof`, nothing is assumed until a wall has been seen reaching an edge: among
+        free-standing obstacles the guess only costs, and they never give that proof."""
         cfg = self.cfg
         if self.fence is None or cfg.shore_run_m <= 0 or self.origin is None:
             self.shadow = self.shade = None
@@ -568,17 +574,12 @@ class RoutePlanner:
             shadow = None
         priced = cfg.gap_cost > 0 and 0 < cfg.narrow_inflate_m < cfg.inflate_m
 
-        def attempt(inflate, shore):
-            """Cost-to-go over the cells free at this inflation, with or without the guess, and
-            whether the vehicle's neighbourhood reaches the target."""
+        def attempt(inflate, shore, last=False):
+            """Cost-to-go over the cells free at this inflation, with or without the guess (or,
+            `last`, the last resort's cells), and whether the vehicle's neighbourhood reaches
+            the target."""
             step_cost = cost
-            if inflate == cfg.inflate_m:
-                free = ~self.blocked[i0:i1, j0:j1]
-                if edge is not None:
-                    free &= edge >= inflate
-                if shore:
-                    free &= ~self.shade[i0:i1, j0:j1]
-            elif inflate < cfg.narrow_inflate_m:
+            if last:
                 # the last resort, when the vehicle is cut off at every other inflation: a way
                 # out of a slip whose one exit (a 14 m gap between the shore and a pier's
                 # T-head) the smeared arcs of returns seen from afar have closed. Any cell not
@@ -590,6 +591,12 @@ class RoutePlanner:
                 # outweighed its returns, and the route must not go through them
                 free = (dist >= inflate) & (self.occ[i0:i1, j0:j1] == 0)
                 step_cost = cost + cfg.gap_cost * np.clip((cfg.inflate_m - dist) / (cfg.inflate_m - inflate), 0.0, 1.0)
+            elif inflate == cfg.inflate_m:
+                free = ~self.blocked[i0:i1, j0:j1]
+                if edge is not None:
+                    free &= edge >= inflate
+                if shore:
+                    free &= ~self.shade[i0:i1, j0:j1]
             elif priced:
                 # a gap narrower than twice inflate_m costs more per metre the narrower it is,
                 # so the route takes it when the way round is much longer, not only when there
@@ -627,8 +634,8 @@ class RoutePlanner:
                 to_go, pred, found = attempt(inflate, shore)
                 if found:
                     break
-        if not found and 0 < cfg.last_inflate_m < (cfg.narrow_inflate_m or cfg.inflate_m):
-            to_go, pred, found = attempt(cfg.last_inflate_m, False)
+        if not found and 0 < cfg.last_inflate_m < cfg.inflate_m:
+            to_go, pred, found = attempt(cfg.last_inflate_m, False, last=True)
         self._route = ((i0, j0, h, w), pred, to_go)
 
     def _solve(self, free, cost, g):
