@@ -441,6 +441,12 @@ class RoutePlanner:
         band[:b] = band[-b:] = True
         band[:, :b] = band[:, -b:] = True
         hit &= ~band
+        if cfg.shore_proof and not self._shore_proven and not (
+                hit[b : b + 2].any() or hit[-b - 2 : -b].any() or hit[:, b : b + 2].any() or hit[:, -b - 2 : -b].any()):
+            # no return just inside the band: no wall can be seen reaching an edge yet (the
+            # proof below), and the guess waits for one; skip the work (most ticks in open water)
+            self.shadow = self.shade = None
+            return
         # water seen clear, away from any return (the cells beside a wall's face hold evidence
         # both ways); not the band just cleared of the boundary's returns, where a wall that
         # stands on the shore meets it (counted clear, it made the wall's own shore end look
