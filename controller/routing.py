@@ -90,7 +90,8 @@ class RouteConfig:
     approach_floor_m: float = 6.0  # ... except ranges under this, which it always gets as they are
     unknown_cost: float = 0.5  # route cost per metre of water never seen, on top of 1 for water seen clear
     narrow_inflate_m: float = 3.0  # no route with inflate_m: plan again with this (0: give up, fly at the target)
-    last_inflate_m: float = 2.5  # still no route: plan once more this close to the returns (not touching one), water never seen included (0: give up)
+    last_inflate_m: float = 2.5  # still no route: plan once more this close to the returns (not touching one), water never seen included (0: give up) ...
+    last_beyond_m: float = 40.0  # ... when the target is farther than this (nearer, the policy flown at it does better)
     reverse_guard_m: float = 4.0  # no reversing when a return is remembered within this of the stern (0: off) ...
     reverse_needs_seen: bool = True  # ... or when that water was never seen clear ...
     reverse_brake: float = 0.3  # ... then surge this while still moving astern, 0 once stopped
@@ -640,7 +641,11 @@ class RoutePlanner:
                 to_go, pred, found = attempt(inflate, shore)
                 if found:
                     break
-        if not found and 0 < cfg.last_inflate_m < cfg.inflate_m:
+        far = math.hypot(self.origin[0] + (here[0] + 0.5) * cfg.cell_m - target[0],
+                         self.origin[1] + (here[1] + 0.5) * cfg.cell_m - target[1]) > cfg.last_beyond_m
+        if not found and far and 0 < cfg.last_inflate_m < cfg.inflate_m:
+            # not near the target: there the policy, flown at it, sees what lies between, and
+            # on `training` (bars; targets near them) a last-resort route cost time-outs
             to_go, pred, found = attempt(cfg.last_inflate_m, False, last=True)
         self._route = ((i0, j0, h, w), pred, to_go)
 
