@@ -581,6 +581,11 @@ class RoutePlanner:
             shadow = None
         priced = cfg.gap_cost > 0 and 0 < cfg.narrow_inflate_m < cfg.inflate_m
 
+        def gap_priced(inflate):
+            """The step cost with water closer than inflate_m to a return dearer the closer it
+            lies, up to gap_cost more per metre at `inflate` from it."""
+            return cost + cfg.gap_cost * np.clip((cfg.inflate_m - dist) / (cfg.inflate_m - inflate), 0.0, 1.0)
+
         def attempt(inflate, shore, last=False):
             """Cost-to-go over the cells free at this inflation, with or without the guess (or,
             `last`, the last resort's cells), and whether the vehicle's neighbourhood reaches
@@ -597,7 +602,7 @@ class RoutePlanner:
                 # wall seen at a slant from close by keeps holes where glancing cones
                 # outweighed its returns, and the route must not go through them
                 free = (dist >= inflate) & (self.occ[i0:i1, j0:j1] == 0)
-                step_cost = cost + cfg.gap_cost * np.clip((cfg.inflate_m - dist) / (cfg.inflate_m - inflate), 0.0, 1.0)
+                step_cost = gap_priced(inflate)
             elif inflate == cfg.inflate_m:
                 free = ~self.blocked[i0:i1, j0:j1]
                 if edge is not None:
@@ -615,7 +620,7 @@ class RoutePlanner:
                 free = (dist >= cfg.inflate_m) | ((dist >= inflate) & seen_clear)
                 if shore:
                     free &= ~self.shade[i0:i1, j0:j1]
-                step_cost = cost + cfg.gap_cost * np.clip((cfg.inflate_m - dist) / (cfg.inflate_m - inflate), 0.0, 1.0)
+                step_cost = gap_priced(inflate)
             else:
                 # no way with the full inflation: a gap narrower than twice it may still let the
                 # vehicle through (the keep-off cost keeps it mid-gap); better than no route at all
@@ -641,9 +646,9 @@ class RoutePlanner:
                 to_go, pred, found = attempt(inflate, shore)
                 if found:
                     break
-        far = math.hypot(self.origin[0] + (here[0] + 0.5) * cfg.cell_m - target[0],
-                         self.origin[1] + (here[1] + 0.5) * cfg.cell_m - target[1]) > cfg.last_beyond_m
-        if not found and far and 0 < cfg.last_inflate_m < cfg.inflate_m:
+        if not found and 0 < cfg.last_inflate_m < cfg.inflate_m and math.hypot(
+                self.origin[0] + (here[0] + 0.5) * cfg.cell_m - target[0],
+                self.origin[1] + (here[1] + 0.5) * cfg.cell_m - target[1]) > cfg.last_beyond_m:
             # not near the target: there the policy, flown at it, sees what lies between, and
             # on `training` (bars; targets near them) a last-resort route cost time-outs
             to_go, pred, found = attempt(cfg.last_inflate_m, False, last=True)
