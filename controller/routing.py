@@ -44,8 +44,9 @@ and changes only the point the policy is asked to reach:
 * narrow gaps: water seen clear closer than `inflate_m` to a return is priced (`gap_cost`)
   and open down to `narrow_inflate_m`, so a gap is taken when the way round is much longer
   (the keep-off cost still holds the route mid-gap); when no inflation leaves a way, a last
-  plan goes as close as `last_inflate_m` to returns, through water never covered by a
-  return's arc, rather than give up;
+  plan goes as close as `last_inflate_m` to walls, a cell being one only while its return
+  evidence outweighs its clear evidence `last_wall_ratio` times over, rather than give up,
+  and the policy flies that route seeing its ranges as near the target;
 * reversing (`guard`): the sonars look ahead only, so backing up is allowed only into water
   seen clear with no return remembered near the stern;
 * stalls: a vehicle that has not moved `stall_m` in `stall_ticks` ticks sits on a fixed point of
@@ -92,6 +93,8 @@ class RouteConfig:
     narrow_inflate_m: float = 3.0  # no route with inflate_m: plan again with this (0: give up, fly at the target)
     last_inflate_m: float = 2.5  # still no route: plan once more this close to the returns (not touching one), water never seen included (0: give up) ...
     last_beyond_m: float = 40.0  # ... when the target is farther than this (nearer, the policy flown at it does better)
+    last_wall_ratio: float = 1.5  # ... where a cell is a wall only with more than this times as much return as clear evidence (0: any cell an arc ever covered) ...
+    last_bias: bool = True  # ... and, while its route is flown, the policy sees its ranges as near the target
     reverse_guard_m: float = 4.0  # no reversing when a return is remembered within this of the stern (0: off) ...
     reverse_needs_seen: bool = True  # ... or when that water was never seen clear ...
     reverse_brake: float = 0.3  # ... then surge this while still moving astern, 0 once stopped
@@ -199,6 +202,7 @@ class RoutePlanner:
         self.target = None
         self._route = None  # (window (i0, j0, h, w), predecessors, cost-to-go) of the last plan
         self._path = None  # the route being flown: cells from the vehicle to the target
+        self._last_resort = False  # the last plan is the last resort's (step 8)
         self._planned_tick = -10**9
         self._trail = deque()  # the last stall_ticks + 1 positions
         self._unstick_until = -1
@@ -288,11 +292,15 @@ class RoutePlanner:
         """The sonar ranges for the policy's observation: as measured, except close to the
         target (`approach_m`), where ranges above `approach_floor_m` read `approach_bias_m`
         longer, so a policy that keeps its distance from walls comes close enough to a target
-        that lies near one; and the same while the vehicle is being moved off a stall."""
+        that lies near one; and the same while the vehicle is being moved off a stall, and while
+        it flies a last-resort route (`last_bias`)."""
         cfg = self.cfg
         sonar = np.asarray(sonar, dtype=np.float64)
         near = cfg.approach_m > 0 and math.hypot(target[0] - north, target[1] - east) <= cfg.approach_m
-        if not (near or self.unsticking):
+        # a last-resort route passes closer to walls than the wall-shy policy likes to fly: at
+        # the 9 m mouth of a slip it held still 12 m short, and the route was for nothing
+        squeeze = cfg.last_bias and self._last_resort and self._path is not None
+        if not (near or self.unsticking or squeeze):
             return sonar
         return np.where(sonar >= cfg.approach_floor_m, np.minimum(sonar + cfg.approach_bias_m, SONAR_RANGE_M), sonar)
 
@@ -542,6 +550,7 @@ class RoutePlanner:
         cfg = self.cfg
         self.replans += 1
         self._planned_tick = self.tick
+        self._last_resort = False
         goal = self._cell(*target)
         m = int(math.ceil(cfg.window_margin_m / cfg.cell_m))
         i0 = max(0, min(here[0], goal[0]) - m)
@@ -593,15 +602,23 @@ class RoutePlanner:
             step_cost = cost
             if last:
                 # the last resort, when the vehicle is cut off at every other inflation: a way
-                # out of a slip whose one exit (a 14 m gap between the shore and a pier's
-                # T-head) the smeared arcs of returns seen from afar have closed. Any cell not
-                # touching a return and never covered by a return's arc, seen or not, at the
-                # price of the narrowest gap: flying there, the sonars see through the gap and
-                # take the smear back (flying at the target instead, the policy holds still
-                # against the pier until time runs out). Not a cell an arc ever covered: a
-                # wall seen at a slant from close by keeps holes where glancing cones
-                # outweighed its returns, and the route must not go through them
-                free = (dist >= inflate) & (self.occ[i0:i1, j0:j1] == 0)
+                # out of a slip whose one exit (the 9-14 m between the shore and a pier's
+                # T-head) the smeared arcs of returns seen from afar have closed, at the price
+                # of the narrowest gap: flying there, the sonars see through the gap and take
+                # the smear back (flying at the target instead, the policy holds still against
+                # the pier until time runs out). A cell is a wall here only while its return
+                # evidence clearly outweighs its clear evidence: the smear across such a gap
+                # is seen clear nearly as often as not (12 returns to 10 clear looks), a wall's
+                # face many times less (40-55 to 2-9), also where it was seen at a slant. The
+                # route keeps `inflate` from those walls, seen water or not
+                if cfg.last_wall_ratio > 0:
+                    wall = self.occ[i0:i1, j0:j1] > cfg.last_wall_ratio * self.free[i0:i1, j0:j1]
+                    if edge is not None:
+                        wall |= edge < 0.5 * cfg.cell_m
+                    free = ~wall if not wall.any() else distance_transform_edt(~wall) * cfg.cell_m >= inflate
+                else:
+                    # every cell an arc ever covered is a wall (the first version of this step)
+                    free = (dist >= inflate) & (self.occ[i0:i1, j0:j1] == 0)
                 step_cost = gap_priced(inflate)
             elif inflate == cfg.inflate_m:
                 free = ~self.blocked[i0:i1, j0:j1]
@@ -652,6 +669,7 @@ class RoutePlanner:
             # not near the target: there the policy, flown at it, sees what lies between, and
             # on `training` (bars; targets near them) a last-resort route cost time-outs
             to_go, pred, found = attempt(cfg.last_inflate_m, False, last=True)
+            self._last_resort = found
         self._route = ((i0, j0, h, w), pred, to_go)
 
     def _solve(self, free, cost, g):

@@ -443,6 +443,43 @@ def test_a_vehicle_cut_off_in_a_slip_takes_a_gap_the_smear_closed():
     assert min(e for n, e in zip(north, east) if 29.0 < n < 33.0) < 8.0
 
 
+def test_the_last_resort_sees_through_a_smear_seen_clear_nearly_as_often_but_not_through_a_wall():
+    """The slip above, its T-head seen from afar: the arcs of its returns smear on across the
+    gap to 4 m from the boundary, where clear looks were nearly as many (5 returns, 4 clear), and
+    the pier's face has a 4 m hole where glancing cones outweighed its returns (4 to 5). Taking
+    every cell an arc covered for wall (`last_wall_ratio=0`) shuts the gap; with the default,
+    the route leaves by the gap, not by the hole, and the policy flies it seeing its ranges as
+    near the target (`last_bias`), so it does not hold off from the gap's walls."""
+    routes = {}
+    for ratio in (0.0, 1.5):
+        rp, cell = _blank_shore_memory((50.0, 10.0), (10.0, 90.0), RouteConfig(last_wall_ratio=ratio))
+        for n in np.arange(30.0, 100.0, 2.0):
+            rp.occ[cell(n, 20.0)] = 5  # the pier, seen all along the slip ...
+            for e in np.arange(2.0, 19.0, 2.0):
+                if n > 34.0:
+                    rp.free[cell(n, e)] = 5  # the slip, seen clear
+        for n in (50.0, 52.0):
+            rp.occ[cell(n, 20.0)], rp.free[cell(n, 20.0)] = 4, 5  # ... but for a hole in its face
+        for e in np.arange(8.0, 31.0, 2.0):
+            rp.occ[cell(30.0, e)] = 5  # the T-head
+        for e in (4.0, 6.0):
+            rp.occ[cell(30.0, e)], rp.free[cell(30.0, e)] = 5, 4  # its smear across the gap
+        rp._plan(cell(50.0, 10.0), (10.0, 90.0))
+        routes[ratio] = rp._trace(cell(50.0, 10.0))
+        rp._path = routes[ratio]
+        sonar = np.full(contract.N_SONARS, 10.0)
+        seen = rp.policy_sonar(sonar, 50.0, 10.0, (10.0, 90.0))
+        assert np.allclose(seen, sonar + rp.cfg.approach_bias_m) == (routes[ratio] is not None)
+    assert routes[0.0] is None  # every inflation, and the first last resort, shut the gap
+    path = routes[1.5]
+    assert path
+    north = [rp.origin[0] + (i + 0.5) * rp.cfg.cell_m for i, _ in path]
+    east = [rp.origin[1] + (j + 0.5) * rp.cfg.cell_m for _, j in path]
+    crossing = [n for n, e in zip(north, east) if 18.0 < e < 22.0]
+    assert crossing and max(crossing) < 30.0  # out by the gap, below the head: not by the hole
+    assert min(e for n, e in zip(north, east) if 29.0 < n < 33.0) < 8.0
+
+
 def test_route_settings_from_the_command_line_are_typed_and_checked(tmp_path, capsys):
     from mapless.cli import main
     from mapless.controller.routing import parse_settings
