@@ -91,7 +91,7 @@ class RouteConfig:
     approach_floor_m: float = 6.0  # ... except ranges under this, which it always gets as they are
     unknown_cost: float = 0.5  # route cost per metre of water never seen, on top of 1 for water seen clear
     narrow_inflate_m: float = 3.0  # no route with inflate_m: plan again with this (0: give up, fly at the target)
-    last_inflate_m: float = 2.5  # still no route: plan once more this close to the returns (not touching one), water never seen included (0: give up) ...
+    last_inflate_m: float = 2.5  # still no route: plan once more this close to walls, water never seen included (0: give up) ...
     last_beyond_m: float = 40.0  # ... when the target is farther than this (nearer, the policy flown at it does better)
     last_wall_ratio: float = 1.5  # ... where a cell is a wall only with more than this times as much return as clear evidence (0: any cell an arc ever covered) ...
     last_bias: bool = True  # ... and, while its route is flown, the policy sees its ranges as near the target
@@ -608,8 +608,9 @@ class RoutePlanner:
                 # the smear back (flying at the target instead, the policy holds still against
                 # the pier until time runs out). A cell is a wall here only while its return
                 # evidence clearly outweighs its clear evidence: the smear across such a gap
-                # is seen clear nearly as often as not (12 returns to 10 clear looks), a wall's
-                # face many times less (40-55 to 2-9), also where it was seen at a slant. The
+                # is seen clear nearly as often as an arc covers it (12 returns to 10 clear
+                # looks), a wall's face is covered many times more often than it is seen clear
+                # (40-55 returns to 2-9 clear looks), also where it was seen at a slant. The
                 # route keeps `inflate` from those walls, seen water or not
                 if cfg.last_wall_ratio > 0:
                     wall = self.occ[i0:i1, j0:j1] > cfg.last_wall_ratio * self.free[i0:i1, j0:j1]
