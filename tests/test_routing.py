@@ -445,16 +445,18 @@ def test_a_vehicle_cut_off_in_a_slip_takes_a_gap_the_smear_closed():
 
 def test_the_last_resort_sees_through_a_smear_seen_clear_nearly_as_often_but_not_through_a_wall():
     """The slip above, its T-head seen from afar: the arcs of its returns smear on across the
-    gap to 4 m from the boundary, where clear looks were nearly as many (5 returns, 4 clear), and
-    the pier's face has a 4 m hole where glancing cones outweighed its returns (4 to 5). Taking
-    every cell an arc covered for wall (`last_wall_ratio=0`) shuts the gap; with the default,
-    the route leaves by the gap, not by the hole, and the policy flies it seeing its ranges as
-    near the target (`last_bias`), so it does not hold off from the gap's walls."""
+    gap to 4 m from the boundary, where clear looks were nearly as many (5 returns, 4 clear); the
+    pier's face was seen clear now and then at a slant (5 returns, 2 clear), and has a 4 m hole
+    where glancing cones outweighed its returns (4 to 5). Taking every cell an arc covered for
+    wall (`last_wall_ratio=0`) shuts the gap; with the default, the route leaves by the gap, not
+    through the pier or its hole, and the policy flies it seeing its ranges as near the target
+    (`last_bias`), so it does not hold off from the gap's walls. Once a plan finds a way
+    without the last resort, the ranges are as measured again."""
     routes = {}
     for ratio in (0.0, 1.5):
         rp, cell = _blank_shore_memory((50.0, 10.0), (10.0, 90.0), RouteConfig(last_wall_ratio=ratio))
         for n in np.arange(30.0, 100.0, 2.0):
-            rp.occ[cell(n, 20.0)] = 5  # the pier, seen all along the slip ...
+            rp.occ[cell(n, 20.0)], rp.free[cell(n, 20.0)] = 5, 2  # the pier, seen all along the slip ...
             for e in np.arange(2.0, 19.0, 2.0):
                 if n > 34.0:
                     rp.free[cell(n, e)] = 5  # the slip, seen clear
@@ -478,6 +480,12 @@ def test_the_last_resort_sees_through_a_smear_seen_clear_nearly_as_often_but_not
     crossing = [n for n, e in zip(north, east) if 18.0 < e < 22.0]
     assert crossing and max(crossing) < 30.0  # out by the gap, below the head: not by the hole
     assert min(e for n, e in zip(north, east) if 29.0 < n < 33.0) < 8.0
+    for e in np.arange(0.0, 31.0, 2.0):
+        rp.occ[cell(30.0, e)], rp.free[cell(30.0, e)] = 0, 5  # now the head is gone, seen clear
+    rp._plan(cell(50.0, 10.0), (10.0, 90.0))
+    rp._path = rp._trace(cell(50.0, 10.0))
+    assert rp._path and not rp._last_resort  # a way at the full inflation
+    assert np.allclose(rp.policy_sonar(sonar, 50.0, 10.0, (10.0, 90.0)), sonar)
 
 
 def test_route_settings_from_the_command_line_are_typed_and_checked(tmp_path, capsys):
