@@ -63,7 +63,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 from scipy.ndimage import binary_dilation, distance_transform_edt, find_objects, label
@@ -106,8 +106,20 @@ class RouteConfig:
     shore_run_m: float = 20.0  # returns running this far straight away from the fence: a wall from the shore (0: off; docs/routing.md)
     shore_proof: bool = True  # ... assumed only once a wall has been seen standing on the shore in this mission (False: from the start)
 
+    def __post_init__(self):
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, bool):
+                continue
+            if not math.isfinite(value) or value < 0 or (f.name in _POSITIVE and value == 0):
+                raise ValueError(f"route parameter {f.name} must be a number {'>' if f.name in _POSITIVE else '>='} 0, not {value!r}")
+
     def to_dict(self) -> dict:
         return asdict(self)
+
+
+# parameters the planner divides by or sizes its grid with; every other one may be 0 (most: off)
+_POSITIVE = frozenset({"cell_m", "extent_m", "inflate_m", "keep_off_m", "lookahead_m", "subgoal_m"})
 
 
 def config_from(values: dict | None) -> RouteConfig:
@@ -147,6 +159,10 @@ def parse_settings(items, flag: str = "--route-set") -> dict:
             raise ValueError(f"{flag} {item}: {key} takes a {'boolean (true or false)' if kind is bool else kind.__name__}, "
                              f"not {text!r}") from None
         out[key] = value
+    try:
+        RouteConfig(**out)  # the ranges, checked here so that a bad value is refused before a run starts
+    except ValueError as e:
+        raise ValueError(f"{flag}: {e}") from None
     return out
 
 

@@ -136,6 +136,13 @@ def test_reset_forgets_and_a_new_target_replans():
 def test_bad_parameters_are_refused():
     with pytest.raises(ValueError, match="unknown route parameter.*inflate"):
         config_from({"inflate": 3.0})
+    with pytest.raises(ValueError, match="route parameter inflate_m must be a number > 0, not -3.0"):
+        config_from({"inflate_m": -3.0})
+    with pytest.raises(ValueError, match="route parameter cell_m must be a number > 0, not 0"):
+        RouteConfig(cell_m=0)
+    with pytest.raises(ValueError, match="route parameter gap_cost must be a number >= 0, not -1"):
+        RouteConfig(gap_cost=-1)
+    assert RouteConfig(gap_cost=0, last_inflate_m=0, shore_run_m=0).gap_cost == 0  # 0: off
     assert config_from({"inflate_m": 5.0}).inflate_m == 5.0
     assert config_from(None) == RouteConfig()
 
@@ -496,7 +503,8 @@ def test_route_settings_from_the_command_line_are_typed_and_checked(tmp_path, ca
         "shore_run_m": 20.0, "replan_steps": 5, "unstick_abeam": False}
     for bad, says in (("shore_run_m", "NAME=VALUE"), ("shore=3", "unknown route parameter 'shore'"),
                       ("replan_steps=2.5", "takes a int"), ("shore_run_m=nan", "takes a float"),
-                      ("unstick_abeam=maybe", "boolean")):
+                      ("unstick_abeam=maybe", "boolean"),
+                      ("last_wall_ratio=-1", "--route-set: route parameter last_wall_ratio must be a number >= 0")):
         with pytest.raises(ValueError, match=says):
             parse_settings([bad])
     # mapless eval: passed to the planner and shown in the JSON, refused without --route or when unknown
