@@ -111,7 +111,8 @@ class RouteConfig:
             value = getattr(self, f.name)
             if isinstance(value, bool):
                 continue
-            if not math.isfinite(value) or value < 0 or (f.name in _POSITIVE and value == 0):
+            if (not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0
+                    or (f.name in _POSITIVE and value == 0)):
                 raise ValueError(f"route parameter {f.name} must be a number {'>' if f.name in _POSITIVE else '>='} 0, not {value!r}")
 
     def to_dict(self) -> dict:

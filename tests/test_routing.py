@@ -142,6 +142,8 @@ def test_bad_parameters_are_refused():
         RouteConfig(cell_m=0)
     with pytest.raises(ValueError, match="route parameter gap_cost must be a number >= 0, not -1"):
         RouteConfig(gap_cost=-1)
+    with pytest.raises(ValueError, match="route parameter stall_m must be a number >= 0, not 'far'"):
+        config_from({"stall_m": "far"})  # e.g. from a hand-written JSON
     assert RouteConfig(gap_cost=0, last_inflate_m=0, shore_run_m=0).gap_cost == 0  # 0: off
     assert config_from({"inflate_m": 5.0}).inflate_m == 5.0
     assert config_from(None) == RouteConfig()
