@@ -580,14 +580,21 @@ class RoutePlanner:
         h, w = i1 - i0, j1 - j0
         hits = self.occ[i0:i1, j0:j1] > self.free[i0:i1, j0:j1]
         edge = None
+        fence_wall = np.zeros((h, w), dtype=bool)
         if self.fence is not None:
             # the operating area's edge is a wall whether or not it has been seen yet
             cn = self.origin[0] + (np.arange(i0, i1) + 0.5) * cfg.cell_m
             ce = self.origin[1] + (np.arange(j0, j1) + 0.5) * cfg.cell_m
             n0, n1, e0, e1 = self.fence
             edge = np.minimum(np.minimum(cn - n0, n1 - cn)[:, None], np.minimum(ce - e0, e1 - ce)[None, :])
-            hits = hits | (edge < 0.5 * cfg.cell_m)  # edge: distance inside the fence (negative: outside)
-        dist = distance_transform_edt(~hits) * cfg.cell_m if hits.any() else np.full((h, w), np.inf)
+            fence_wall = edge < 0.5 * cfg.cell_m  # edge: distance inside the fence (negative: outside)
+            hits = hits | fence_wall
+
+        def clearance(walls):
+            """Metres from each cell to the nearest of `walls` (inf: there are none)."""
+            return distance_transform_edt(~walls) * cfg.cell_m if walls.any() else np.full((h, w), np.inf)
+
+        dist = clearance(hits)
         cost = 1.0 + cfg.keep_off_cost * np.clip(1.0 - dist / cfg.keep_off_m, 0.0, 1.0)
         if cfg.unknown_cost > 0:
             unseen = (self.free[i0:i1, j0:j1] == 0) & (self.occ[i0:i1, j0:j1] == 0)
@@ -631,9 +638,7 @@ class RoutePlanner:
                 # route keeps `inflate` from those walls, seen water or not
                 if cfg.last_wall_ratio > 0:
                     wall = self.occ[i0:i1, j0:j1] > cfg.last_wall_ratio * self.free[i0:i1, j0:j1]
-                    if edge is not None:
-                        wall |= edge < 0.5 * cfg.cell_m
-                    free = ~wall if not wall.any() else distance_transform_edt(~wall) * cfg.cell_m >= inflate
+                    free = clearance(wall | fence_wall) >= inflate
                 else:
                     # every cell an arc ever covered is a wall (the first version of this step)
                     free = (dist >= inflate) & (self.occ[i0:i1, j0:j1] == 0)
@@ -659,7 +664,7 @@ class RoutePlanner:
             else:
                 # no way with the full inflation: a gap narrower than twice it may still let the
                 # vehicle through (the keep-off cost keeps it mid-gap); better than no route at all
-                free = (distance_transform_edt(~(hits | shadow)) * cfg.cell_m if shore else dist) >= inflate
+                free = (clearance(hits | shadow) if shore else dist) >= inflate
             wall = solid | binary_dilation(shadow, structure=np.ones((3, 3), dtype=bool)) if shore else solid
             r = int(math.ceil(inflate / cfg.cell_m))
             for ci, cj in (goal, here):
