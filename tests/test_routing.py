@@ -424,6 +424,30 @@ def test_with_shore_proof_walls_are_taken_to_reach_the_shore_only_once_one_was_s
     assert rp.shadow[cell(80.0, 50.0)] or rp.shadow[cell(20.0, 50.0)]  # the first pier: one shore now
 
 
+def _slip(cfg, pier_clear=0):
+    """A planner holding the memory of a slip between the west boundary and a pier (seen all
+    along it, `pier_clear` clear looks per cell) that runs to the north boundary, closed at the
+    south by the pier's T-head at north = 30, 8 m short of the boundary; the vehicle at
+    (50, 10), the target at (10, 90), beyond the head."""
+    rp, cell = _blank_shore_memory((50.0, 10.0), (10.0, 90.0), cfg)
+    for n in np.arange(30.0, 100.0, 2.0):
+        rp.occ[cell(n, 20.0)], rp.free[cell(n, 20.0)] = 5, pier_clear  # the pier
+        for e in np.arange(2.0, 19.0, 2.0):
+            if n > 34.0:
+                rp.free[cell(n, e)] = 5  # the slip, seen clear
+    for e in np.arange(8.0, 31.0, 2.0):
+        rp.occ[cell(30.0, e)] = 5  # the T-head
+    return rp, cell
+
+
+def _leaves_by_the_gap(rp, path) -> bool:
+    """The route crosses the pier's line only below the head, and passes the head west of it."""
+    north = [rp.origin[0] + (i + 0.5) * rp.cfg.cell_m for i, _ in path]
+    east = [rp.origin[1] + (j + 0.5) * rp.cfg.cell_m for _, j in path]
+    crossing = [n for n, e in zip(north, east) if 18.0 < e < 22.0]
+    return bool(crossing) and max(crossing) < 30.0 and min(e for n, e in zip(north, east) if 29.0 < n < 33.0) < 8.0
+
+
 def test_a_vehicle_cut_off_in_a_slip_takes_a_gap_the_smear_closed():
     """A slip between the west boundary and a pier that runs to the north boundary, closed at the
     south by the pier's T-head, 8 m short of the boundary: the gap's water was never seen
@@ -432,24 +456,12 @@ def test_a_vehicle_cut_off_in_a_slip_takes_a_gap_the_smear_closed():
     The last resort (`last_inflate_m`) takes the gap."""
     routes = {}
     for last in (0.0, 2.5):
-        rp, cell = _blank_shore_memory((50.0, 10.0), (10.0, 90.0), RouteConfig(last_inflate_m=last))
-        for n in np.arange(30.0, 100.0, 2.0):
-            rp.occ[cell(n, 20.0)] = 5  # the pier, seen all along the slip
-            for e in np.arange(2.0, 19.0, 2.0):
-                if n > 34.0:
-                    rp.free[cell(n, e)] = 5  # the slip, seen clear
-        for e in np.arange(8.0, 31.0, 2.0):
-            rp.occ[cell(30.0, e)] = 5  # the T-head
+        rp, cell = _slip(RouteConfig(last_inflate_m=last))
         rp._plan(cell(50.0, 10.0), (10.0, 90.0))
         routes[last] = rp._trace(cell(50.0, 10.0))
     assert routes[0.0] is None  # no route: cut off
     path = routes[2.5]
-    assert path
-    north = [rp.origin[0] + (i + 0.5) * rp.cfg.cell_m for i, _ in path]
-    east = [rp.origin[1] + (j + 0.5) * rp.cfg.cell_m for _, j in path]
-    crossing = [n for n, e in zip(north, east) if 18.0 < e < 22.0]
-    assert crossing and max(crossing) < 30.0  # out by the gap, below the head, not through the pier
-    assert min(e for n, e in zip(north, east) if 29.0 < n < 33.0) < 8.0
+    assert path and _leaves_by_the_gap(rp, path)  # out by the gap, below the head, not through the pier
 
 
 def test_the_last_resort_sees_through_a_smear_seen_clear_nearly_as_often_but_not_through_a_wall():
@@ -463,16 +475,9 @@ def test_the_last_resort_sees_through_a_smear_seen_clear_nearly_as_often_but_not
     without the last resort, the ranges are as measured again."""
     routes = {}
     for ratio in (0.0, 1.5):
-        rp, cell = _blank_shore_memory((50.0, 10.0), (10.0, 90.0), RouteConfig(last_wall_ratio=ratio))
-        for n in np.arange(30.0, 100.0, 2.0):
-            rp.occ[cell(n, 20.0)], rp.free[cell(n, 20.0)] = 5, 2  # the pier, seen all along the slip ...
-            for e in np.arange(2.0, 19.0, 2.0):
-                if n > 34.0:
-                    rp.free[cell(n, e)] = 5  # the slip, seen clear
+        rp, cell = _slip(RouteConfig(last_wall_ratio=ratio), pier_clear=2)
         for n in (50.0, 52.0):
-            rp.occ[cell(n, 20.0)], rp.free[cell(n, 20.0)] = 4, 5  # ... but for a hole in its face
-        for e in np.arange(8.0, 31.0, 2.0):
-            rp.occ[cell(30.0, e)] = 5  # the T-head
+            rp.occ[cell(n, 20.0)], rp.free[cell(n, 20.0)] = 4, 5  # a hole in the pier's face
         for e in (4.0, 6.0):
             rp.occ[cell(30.0, e)], rp.free[cell(30.0, e)] = 5, 4  # its smear across the gap
         rp._plan(cell(50.0, 10.0), (10.0, 90.0))
@@ -483,12 +488,7 @@ def test_the_last_resort_sees_through_a_smear_seen_clear_nearly_as_often_but_not
         assert np.allclose(seen, sonar + rp.cfg.approach_bias_m) == (routes[ratio] is not None)
     assert routes[0.0] is None  # every inflation, and the first last resort, shut the gap
     path = routes[1.5]
-    assert path
-    north = [rp.origin[0] + (i + 0.5) * rp.cfg.cell_m for i, _ in path]
-    east = [rp.origin[1] + (j + 0.5) * rp.cfg.cell_m for _, j in path]
-    crossing = [n for n, e in zip(north, east) if 18.0 < e < 22.0]
-    assert crossing and max(crossing) < 30.0  # out by the gap, below the head: not by the hole
-    assert min(e for n, e in zip(north, east) if 29.0 < n < 33.0) < 8.0
+    assert path and _leaves_by_the_gap(rp, path)  # out by the gap, below the head: not by the hole
     for e in np.arange(0.0, 31.0, 2.0):
         rp.occ[cell(30.0, e)], rp.free[cell(30.0, e)] = 0, 5  # now the head is gone, seen clear
     rp._plan(cell(50.0, 10.0), (10.0, 90.0))
