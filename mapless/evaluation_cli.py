@@ -181,7 +181,7 @@ def _eval(args) -> int:
     spec = EvalSpec(
         scenario=scenario, policy=policy, planner=planner, episodes=args.episodes, seed=args.seed,
         jitter_m=args.jitter_m, jitter_deg=args.jitter_deg, sonar_noise_std=args.sonar_noise, record=record,
-        optimum=not args.no_optimum, route=_route_settings(args),
+        optimum=not args.no_optimum, route=route_settings(args),
     )
     summary, results = evaluate(spec, workers=args.workers, progress=not args.no_progress and sys.stderr.isatty())
     print(f"{scenario.name} ({scenario.source}), {spec.controller_name()}, seed {args.seed}, current "
@@ -201,8 +201,9 @@ def _eval(args) -> int:
     return 0
 
 
-def _route_settings(args) -> dict | None:
-    """--route's planner overrides ({} for its defaults), or None without --route."""
+def route_settings(args) -> dict | None:
+    """--route's planner overrides ({} for its defaults), or None without --route (`mapless eval`
+    and `mapless train`)."""
     from mapless.controller.routing import parse_settings
 
     if args.route_set and not args.route:
@@ -234,7 +235,7 @@ def _eval_suite(args) -> int:
     if out_json is not None and out_json.is_dir():
         raise UserError(f"--json {args.json}: is a directory; give a file name")
     controllers = S.resolve_controllers(args.policy or [], args.planner, default_policy=not args.no_default_policy,
-                                        route=_route_settings(args))
+                                        route=route_settings(args))
     doc = S.run_suite(controllers, n, seed=args.seed, workers=args.workers, sonar_noise_std=args.sonar_noise,
                       jitter_m=args.jitter_m, jitter_deg=args.jitter_deg, optimum=not args.no_optimum,
                       progress=not args.no_progress and sys.stderr.isatty(), suite=args.suite)

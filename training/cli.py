@@ -29,6 +29,11 @@ def register(sub) -> None:
                         "or obstacle (default 0: uniform)")
     p.add_argument("--sonar-noise", type=float, default=0.0, metavar="M",
                    help="sonar range noise in training, 1 sigma in m (default 0; `mapless eval` tests with 0.1)")
+    p.add_argument("--route", action="store_true",
+                   help="train through the onboard route planner, as `mapless controller` flies (its subgoals, "
+                        "ranges and reversing guard; the reward stays the true target's)")
+    p.add_argument("--route-set", action="append", default=[], metavar="NAME=VALUE",
+                   help="with --route: change one of the planner's parameters (repeatable; see docs/routing.md)")
     p.add_argument("--init-from", metavar="CHECKPOINT",
                    help="warm start a new run from a checkpoint's networks, normalisation and curriculum state")
     p.add_argument("--envs", type=_positive_int, default=None, help="vehicles stepped together (default 128)")
@@ -84,13 +89,15 @@ def _train(args) -> int:
         raise UserError(f"--random-current {args.random_current}: must be in [0, 2] m/s")
     if (out / "checkpoints" / "latest.pt").exists():
         raise UserError(f"{out}: already holds a run (use --resume {out / 'checkpoints' / 'latest.pt'} or another --out)")
+    from mapless.evaluation_cli import route_settings
     from mapless.training.ppo import PPOConfig, train
 
     if args.init_from and not Path(args.init_from).is_file():
         raise UserError(f"--init-from {args.init_from}: no such checkpoint file")
     cfg = PPOConfig(scenario=args.scenario, curriculum=args.curriculum, seed=args.seed, random_current=args.random_current,
                     init_from=str(args.init_from) if args.init_from else None, sonar_noise=args.sonar_noise,
-                    worlds=args.worlds, world_pool=args.world_pool, near_wall_targets=args.near_wall_targets)
+                    worlds=args.worlds, world_pool=args.world_pool, near_wall_targets=args.near_wall_targets,
+                    route=route_settings(args))
     if not 0.0 <= cfg.near_wall_targets <= 1.0:
         raise UserError(f"--near-wall-targets {cfg.near_wall_targets}: must be a share in [0, 1]")
     if not 0.0 <= cfg.sonar_noise <= 5.0:

@@ -157,6 +157,8 @@ def export_onnx(checkpoint, out_path) -> Path:
         "mapless.steps": str(state.get("global_step")),
         "mapless.random_current": repr(float(cfg.get("random_current", 0.0))),
         "mapless.config": json.dumps(cfg, sort_keys=True),
+        # trained through the onboard route planner with these overrides ({}: its defaults), or "null"
+        "mapless.route": json.dumps(cfg.get("route"), sort_keys=True),
     })
     doc = "mapless deterministic policy: raw observation (15) -> clipped action (surge, yaw)"
     if isinstance(policy, RecurrentDeterministicPolicy):

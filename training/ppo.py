@@ -67,6 +67,8 @@ class PPOConfig:
     world_pool: int = 48  # how many such worlds are generated (seeds >= mapless.worlds HELD_OUT_SEEDS)
     near_wall_targets: float = 0.0  # share of random targets drawn close to a wall (training/env.py, NEAR_WALL_BAND_M)
     sonar_noise: float = 0.0  # sonar range noise, 1 sigma [m] (the plant's sonar_noise_std; `mapless eval` uses 0.1)
+    route: dict | None = None  # train through the onboard route planner (controller/routing.py) with these of its
+    # parameters changed ({}: its defaults), as `mapless controller` flies; None: the paper's setup
     init_from: str | None = None  # warm start: a checkpoint whose networks, observation normalisation and
     # curriculum state this run starts from (a new run otherwise: fresh optimiser, step count and streams)
     # rollout
@@ -331,7 +333,7 @@ class Trainer:
                                 reward_scale=cfg.reward_scale(),
                                 plant_parameters={"sonar_noise_std": cfg.sonar_noise} if cfg.sonar_noise else None,
                                 worlds=world_pool(cfg.worlds, cfg.world_pool, cfg.seed),
-                                near_wall_targets=cfg.near_wall_targets)
+                                near_wall_targets=cfg.near_wall_targets, route=cfg.route)
         with torch.random.fork_rng():
             torch.manual_seed(cfg.seed)
             self.agent = make_agent(cfg)

@@ -133,7 +133,7 @@ def resolve_controllers(policies=(), planners: str | None = "vfh", default_polic
                 "state": [{"input": i, "output": o, "shape": list(sh)} for i, o, sh in pol.state_pairs],
                 "metadata": {k: v for k, v in pol.metadata.items()
                              if k in ("mapless.curriculum", "mapless.steps", "mapless.scenario", "mapless.seed",
-                                      "mapless.random_current", "mapless.source")}}
+                                      "mapless.random_current", "mapless.source", "mapless.route")}}
         out.append(SuiteController(unique(name), "policy", str(path), info))
 
     if default_policy:
