@@ -24,6 +24,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--epochs", type=int, default=None, help="epochs per update (default: PPOConfig's)")
     parser.add_argument("--bf16", action="store_true", help="gradient steps under bfloat16 autocast")
     parser.add_argument("--updates", type=int, default=3, help="PPO updates to time (default 3, after one warm-up)")
+    parser.add_argument("--worlds", default="", metavar="MIXTURE", help="generated worlds mixed in, as `mapless train --worlds`")
+    parser.add_argument("--route", action="store_true", help="through the onboard route planner, as `mapless train --route`")
 
 
 def bench_train(args) -> dict:
@@ -42,6 +44,8 @@ def bench_train(args) -> dict:
     if getattr(args, "epochs", None):
         cfg.update_epochs = int(args.epochs)
     cfg.bf16 = bool(getattr(args, "bf16", False))
+    cfg.worlds = str(getattr(args, "worlds", "") or "")
+    cfg.route = {} if getattr(args, "route", False) else None
     n_updates = max(1, int(getattr(args, "updates", 3) or 3))
     trainer = Trainer(cfg)
 
@@ -84,6 +88,8 @@ def bench_train(args) -> dict:
         "minibatch_size": cfg.minibatch_size,
         "network": f"{cfg.layers}x{cfg.hidden} SiLU, actor + critic",
         "bf16": cfg.bf16,
+        "worlds": cfg.worlds,
+        "route": cfg.route is not None,
         "torch_threads": torch.get_num_threads(),
         "cpu_count": os.cpu_count(),
         "load_average_1min": round(load, 2),
