@@ -58,25 +58,34 @@ def test_route_ticks_once_per_step_across_resets(policy):
     obs, _ = env.reset()
     ended = 0
     for _ in range(120):
-        obs, _, term, trunc, info = env.step(np.where(np.arange(8)[:, None] % 2, policy.act_batch(obs), [[1.0, 0.0]]))
+        obs, _, term, trunc, info = env.step(_half_straight(policy, obs))
         ended += int(info["done"].sum())
         assert all(r.tick == ep.steps + 1 for r, ep in zip(env.routers, env.episodes))
     assert ended > 0  # some vehicles started new episodes (the straight-ahead ones hit a wall)
 
 
+def _half_straight(policy, obs):
+    """The policy's actions for even vehicles, full ahead for odd ones (they hit a wall and restart)."""
+    return np.where(np.arange(len(obs))[:, None] % 2, [[1.0, 0.0]], policy.act_batch(obs)).astype(np.float32)
+
+
 def test_route_resume_rebuilds_the_planners(slalom, policy):
-    a = VectorAUVEnv(slalom, N, seed=3, r_c=0.0, route={})
+    pool = [slalom, generate_world("piers", 700_124, 1)]
+    a = VectorAUVEnv("multi-target", 6, seed=3, r_c=0.0, route={}, worlds=pool)
     obs, _ = a.reset()
-    for _ in range(50):
-        obs, *_ = a.step(policy.act_batch(obs))
-    b = VectorAUVEnv(slalom, N, seed=99, r_c=0.0, route={})
+    ended = 0
+    for _ in range(90):
+        obs, *_, info = a.step(_half_straight(policy, obs))
+        ended += int(info["done"].sum())
+    assert ended > 0 and len({len(ep.inputs) for ep in a.episodes}) > 1  # episodes began at different steps
+    b = VectorAUVEnv("multi-target", 6, seed=99, r_c=0.0, route={}, worlds=pool)
     np.testing.assert_array_equal(b.load_state_dict(a.state_dict()), obs)
     for ra, rb in zip(a.routers, b.routers):  # the replay fed every planner what the sonars saw
         assert rb.tick == ra.tick and rb.replans == ra.replans
         np.testing.assert_array_equal(rb.occ, ra.occ)
         np.testing.assert_array_equal(rb.free, ra.free)
     for _ in range(30):
-        act = policy.act_batch(obs)
+        act = _half_straight(policy, obs)
         ra, rb = a.step(act), b.step(act)
         for x, y in zip(ra[:4], rb[:4]):
             np.testing.assert_array_equal(x, y)
@@ -87,9 +96,33 @@ def test_train_cli_refuses_route_set_without_route(tmp_path, capsys):
     from mapless.cli import main
 
     assert main(["train", "--route-set", "inflate_m=3", "--out", str(tmp_path / "r")]) == 2
-    assert "--route" in capsys.readouterr().err
+    assert "only with --route" in capsys.readouterr().err
     assert main(["train", "--route", "--route-set", "inflate_m=-3", "--out", str(tmp_path / "r")]) == 2
     assert "inflate_m" in capsys.readouterr().err
+
+
+def test_route_fences_each_world_and_guards_reversing(slalom):
+    from mapless.controller.mission import scenario_fence
+
+    pool = [slalom, generate_world("rocks", 700_125, 1, extent=(120.0, 240.0))]  # a fence of its own
+    env = VectorAUVEnv("training", 8, seed=5, r_c=0.0, route={}, worlds=pool)
+    env.reset()
+    full_astern = np.tile(np.array([[contract.ACTION_LOW[0], 0.3]], dtype=np.float32), (8, 1))
+    for k in range(40):
+        *_, info = env.step(full_astern)
+        for r, ep in zip(env.routers, env.episodes):  # each planner's fence is its episode's world
+            assert r.fence == scenario_fence(env._world(ep.world))
+        if k == 0:
+            # the stern has never been seen clear: the planner's guard holds the reversing back
+            # (the policy's yaw stays), as it does onboard
+            applied = np.array([ep.inputs[-1][:2] for ep in env.episodes])
+            np.testing.assert_array_equal(applied[:, 0], 0.0)
+            np.testing.assert_allclose(applied[:, 1], 0.3, rtol=1e-6)
+    assert {ep.world for ep in env.episodes} >= {0, 1}  # both worlds were flown
+    plain = VectorAUVEnv("training", 8, seed=5, r_c=0.0, worlds=pool)
+    plain.reset()
+    plain.step(full_astern)
+    np.testing.assert_allclose([ep.inputs[-1][0] for ep in plain.episodes], contract.ACTION_LOW[0])
 
 
 def test_train_cli_route_runs_records_and_resumes(tmp_path):
@@ -107,6 +140,7 @@ def test_train_cli_route_runs_records_and_resumes(tmp_path):
     assert json.loads((out / "config.json").read_text())["route"] == {"inflate_m": 3.0}
     ckpt = torch.load(out / "checkpoints" / "final.pt", weights_only=False)
     assert ckpt["config"]["route"] == {"inflate_m": 3.0}  # a resumed run flies the same planner
+    assert main(["train", "--resume", str(out / "checkpoints" / "final.pt"), "--route", "--out", str(out)]) == 2
     assert main(["train", "--resume", str(out / "checkpoints" / "final.pt"), "--steps", "512", "--out", str(out),
                  "--no-progress"]) == 0
     onnx_path = tmp_path / "p.onnx"

@@ -76,6 +76,9 @@ def _train(args) -> int:
 
     out = Path(args.out)
     if args.resume:
+        if args.route or args.route_set:
+            raise UserError("--route and --route-set: not with --resume (a resumed run flies its checkpoint's planner "
+                            "settings; start a new run with --init-from to change them)")
         ckpt = Path(args.resume)
         if not ckpt.is_file():
             raise UserError(f"--resume {ckpt}: no such checkpoint file")

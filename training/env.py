@@ -259,7 +259,7 @@ class VectorAUVEnv:
     # -- stepping ------------------------------------------------------------------------
     def step(self, actions: np.ndarray):
         a = contract.clip_action(np.asarray(actions, dtype=np.float32).reshape(self.num_envs, contract.ACTION_DIM))
-        self.inputs[:, 0:2] = self._guard(a)
+        self.inputs[:, 0:2] = contract.clip_action(self._guard(a))  # the guard's brake is clipped too, as onboard
         for i, ep in enumerate(self.episodes):
             ep.inputs.append(self.inputs[i].copy())
         prev = self._out[:, self._c_true[:2]].copy()
