@@ -69,16 +69,21 @@ def _half_straight(policy, obs):
     return np.where(np.arange(len(obs))[:, None] % 2, [[1.0, 0.0]], policy.act_batch(obs)).astype(np.float32)
 
 
-def test_route_resume_rebuilds_the_planners(slalom, policy):
-    pool = [slalom, generate_world("piers", 700_124, 1)]
-    a = VectorAUVEnv("multi-target", 6, seed=3, r_c=0.0, route={}, worlds=pool)
+def test_route_resume_rebuilds_the_planners():
+    # a small world with 3 targets in order: the policy's vehicles reach their first target within
+    # 110 steps and the straight-ahead ones restart, so the replay passes changing targets and
+    # episodes that began at different steps
+    world = generate_world("rocks", 700_130, 3, extent=(60.0, 90.0))
+    policy = load_policy(DEFAULT_POLICY)
+    a = VectorAUVEnv(world, 6, seed=3, r_c=0.0, route={})
     obs, _ = a.reset()
     ended = 0
-    for _ in range(90):
+    for _ in range(110):
         obs, *_, info = a.step(_half_straight(policy, obs))
         ended += int(info["done"].sum())
-    assert ended > 0 and len({len(ep.inputs) for ep in a.episodes}) > 1  # episodes began at different steps
-    b = VectorAUVEnv("multi-target", 6, seed=99, r_c=0.0, route={}, worlds=pool)
+    assert ended > 0 and len({len(ep.inputs) for ep in a.episodes}) > 1
+    assert any(ep.target_index > 0 for ep in a.episodes)
+    b = VectorAUVEnv(world, 6, seed=99, r_c=0.0, route={})
     np.testing.assert_array_equal(b.load_state_dict(a.state_dict()), obs)
     for ra, rb in zip(a.routers, b.routers):  # the replay fed every planner what the sonars saw
         assert rb.tick == ra.tick and rb.replans == ra.replans
