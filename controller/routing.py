@@ -250,6 +250,13 @@ class RoutePlanner:
                     goal = (north + cfg.subgoal_m * math.cos(a), east + cfg.subgoal_m * math.sin(a))
         return goal
 
+    def look(self, sonar, north: float, east: float, psi: float, target) -> tuple[tuple[float, float], np.ndarray]:
+        """One tick as the policy sees it: (the goal to fly to, the ranges to show). The
+        controller, `mapless eval --route` and `mapless train --route` all call this, once per
+        control step."""
+        goal = self.step(sonar, north, east, psi, target)
+        return goal, self.policy_sonar(sonar, north, east, target)
+
     @property
     def unsticking(self) -> bool:
         """A stall was found within the last unstick_ticks ticks."""

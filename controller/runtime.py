@@ -572,8 +572,7 @@ class Controller:
                 self.policy.reset_state()  # the first tick after a failsafe: from a zero state
             goal, sonar = target, v.sonar
             if self.router is not None:
-                goal = self.router.step(v.sonar, est[0], est[1], est[2], target)  # the target, or a route's subgoal
-                sonar = self.router.policy_sonar(v.sonar, est[0], est[1], target)
+                goal, sonar = self.router.look(v.sonar, est[0], est[1], est[2], target)  # the target, or a route's subgoal
             obs = build_observation(sonar, est[0], est[1], est[2], est[3], est[4], est[5], goal[0], goal[1])
             problems = observation_problems(obs)
             if problems:

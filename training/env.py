@@ -35,6 +35,7 @@ import gymnasium as gym
 import numpy as np
 
 from mapless.controller import contract
+from mapless.controller.mission import scenario_fence
 from mapless.plant.batch import INPUT_NAMES, BatchPlant, substeps_per
 from mapless.plant.scenario import Scenario, load_scenario
 from mapless.training.reward import RewardScale, cos_heading_to_target, step_reward
@@ -152,12 +153,11 @@ class VectorAUVEnv:
         # subgoal) and ranges, and its reversing is guarded. The reward stays that of the true
         # target (with r_c = 0, Eq. 14 pays only arrival, collision and time), so the policy learns
         # to reach the target *through* the planner. None: the paper's setup (the target itself).
-        self.route = None if route is None else dict(route)
         self.routers = None
-        if self.route is not None:
+        if route is not None:
             from mapless.controller.routing import RoutePlanner, config_from
 
-            cfg = config_from(self.route)  # bad settings fail here, naming the parameter
+            cfg = config_from(route)  # bad settings fail here, naming the parameter
             self.routers = [RoutePlanner(cfg) for _ in range(self.num_envs)]
         self.seed(seed)
 
@@ -211,8 +211,6 @@ class VectorAUVEnv:
             self.episodes[i] = ep
             self.inputs[i] = self._input_row(ep, 0.0, 0.0)
             if self.routers is not None:
-                from mapless.controller.mission import scenario_fence
-
                 self.routers[i].reset()
                 self.routers[i].fence = scenario_fence(self._world(ep.world))
         poses = np.array([ep.pose for ep in episodes], dtype=np.float64).reshape(-1, 3)
@@ -235,9 +233,7 @@ class VectorAUVEnv:
         if self.routers is not None:
             sonar, tgt = sonar.copy(), tgt.copy()
             for k, i in enumerate(rows):
-                target = (tgt[k, 0], tgt[k, 1])
-                tgt[k] = self.routers[i].step(sonar[k], n[k], e[k], psi[k], target)
-                sonar[k] = self.routers[i].policy_sonar(sonar[k], n[k], e[k], target)
+                tgt[k], sonar[k] = self.routers[i].look(sonar[k], n[k], e[k], psi[k], (tgt[k, 0], tgt[k, 1]))
         obs = contract.build_observation(sonar, n, e, psi, u, v, r, tgt[:, 0], tgt[:, 1])
         return np.clip(obs, _OBS_LOW, _OBS_HIGH)
 

@@ -226,8 +226,7 @@ def run_block(spec: EvalSpec, setups: list[Setup], progress: Callable[[int], Non
             sonar = sonar.copy()
             for i, s in enumerate(state):
                 if s is not None:
-                    goals[i] = routers[i].step(sonar[i], n[i], e[i], psi[i], inputs[i, 4:6])
-                    sonar[i] = routers[i].policy_sonar(sonar[i], n[i], e[i], inputs[i, 4:6])
+                    goals[i], sonar[i] = routers[i].look(sonar[i], n[i], e[i], psi[i], inputs[i, 4:6])
         obs = contract.build_observation(sonar, n, e, psi, u, v, r, goals[:, 0], goals[:, 1])
         act = ctrl.act(obs)
         if routers is not None:
