@@ -51,10 +51,17 @@ and changes only the point the policy is asked to reach:
   seen clear with no return remembered near the stern;
 * stalls: a vehicle that has not moved `stall_m` in `stall_ticks` ticks sits on a fixed point of
   the policy; for `unstick_ticks` ticks it then sees its ranges as near the target and a goal
-  astern abeam.
+  astern abeam;
+* breach: when nothing above leaves a way, the memory holds the vehicle or the target shut in,
+  and part of that is smear (a mission's targets are reachable); the route then goes through
+  the weakest returns (`breach_cost`), for the sonars to look at from close by;
+* tracker: a policy that makes under `track_progress_m` of headway along the route in
+  `track_after_ticks` ticks is not flying it (a channel or a corner it shies from); a slow
+  pure-pursuit loop then flies the route (`command`) while the water is confined and it gets on.
 
-One planner flies one vehicle (`step`, `policy_sonar` and `guard` once per control tick with
-that tick's sonar ranges and pose estimate); `mapless eval --route` runs one per lane and the
+One planner flies one vehicle (`look` and `command` once per control tick with that tick's
+sonar ranges and pose estimate; training applies `guard` instead of `command`, so that the
+policy's own action is the one applied); `mapless eval --route` runs one per lane and the
 controller one; docs/routing.md has the measurements. It uses
 numpy and scipy only: it runs onboard. Nothing here learns; the parameters were set on
 generated worlds with seeds 700000+ (never the suite's 900000+ or the bundled scenarios).
@@ -105,6 +112,17 @@ class RouteConfig:
     gap_cost: float = 12.0  # > 0: one plan with narrow_inflate_m, a gap narrower than 2 x inflate_m costing up to this much more per metre (0: tried only when nothing else is left)
     shore_run_m: float = 20.0  # returns running this far straight away from the fence: a wall from the shore (0: off; docs/routing.md)
     shore_proof: bool = True  # ... assumed only once a wall has been seen standing on the shore in this mission (False: from the start)
+    breach_cost: float = 10.0  # no route at all: one through the weakest returns, each this many metres dearer per count of evidence (0: off)
+    track_after_ticks: int = 40  # progress along the route over this many ticks (0: never track) ...
+    track_progress_m: float = 8.0  # ... under this (route cost-metres; metres in clear sight of the target): the tracker flies ...
+    track_min_ticks: int = 10  # ... for at least this many ticks, and on (up to track_ticks) while it makes headway ...
+    track_ticks: int = 120
+    track_narrow_m: float = 8.0  # ... with a sonar reading under this (a channel the policy turns back from) ...
+    track_near_m: float = 15.0  # ... or the target nearer than this (one the policy circles)
+    track_surge: float = 0.3  # the tracker's surge command with open water ahead (about 1 m/s in still water) ...
+    track_slow_m: float = 10.0  # ... down to a third of it as the nearest forward range falls from this to track_stop_m
+    track_lookahead_m: float = 5.0  # ... aimed at the route's point this far ahead (the target when in clear sight)
+    track_stop_m: float = 3.0  # ... and no surge while a forward sonar (+-30 deg) reads under this
 
     def __post_init__(self):
         for f in fields(self):
@@ -219,11 +237,22 @@ class RoutePlanner:
         self.target = None
         self._route = None  # (window (i0, j0, h, w), predecessors, cost-to-go) of the last plan
         self._path = None  # the route being flown: cells from the vehicle to the target
-        self._last_resort = False  # the last plan is the last resort's (step 8)
+        self._last_resort = False  # the last plan is the last resort's (step 8) or a breach's
+        self.breaches = 0  # plans through the weakest returns (no route otherwise)
+        self._breach = False  # the last plan is a breach's
         self._planned_tick = -10**9
         self._trail = deque()  # the last stall_ticks + 1 positions
         self._unstick_until = -1
         self.unsticks = 0
+        self._credit = deque()  # progress per tick along the route, the last track_after_ticks ticks
+        self._prev_pos = None
+        self._track_target = None
+        self._track_until = -1
+        self._track_from = -1
+        self.tracks = 0  # times the tracker took over from the policy
+        self.tracked_ticks = 0  # ticks it flew
+        self._aim = None  # the tracker's aim point this tick (None: it does not fly)
+        self._front_m = math.inf  # the nearest forward (+-30 deg) range this tick
 
     # -- one tick ---------------------------------------------------------------------------
     def step(self, sonar, north: float, east: float, psi: float, target) -> tuple[float, float]:
@@ -248,7 +277,117 @@ class RoutePlanner:
                 if abs(b) > math.radians(100):
                     a = psi + math.copysign(math.pi / 2, b)
                     goal = (north + cfg.subgoal_m * math.cos(a), east + cfg.subgoal_m * math.sin(a))
+        if cfg.track_after_ticks > 0:
+            self._update_track(sonar, float(north), float(east))
         return goal
+
+    # -- the tracker: when the policy does not fly the route ----------------------------------
+    @property
+    def tracking(self) -> bool:
+        """The tracker flies the vehicle this tick (command() replaces the policy's action)."""
+        return self._aim is not None
+
+    def _to_go(self, north: float, east: float) -> float | None:
+        """Cost-to-go from a point: the last plan's (route cost-metres) while a route is flown,
+        the straight distance while the target is in clear sight (None: off the plan)."""
+        if not self.using_route:
+            return math.hypot(self.target[0] - north, self.target[1] - east)
+        if self._route is None:
+            return None
+        (i0, j0, h, w), _, to_go = self._route
+        i, j = self._cell(north, east)
+        i, j = i - i0, j - j0
+        if not (0 <= i < h and 0 <= j < w):
+            return None
+        v = float(to_go[i * w + j])
+        return v if math.isfinite(v) else None
+
+    def _update_track(self, sonar, north: float, east: float) -> None:
+        """Watch the progress along the route, and hand the vehicle to the tracker when it stops.
+
+        The wall-shy policy will not fly a channel much narrower than 20 m, nor close on a target
+        in a corner: it circles or holds station short of it while the route runs on. Each tick
+        is credited with the fall of the cost-to-go from the last position to this one, both on
+        the current plan (route cost-metres, at least a metre per metre flown along it; the
+        straight distance while the target is in clear sight), so a route that turns round at a
+        dead end found late costs one tick's credit, not the way back. A policy flying the route
+        earns about a metre a tick; one that earns under `track_progress_m` in
+        `track_after_ticks` ticks is not flying it, and the tracker flies the route instead,
+        slowly (command()), for `track_ticks` ticks and then on while a sonar reads under
+        `track_narrow_m` (in a channel the policy would turn back from)."""
+        cfg = self.cfg
+        s = np.asarray(sonar, dtype=np.float64)
+        s = np.where(np.isfinite(s) & (s > 0), s, SONAR_RANGE_M)
+        self._front_m = float(s[np.abs(np.degrees(_BEARINGS)) <= 30.0 + 1e-9].min())
+        if self._track_target != self.target:
+            self._credit.clear()  # a new target: progress counts from here, and the policy flies
+            self._track_until, self._track_target, self._prev_pos = -1, self.target, None
+        credit = 0.0
+        if self._prev_pos is not None:
+            then, now = self._to_go(*self._prev_pos), self._to_go(north, east)
+            if then is not None and now is not None:
+                credit = then - now
+        self._prev_pos = (north, east)
+        self._credit.append(credit)
+        if len(self._credit) > cfg.track_after_ticks:
+            self._credit.popleft()
+        confined = float(s.min()) < cfg.track_narrow_m or math.hypot(
+            self.target[0] - north, self.target[1] - east) < cfg.track_near_m
+        if self.tick < self._track_until:
+            flown = self.tick - self._track_from
+            if flown >= cfg.track_min_ticks and not (confined and sum(list(self._credit)[-10:]) > 0):
+                self._track_until = self.tick  # open water again, or no headway: the policy flies
+        elif self._track_until >= 0:
+            self._track_until = -1  # its time is up: the policy gets a whole window before it comes back
+            self._credit.clear()
+        elif confined and len(self._credit) >= cfg.track_after_ticks and sum(self._credit) < cfg.track_progress_m:
+            # in open water a policy without headway is turning round (a dead end found, a
+            # target astern at the start), which it does faster than the tracker
+            self._track_from, self._track_until = self.tick, self.tick + cfg.track_ticks
+            self.tracks += 1
+            self._credit.clear()
+        self._aim = self._track_aim(north, east) if self.tick < self._track_until else None
+        if self._aim is not None:
+            self.tracked_ticks += 1
+
+    def _track_aim(self, north: float, east: float):
+        """The tracker's aim: the target in clear sight, else the route's farthest point within
+        track_lookahead_m that is in clear sight, and at least the one after the vehicle's own
+        cell (beside a wall the vehicle sits in the inflation, and its route may leap from there
+        to the target); None: no route."""
+        if not self.using_route:
+            return self.target
+        path = self._path
+        if not path or len(path) < 2 or self._breach:
+            return None  # a breach is for the sonars to look at from close by, not to fly into
+        c = self.cfg.cell_m
+        aim = None
+        for k in range(1, len(path)):
+            cell = path[k]
+            p = self.target if k == len(path) - 1 else (
+                self.origin[0] + (cell[0] + 0.5) * c, self.origin[1] + (cell[1] + 0.5) * c)
+            if aim is not None and (math.hypot(p[0] - north, p[1] - east) > self.cfg.track_lookahead_m
+                                    or not self._line_clear((north, east), p)):
+                break
+            aim = p
+        return aim
+
+    def command(self, action, north: float, east: float, psi: float, u: float) -> np.ndarray:
+        """The action to apply this tick: the tracker's while it flies (see _update_track),
+        else the policy's, guarded (guard()). A pure-pursuit heading loop on the aim point: turn
+        on the spot while it lies more than 60 deg off the bow, else `track_surge` scaled by
+        the cosine of the error, none while a forward sonar reads under `track_stop_m`."""
+        if self._aim is None:
+            return self.guard(action, north, east, psi, u)
+        err = math.atan2(self._aim[1] - east, self._aim[0] - north) - psi
+        err = (err + math.pi) % (2 * math.pi) - math.pi
+        yaw = max(-1.0, min(1.0, err / math.radians(20.0)))
+        cfg = self.cfg
+        surge = 0.0
+        if abs(err) < math.radians(60.0) and self._front_m >= cfg.track_stop_m:
+            slow = (self._front_m - cfg.track_stop_m) / max(cfg.track_slow_m - cfg.track_stop_m, 1e-6)
+            surge = cfg.track_surge * math.cos(err) * min(1.0, max(1.0 / 3.0, slow))
+        return np.array([surge, yaw], dtype=np.float64)
 
     def look(self, sonar, north: float, east: float, psi: float, target) -> tuple[tuple[float, float], np.ndarray]:
         """One tick as the policy sees it: (the goal to fly to, the ranges to show). The
@@ -574,7 +713,7 @@ class RoutePlanner:
         cfg = self.cfg
         self.replans += 1
         self._planned_tick = self.tick
-        self._last_resort = False
+        self._last_resort = self._breach = False
         goal = self._cell(*target)
         m = int(math.ceil(cfg.window_margin_m / cfg.cell_m))
         i0 = max(0, min(here[0], goal[0]) - m)
@@ -700,6 +839,19 @@ class RoutePlanner:
             # on `training` (bars; targets near them) a last-resort route cost time-outs
             to_go, pred, found = attempt(cfg.last_inflate_m, False, last=True)
             self._last_resort = found
+        if not found and cfg.breach_cost > 0:
+            # still no way: the memory holds the vehicle or the target shut in, and the world
+            # has a way (a mission's targets are reachable), so some of what shuts them in is
+            # smear: arcs of returns seen from afar across a gap. The route goes through the
+            # weakest of it, every cell open but each return's cell dearer by its evidence (its
+            # returns less its clear looks, `breach_cost` metres each): flying there, the sonars
+            # see the gap from close by and take the smear back, or confirm the wall, which then
+            # costs more, and the next plan tries elsewhere
+            margin = np.maximum(self.occ[i0:i1, j0:j1] - self.free[i0:i1, j0:j1], 0)
+            to_go, pred = self._solve(~fence_wall, cost + cfg.breach_cost * margin, g)
+            found = bool(np.isfinite(to_go.reshape(h, w)[near]).any())
+            self._last_resort = self._breach = found
+            self.breaches += found
         self._route = ((i0, j0, h, w), pred, to_go)
 
     def _solve(self, free, cost, g):

@@ -286,7 +286,8 @@ class Controller:
             "reached": float(len(self.mission.reached)),
             "dist_m": float(self._target_distance()),
             "failsafe": float(len(self.failsafe.active)),
-            "route": float(self.router.using_route) if self.router is not None else -1.0,
+            # 0: flying at the target, 1: at a route's subgoal, 2: the tracker flies the route; -1: no planner
+            "route": (2.0 if self.router.tracking else float(self.router.using_route)) if self.router is not None else -1.0,
         }
         for name, value in values.items():
             self.gcs.mav.named_value_float_send(ms, name.encode(), value if math.isfinite(value) else -1.0)
@@ -572,7 +573,11 @@ class Controller:
                 self.policy.reset_state()  # the first tick after a failsafe: from a zero state
             goal, sonar = target, v.sonar
             if self.router is not None:
+                tracks = self.router.tracks
                 goal, sonar = self.router.look(v.sonar, est[0], est[1], est[2], target)  # the target, or a route's subgoal
+                if self.router.tracks > tracks:
+                    secs = self.router.cfg.track_after_ticks * CONTROL_PERIOD_S
+                    self.log(f"route: no progress in {secs:.0f} s, the tracker flies", status=True)
             obs = build_observation(sonar, est[0], est[1], est[2], est[3], est[4], est[5], goal[0], goal[1])
             problems = observation_problems(obs)
             if problems:
@@ -584,7 +589,8 @@ class Controller:
                     reasons["action"] = "the policy returned a non-finite action"
                 else:
                     if self.router is not None:
-                        action = self.router.guard(action, est[0], est[1], est[2], est[3])  # no backing into a remembered return
+                        # the tracker's action while it flies, else the policy's with no backing into a remembered return
+                        action = self.router.command(action, est[0], est[1], est[2], est[3])
                     surge, yaw = float(action[0]), float(action[1])
                     self.last_action = action
         if reasons and not self.mission.active:
@@ -773,7 +779,8 @@ class Controller:
             "lockstep": self.cfg.lockstep,
             **s,
             "route": ({"used_ticks": self.router.route_ticks, "replans": self.router.replans,
-                       "unsticks": self.router.unsticks}
+                       "unsticks": self.router.unsticks, "tracks": self.router.tracks,
+                       "tracked_ticks": self.router.tracked_ticks}
                       if self.router is not None else None),
             "failsafe_engaged": self.failsafe.engaged_count,
             "failsafe_history": [{"t": t, "kind": k, "text": x} for t, k, x in self.failsafe.history],

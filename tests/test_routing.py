@@ -235,7 +235,7 @@ def test_a_gap_narrower_than_twice_the_inflation_is_still_a_way():
     walls = [(-60.0, 18.0), (28.0, 120.0)]
     target = (30.0, 23.0)
     fence = (-40.0, 60.0, -45.0, 85.0)
-    wide = RoutePlanner(RouteConfig(narrow_inflate_m=0.0, last_inflate_m=0.0), fence=fence)
+    wide = RoutePlanner(RouteConfig(narrow_inflate_m=0.0, last_inflate_m=0.0, breach_cost=0.0), fence=fence)
     narrow = RoutePlanner(RouteConfig(narrow_inflate_m=3.0), fence=fence)
     for rp in (wide, narrow):
         _drive_along(rp, walls, target, east=(-35.0, 76.0))
@@ -456,7 +456,7 @@ def test_a_vehicle_cut_off_in_a_slip_takes_a_gap_the_smear_closed():
     The last resort (`last_inflate_m`) takes the gap."""
     routes = {}
     for last in (0.0, 2.5):
-        rp, cell = _slip(RouteConfig(last_inflate_m=last))
+        rp, cell = _slip(RouteConfig(last_inflate_m=last, breach_cost=0.0 if last == 0.0 else 10.0))
         rp._plan(cell(50.0, 10.0), (10.0, 90.0))
         routes[last] = rp._trace(cell(50.0, 10.0))
     assert routes[0.0] is None  # no route: cut off
@@ -475,7 +475,7 @@ def test_the_last_resort_sees_through_a_smear_seen_clear_nearly_as_often_but_not
     without the last resort, the ranges are as measured again."""
     routes = {}
     for ratio in (0.0, 1.5):
-        rp, cell = _slip(RouteConfig(last_wall_ratio=ratio), pier_clear=2)
+        rp, cell = _slip(RouteConfig(last_wall_ratio=ratio, breach_cost=0.0), pier_clear=2)
         for n in (50.0, 52.0):
             rp.occ[cell(n, 20.0)], rp.free[cell(n, 20.0)] = 4, 5  # a hole in the pier's face
         for e in (4.0, 6.0):

@@ -238,7 +238,9 @@ class VectorAUVEnv:
         return np.clip(obs, _OBS_LOW, _OBS_HIGH)
 
     def _guard(self, actions: np.ndarray) -> np.ndarray:
-        """The route planner's reversing guard on the actions (as the controller applies it)."""
+        """The route planner's reversing guard on the actions (as the controller applies it).
+        Its tracker (RoutePlanner.command) never flies here: PPO must apply the policy's own
+        action, and an episode the tracker would have rescued onboard is the policy's failure."""
         if self.routers is None:
             return actions
         n, e, psi, u = (self._out[:, c] for c in self._c_ins[:4])

@@ -44,6 +44,7 @@ class EpisodeResult:
     seed: int = 0
     optimum_m: float | None = None  # map-aware optimum of this episode's route, when computed
     trajectory: np.ndarray | None = None  # (steps + 1, 2) north, east, when recorded
+    tracked_steps: int | None = None  # through the route planner: steps its tracker flew, not the controller
 
     def to_dict(self, with_trajectory: bool = False) -> dict:
         d = {
@@ -61,6 +62,8 @@ class EpisodeResult:
         }
         if self.optimum_m is not None:
             d["optimum_m"] = self.optimum_m
+        if self.tracked_steps is not None:
+            d["tracked_steps"] = self.tracked_steps
         if with_trajectory and self.trajectory is not None:
             d["trajectory"] = np.round(self.trajectory, 3).tolist()
         return d
@@ -138,6 +141,11 @@ def summarize(results: Sequence[EpisodeResult], optimum_m: float | None = None, 
         "targets_reached_mean": _mean(r.targets_reached for r in results),
         "n_targets": n_targets,
     }
+    tracked = [r for r in results if r.tracked_steps is not None]
+    if tracked:
+        # through the route planner: the share of all steps its tracker flew instead of the controller
+        out["tracked_step_share"] = sum(r.tracked_steps for r in tracked) / max(1, sum(r.steps for r in tracked))
+        out["tracked_episodes"] = sum(1 for r in tracked if r.tracked_steps > 0)
     # the map-aware optimum and each episode's distance as a ratio to it
     ratios = []
     if optimum_m is not None and math.isfinite(optimum_m) and optimum_m > 0:
@@ -197,6 +205,9 @@ def format_summary(s: dict) -> str:
         f"min clearance     {num(s['min_clearance_m'], 'm', '{:.3f}')} (mean of episode minima {num(s['mean_min_clearance_m'], 'm', '{:.2f}')})",
         f"targets reached   {num(s['targets_reached_mean'], targets_unit)}",
     ]
+    if s.get("tracked_step_share") is not None:
+        lines.append(f"route tracker     flew {100 * s['tracked_step_share']:.1f} % of the steps, in {s['tracked_episodes']} "
+                     f"of {s['episodes']} episodes (the controller flew the rest)")
     if s.get("optimum_m"):
         r = s.get("distance_ratio_to_optimum")
         lines.append(f"optimum route     {s['optimum_m']:.2f} m (map-aware, clearance {s.get('optimum_clearance_m', 0.5):g} m)"

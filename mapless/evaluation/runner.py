@@ -162,6 +162,7 @@ class _Lane:
     leg_time: list = field(default_factory=list)
     leg_dist: list = field(default_factory=list)
     traj: list | None = None
+    tracked: int | None = None  # steps the route planner's tracker flew (None: no planner)
 
 
 # ---------------------------------------------------------------------------- one block ---
@@ -233,7 +234,8 @@ def run_block(spec: EvalSpec, setups: list[Setup], progress: Callable[[int], Non
             act = np.array(act, dtype=np.float64)
             for i, s in enumerate(state):
                 if s is not None:
-                    act[i] = routers[i].guard(act[i], n[i], e[i], psi[i], u[i])
+                    act[i] = routers[i].command(act[i], n[i], e[i], psi[i], u[i])
+                    s.tracked = (s.tracked or 0) + int(routers[i].tracking)
         inputs[:, 0:2] = contract.clip_action(act)
         for i, s in enumerate(state):
             if s is None:
@@ -303,6 +305,7 @@ def _result(spec: EvalSpec, s: _Lane, outcome: str, min_clearance: float) -> Epi
         targets=[tuple(t) for t in setup.targets],
         seed=setup.seed,
         trajectory=np.asarray(s.traj) if s.traj is not None else None,
+        tracked_steps=s.tracked,
     )
     return res
 

@@ -56,7 +56,7 @@ SUMMARY_KEYS = (  # what the JSON keeps per family and controller (metrics.summa
     "episodes", "success_rate", "collision_rate", "timeout_rate", "success_ci95", "collision_ci95", "timeout_ci95",
     "successes", "collisions", "timeouts", "targets_reached_mean", "n_targets", "distance_ratio_to_optimum",
     "mean_distance_m", "std_distance_m", "mean_time_s", "std_time_s", "optimum_m", "min_clearance_m",
-    "mean_min_clearance_m", "per_target",
+    "mean_min_clearance_m", "per_target", "tracked_step_share", "tracked_episodes",
 )
 
 
