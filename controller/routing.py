@@ -122,7 +122,7 @@ class RouteConfig:
     track_surge: float = 0.3  # the tracker's surge command with open water ahead (about 1 m/s in still water) ...
     track_slow_m: float = 10.0  # ... down to a third of it as the nearest forward range falls from this to track_stop_m
     track_lookahead_m: float = 5.0  # ... aimed at the route's point this far ahead (the target when in clear sight)
-    track_stop_m: float = 3.0  # ... and no surge while a forward sonar (+-30 deg) reads under this
+    track_stop_m: float = 3.0  # ... and hands back to the policy when a forward sonar (+-30 deg) reads under this
 
     def __post_init__(self):
         for f in fields(self):
@@ -253,6 +253,8 @@ class RoutePlanner:
         self.tracked_ticks = 0  # ticks it flew
         self._aim = None  # the tracker's aim point this tick (None: it does not fly)
         self._front_m = math.inf  # the nearest forward (+-30 deg) range this tick
+        self._open_side = 1.0  # the side with more sonar room this tick (+1 starboard, -1 port)
+        self._turn = 0.0  # the side the tracker turns a goal astern through (0: none yet)
 
     # -- one tick ---------------------------------------------------------------------------
     def step(self, sonar, north: float, east: float, psi: float, target) -> tuple[float, float]:
@@ -319,6 +321,7 @@ class RoutePlanner:
         s = np.asarray(sonar, dtype=np.float64)
         s = np.where(np.isfinite(s) & (s > 0), s, SONAR_RANGE_M)
         self._front_m = float(s[np.abs(np.degrees(_BEARINGS)) <= 30.0 + 1e-9].min())
+        self._open_side = 1.0 if s[_BEARINGS > 0].sum() >= s[_BEARINGS < 0].sum() else -1.0  # +1: starboard
         if self._track_target != self.target:
             self._credit.clear()  # a new target: progress counts from here, and the policy flies
             self._track_until, self._track_target, self._prev_pos = -1, self.target, None
@@ -335,12 +338,17 @@ class RoutePlanner:
             self.target[0] - north, self.target[1] - east) < cfg.track_near_m
         if self.tick < self._track_until:
             flown = self.tick - self._track_from
-            if flown >= cfg.track_min_ticks and not (confined and sum(list(self._credit)[-10:]) > 0):
+            if self._front_m < cfg.track_stop_m:
+                # a return close ahead that the memory did not hold: the policy, which avoids what
+                # it sees, flies (held at the stop, the tracker was drifted onto a bar by the current)
+                self._track_until = self.tick
+            elif flown >= cfg.track_min_ticks and not (confined and sum(list(self._credit)[-10:]) > 0):
                 self._track_until = self.tick  # open water again, or no headway: the policy flies
         elif self._track_until >= 0:
             self._track_until = -1  # its time is up: the policy gets a whole window before it comes back
             self._credit.clear()
-        elif confined and len(self._credit) >= cfg.track_after_ticks and sum(self._credit) < cfg.track_progress_m:
+        elif (confined and self._front_m >= cfg.track_stop_m and len(self._credit) >= cfg.track_after_ticks
+              and sum(self._credit) < cfg.track_progress_m):
             # in open water a policy without headway is turning round (a dead end found, a
             # target astern at the start), which it does faster than the tracker
             self._track_from, self._track_until = self.tick, self.tick + cfg.track_ticks
@@ -375,16 +383,26 @@ class RoutePlanner:
     def command(self, action, north: float, east: float, psi: float, u: float) -> np.ndarray:
         """The action to apply this tick: the tracker's while it flies (see _update_track),
         else the policy's, guarded (guard()). A pure-pursuit heading loop on the aim point: turn
-        on the spot while it lies more than 60 deg off the bow, else `track_surge` scaled by
-        the cosine of the error, none while a forward sonar reads under `track_stop_m`."""
+        on the spot while it lies more than 60 deg off the bow (through the side with more room
+        when it lies astern), else `track_surge` scaled by the cosine of the error and slowed as
+        the nearest forward range falls towards `track_stop_m` (under it the policy flies)."""
         if self._aim is None:
             return self.guard(action, north, east, psi, u)
         err = math.atan2(self._aim[1] - east, self._aim[0] - north) - psi
         err = (err + math.pi) % (2 * math.pi) - math.pi
+        if abs(err) > math.radians(100.0):
+            # the aim lies astern: turn through the side with more room (the sonars' sum), not
+            # the bow through the nearer return (on `training`, under the current, turning the
+            # short way swung the bow to 4 m off a bar and left the policy there to crash); the
+            # side is kept until the aim is off the bow, or the room would swing it back
+            self._turn = self._turn or self._open_side
+            err = math.copysign(abs(err), self._turn)
+        else:
+            self._turn = 0.0
         yaw = max(-1.0, min(1.0, err / math.radians(20.0)))
         cfg = self.cfg
         surge = 0.0
-        if abs(err) < math.radians(60.0) and self._front_m >= cfg.track_stop_m:
+        if abs(err) < math.radians(60.0):
             slow = (self._front_m - cfg.track_stop_m) / max(cfg.track_slow_m - cfg.track_stop_m, 1e-6)
             surge = cfg.track_surge * math.cos(err) * min(1.0, max(1.0 / 3.0, slow))
         return np.array([surge, yaw], dtype=np.float64)

@@ -112,24 +112,43 @@ def test_a_policy_on_its_way_is_never_tracked():
     assert rp.tracks == 0 and not rp.tracking
 
 
-def test_the_tracker_turns_on_the_spot_stops_short_of_a_return_and_hands_back_at_a_new_target():
+def test_the_tracker_turns_on_the_spot_slows_near_a_return_and_hands_back():
     cfg = RouteConfig(track_after_ticks=10, stall_ticks=0)
     rp = RoutePlanner(cfg)
     _hold(rp, cfg.track_after_ticks, (0.0, 100.0))  # abeam to starboard
     assert rp.tracking
     surge, yaw = rp.command(np.zeros(2), 0.0, 0.0, 0.0, 0.0)
     assert surge == 0.0 and yaw == pytest.approx(1.0)  # 90 deg off: turn on the spot, to starboard
-    blocked = FREE.copy()
-    blocked[4] = cfg.track_stop_m - 0.5  # a return just ahead of the bow
-    rp.step(blocked, 0.0, 0.0, math.radians(90.0), (0.0, 100.0))  # now facing it
+    near = NARROW.copy()
+    near[4] = 0.5 * (cfg.track_stop_m + cfg.track_slow_m)  # ahead, half way from the stop to the slow range
+    rp.step(near, 0.0, 0.0, math.radians(90.0), (0.0, 100.0))  # now facing the target
     surge, yaw = rp.command(np.zeros(2), 0.0, 0.0, math.radians(90.0), 0.0)
-    assert surge == 0.0 and yaw == pytest.approx(0.0)
-    near = FREE.copy()
-    near[4] = 0.5 * (cfg.track_stop_m + cfg.track_slow_m)  # half way from the stop to the slow range
-    rp.step(near, 0.0, 0.0, math.radians(90.0), (0.0, 100.0))
-    assert rp.command(np.zeros(2), 0.0, 0.0, math.radians(90.0), 0.0)[0] == pytest.approx(0.5 * cfg.track_surge)
-    rp.step(FREE, 0.0, 0.0, 0.0, (50.0, 50.0))  # the next target
-    assert not rp.tracking
+    assert surge == pytest.approx(0.5 * cfg.track_surge) and yaw == pytest.approx(0.0)
+    blocked = NARROW.copy()
+    blocked[4] = cfg.track_stop_m - 0.5  # a return close ahead that the memory did not hold
+    rp.step(blocked, 0.0, 0.0, math.radians(90.0), (0.0, 100.0))
+    policy = np.array([0.4, -1.0])
+    assert not rp.tracking and np.array_equal(rp.command(policy, 0.0, 0.0, math.radians(90.0), 0.0), policy)
+    again = RoutePlanner(cfg)
+    _hold(again, cfg.track_after_ticks, (0.0, 100.0))
+    assert again.tracking
+    again.step(NARROW, 0.0, 0.0, 0.0, (50.0, 50.0))  # the next target: the policy flies
+    assert not again.tracking
+
+
+def test_a_goal_astern_is_turned_to_through_the_side_with_more_room():
+    cfg = RouteConfig(track_after_ticks=10, stall_ticks=0)
+    for port, starboard, side in ((5.0, 20.0, 1.0), (20.0, 5.0, -1.0)):
+        sonar = np.where(np.asarray(contract.SONAR_BEARING_DEG) < 0, port, starboard)
+        rp = RoutePlanner(cfg)
+        target = (-100.0, 1.0)  # astern, a little to starboard: the short turn is to starboard
+        _hold(rp, cfg.track_after_ticks, target, sonar=sonar)
+        assert rp.tracking
+        surge, yaw = rp.command(np.zeros(2), 0.0, 0.0, 0.0, 0.0)
+        assert surge == 0.0 and yaw == pytest.approx(side)
+        # the side is kept through the turn, while the room swings round
+        rp.step(sonar[::-1], 0.0, 0.0, math.radians(-20.0 * side), target)
+        assert rp.command(np.zeros(2), 0.0, 0.0, math.radians(-20.0 * side), 0.0)[1] == pytest.approx(side)
 
 
 def test_the_tracker_flies_on_in_narrow_water_and_near_the_target_while_it_gets_on():
@@ -163,10 +182,24 @@ def test_a_target_in_a_corner_is_reached_with_the_tracker():
     from test_routing import _world
 
     scn = _world([], start=(60.0, 70.0, 90.0), target=(6.0, 134.0), max_steps=400)
-    outcomes = {}
+    from mapless.evaluation.metrics import summarize
+
+    outcomes, results = {}, {}
     for after in (0, RouteConfig().track_after_ticks):
         spec = EvalSpec(scn, policy=str(DEFAULT_POLICY), route={"track_after_ticks": after}, episodes=4, seed=0,
                         optimum=False)
-        outcomes[after] = [r.outcome for r in run_block(spec, episode_setups(spec))]
-    assert outcomes[RouteConfig().track_after_ticks] == ["success"] * 4
+        results[after] = run_block(spec, episode_setups(spec))
+        outcomes[after] = [r.outcome for r in results[after]]
+    on = RouteConfig().track_after_ticks
+    assert outcomes[on] == ["success"] * 4
     assert outcomes[0].count("success") < 4, "the policy alone now reaches the corner: pick a harder one"
+    # mapless eval counts the tracker's steps: none with it off, some in every episode it rescued
+    assert all(r.tracked_steps == 0 for r in results[0])
+    rescued = [r for r, before in zip(results[on], outcomes[0]) if before != "success"]
+    assert rescued and all(0 < r.tracked_steps < r.steps for r in rescued)
+    s = summarize(results[on])
+    assert s["tracked_step_share"] == pytest.approx(sum(r.tracked_steps for r in results[on]) / sum(r.steps for r in results[on]))
+    assert s["tracked_episodes"] >= len(rescued)
+    spec = EvalSpec(scn, policy=str(DEFAULT_POLICY), episodes=1, seed=0, optimum=False)
+    alone = run_block(spec, episode_setups(spec))
+    assert alone[0].tracked_steps is None and "tracked_step_share" not in summarize(alone)

@@ -462,6 +462,11 @@ def format_table(doc: dict) -> str:
     widths = [max(len(r[k]) for r in rows) for k in range(len(rows[0]))]
     lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() for r in rows]
     lines.insert(1, "  ".join("-" * w for w in widths))
+    for n in names:
+        share = doc["results"][n].get("all", {}).get("tracked_step_share")
+        if share is not None:
+            lines.append(f"{n}: the route planner's tracker flew {100 * share:.2f} % of the steps "
+                         f"(in {doc['results'][n]['all'].get('tracked_episodes')} episodes)")
     return "\n".join(lines)
 
 
