@@ -55,9 +55,10 @@ and changes only the point the policy is asked to reach:
 * breach: when nothing above leaves a way, the memory holds the vehicle or the target shut in,
   and part of that is smear (a mission's targets are reachable); the route then goes through
   the weakest returns (`breach_cost`), for the sonars to look at from close by;
-* tracker: a policy that makes under `track_progress_m` of headway along the route in
-  `track_after_ticks` ticks is not flying it (a channel or a corner it shies from); a slow
-  pure-pursuit loop then flies the route (`command`) while the water is confined and it gets on.
+* tracker (an option, off by default): a policy that makes under `track_progress_m` of headway
+  along the route in `track_after_ticks` ticks is not flying it (a channel or a corner it shies
+  from); a slow pure-pursuit loop then flies the route (`command`) while the water is confined
+  and it gets on.
 
 One planner flies one vehicle (`look` and `command` once per control tick with that tick's
 sonar ranges and pose estimate; training applies `guard` instead of `command`, so that the
@@ -113,7 +114,7 @@ class RouteConfig:
     shore_run_m: float = 20.0  # returns running this far straight away from the fence: a wall from the shore (0: off; docs/routing.md)
     shore_proof: bool = True  # ... assumed only once a wall has been seen standing on the shore in this mission (False: from the start)
     breach_cost: float = 10.0  # no route at all: one through the weakest returns, each this many metres dearer per count of evidence (0: off)
-    track_after_ticks: int = 40  # progress along the route over this many ticks (0: never track) ...
+    track_after_ticks: int = 0  # headway along the route over this many ticks (0, the default: never track; 40 tried) ...
     track_progress_m: float = 8.0  # ... under this (route cost-metres; metres in clear sight of the target): the tracker flies ...
     track_min_ticks: int = 10  # ... for at least this many ticks, and on (up to track_ticks) while it makes headway ...
     track_ticks: int = 120
@@ -314,9 +315,12 @@ class RoutePlanner:
         straight distance while the target is in clear sight), so a route that turns round at a
         dead end found late costs one tick's credit, not the way back. A policy flying the route
         earns about a metre a tick; one that earns under `track_progress_m` in
-        `track_after_ticks` ticks is not flying it, and the tracker flies the route instead,
-        slowly (command()), for `track_ticks` ticks and then on while a sonar reads under
-        `track_narrow_m` (in a channel the policy would turn back from)."""
+        `track_after_ticks` ticks is not flying it. When the water is also confined (a sonar
+        under `track_narrow_m`, or the target nearer than `track_near_m`: in open water a policy
+        without headway is turning round, which it does faster) and nothing is close ahead, the
+        tracker flies the route instead, slowly (command()): at least `track_min_ticks` ticks,
+        then on while the water is confined and it makes headway, up to `track_ticks`; a return
+        closer ahead than `track_stop_m` hands back at once. The docs: docs/routing.md step 13."""
         cfg = self.cfg
         s = np.asarray(sonar, dtype=np.float64)
         s = np.where(np.isfinite(s) & (s > 0), s, SONAR_RANGE_M)
@@ -336,26 +340,29 @@ class RoutePlanner:
             self._credit.popleft()
         confined = float(s.min()) < cfg.track_narrow_m or math.hypot(
             self.target[0] - north, self.target[1] - east) < cfg.track_near_m
+        aim = self._track_aim(north, east)
         if self.tick < self._track_until:
             flown = self.tick - self._track_from
-            if self._front_m < cfg.track_stop_m:
+            if self._front_m < cfg.track_stop_m or aim is None:
                 # a return close ahead that the memory did not hold: the policy, which avoids what
-                # it sees, flies (held at the stop, the tracker was drifted onto a bar by the current)
+                # it sees, flies (held at the stop, the tracker was drifted onto a bar by the
+                # current); or no route to fly (a breach, or none)
                 self._track_until = self.tick
-            elif flown >= cfg.track_min_ticks and not (confined and sum(list(self._credit)[-10:]) > 0):
+            elif flown >= cfg.track_min_ticks and not (
+                    confined and sum(list(self._credit)[-cfg.track_min_ticks:]) > 0):
                 self._track_until = self.tick  # open water again, or no headway: the policy flies
         elif self._track_until >= 0:
             self._track_until = -1  # its time is up: the policy gets a whole window before it comes back
             self._credit.clear()
-        elif (confined and self._front_m >= cfg.track_stop_m and len(self._credit) >= cfg.track_after_ticks
-              and sum(self._credit) < cfg.track_progress_m):
-            # in open water a policy without headway is turning round (a dead end found, a
-            # target astern at the start), which it does faster than the tracker
+        elif (confined and aim is not None and self._front_m >= cfg.track_stop_m
+              and len(self._credit) >= cfg.track_after_ticks and sum(self._credit) < cfg.track_progress_m):
             self._track_from, self._track_until = self.tick, self.tick + cfg.track_ticks
             self.tracks += 1
             self._credit.clear()
-        self._aim = self._track_aim(north, east) if self.tick < self._track_until else None
-        if self._aim is not None:
+        self._aim = aim if self.tick < self._track_until else None
+        if self._aim is None:
+            self._turn = 0.0  # the next spell chooses its turning side afresh
+        else:
             self.tracked_ticks += 1
 
     def _track_aim(self, north: float, east: float):

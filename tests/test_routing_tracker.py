@@ -83,6 +83,12 @@ def _hold(rp, ticks, target, pos=(0.0, 0.0), psi=0.0, sonar=NARROW):
         rp.step(sonar, pos[0], pos[1], psi, target)
 
 
+def test_the_tracker_is_off_by_default():
+    rp = RoutePlanner()
+    _hold(rp, 200, (100.0, 0.0))
+    assert rp.tracks == 0 and not rp.tracking
+
+
 def test_the_tracker_takes_over_from_a_policy_that_makes_no_progress():
     cfg = RouteConfig(track_after_ticks=20, track_min_ticks=10, track_ticks=50, stall_ticks=0)
     target = (100.0, 0.0)  # in clear sight, dead ahead
@@ -108,7 +114,7 @@ def test_the_tracker_takes_over_from_a_policy_that_makes_no_progress():
 def test_a_policy_on_its_way_is_never_tracked():
     rp = RoutePlanner(RouteConfig(track_after_ticks=20))
     for k in range(100):
-        rp.step(FREE, 1.0 * k, 0.0, 0.0, (200.0, 0.0))  # a metre a tick towards the target
+        rp.step(NARROW, 1.0 * k, 0.0, 0.0, (200.0, 0.0))  # a metre a tick towards the target, in a channel
     assert rp.tracks == 0 and not rp.tracking
 
 
@@ -147,8 +153,8 @@ def test_a_goal_astern_is_turned_to_through_the_side_with_more_room():
         surge, yaw = rp.command(np.zeros(2), 0.0, 0.0, 0.0, 0.0)
         assert surge == 0.0 and yaw == pytest.approx(side)
         # the side is kept through the turn, while the room swings round
-        rp.step(sonar[::-1], 0.0, 0.0, math.radians(-20.0 * side), target)
-        assert rp.command(np.zeros(2), 0.0, 0.0, math.radians(-20.0 * side), 0.0)[1] == pytest.approx(side)
+        rp.step(sonar[::-1], 0.0, 0.0, math.radians(20.0 * side), target)  # 20 deg into the turn
+        assert rp.command(np.zeros(2), 0.0, 0.0, math.radians(20.0 * side), 0.0)[1] == pytest.approx(side)
 
 
 def test_the_tracker_flies_on_in_narrow_water_and_near_the_target_while_it_gets_on():
@@ -184,17 +190,17 @@ def test_a_target_in_a_corner_is_reached_with_the_tracker():
     scn = _world([], start=(60.0, 70.0, 90.0), target=(6.0, 134.0), max_steps=400)
     from mapless.evaluation.metrics import summarize
 
+    on = 40  # the tracker is off by default (docs/routing.md step 13); this is the setting measured
     outcomes, results = {}, {}
-    for after in (0, RouteConfig().track_after_ticks):
+    for after in (0, on):
         spec = EvalSpec(scn, policy=str(DEFAULT_POLICY), route={"track_after_ticks": after}, episodes=4, seed=0,
                         optimum=False)
         results[after] = run_block(spec, episode_setups(spec))
         outcomes[after] = [r.outcome for r in results[after]]
-    on = RouteConfig().track_after_ticks
     assert outcomes[on] == ["success"] * 4
     assert outcomes[0].count("success") < 4, "the policy alone now reaches the corner: pick a harder one"
-    # mapless eval counts the tracker's steps: none with it off, some in every episode it rescued
-    assert all(r.tracked_steps == 0 for r in results[0])
+    # mapless eval counts the tracker's steps when it is on (None when off), some in every episode it rescued
+    assert all(r.tracked_steps is None for r in results[0]) and "tracked_step_share" not in summarize(results[0])
     rescued = [r for r, before in zip(results[on], outcomes[0]) if before != "success"]
     assert rescued and all(0 < r.tracked_steps < r.steps for r in rescued)
     s = summarize(results[on])
@@ -203,3 +209,15 @@ def test_a_target_in_a_corner_is_reached_with_the_tracker():
     spec = EvalSpec(scn, policy=str(DEFAULT_POLICY), episodes=1, seed=0, optimum=False)
     alone = run_block(spec, episode_setups(spec))
     assert alone[0].tracked_steps is None and "tracked_step_share" not in summarize(alone)
+
+
+def test_no_spell_is_counted_when_there_is_no_route_to_fly():
+    """Shut in (above), with the breach and without it: no headway in confined water, but
+    nothing for the tracker to fly (a breach is for the sonars; no route is none), so no spell
+    starts, none is counted and the policy keeps the vehicle."""
+    for cost in (10.0, 0.0):
+        rp, cell = _shut_in(RouteConfig(last_wall_ratio=0.0, breach_cost=cost, track_after_ticks=5, track_near_m=1e4))
+        for _ in range(20):
+            rp.step(np.zeros(contract.N_SONARS), 50.0, 10.0, 0.0, (10.0, 90.0))
+        assert rp.using_route and (rp.breaches > 0) == (cost > 0)
+        assert rp.tracks == 0 and rp.tracked_ticks == 0 and not rp.tracking

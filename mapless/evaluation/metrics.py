@@ -44,7 +44,7 @@ class EpisodeResult:
     seed: int = 0
     optimum_m: float | None = None  # map-aware optimum of this episode's route, when computed
     trajectory: np.ndarray | None = None  # (steps + 1, 2) north, east, when recorded
-    tracked_steps: int | None = None  # through the route planner: steps its tracker flew, not the controller
+    tracked_steps: int | None = None  # steps the route planner's tracker flew, not the controller (None: no tracker)
 
     def to_dict(self, with_trajectory: bool = False) -> dict:
         d = {

@@ -187,6 +187,7 @@ def run_block(spec: EvalSpec, setups: list[Setup], progress: Callable[[int], Non
     results: list[EpisodeResult] = []
     max_steps = int(scn.max_steps_per_target)
     routers = None
+    tracker = False  # the route planner's tracker is on: count the steps it flies
     if spec.route is not None:
         from mapless.controller.routing import RoutePlanner, config_from
 
@@ -194,6 +195,7 @@ def run_block(spec: EvalSpec, setups: list[Setup], progress: Callable[[int], Non
         from mapless.controller.mission import scenario_fence
 
         routers = [RoutePlanner(route_cfg, fence=scenario_fence(scn)) for _ in range(lanes)]
+        tracker = route_cfg.track_after_ticks > 0
     goals = np.zeros((lanes, 2))  # what the policy is asked to reach: the target, or the route planner's subgoal
 
     def start(idx: list[int]) -> None:
@@ -235,7 +237,8 @@ def run_block(spec: EvalSpec, setups: list[Setup], progress: Callable[[int], Non
             for i, s in enumerate(state):
                 if s is not None:
                     act[i] = routers[i].command(act[i], n[i], e[i], psi[i], u[i])
-                    s.tracked = (s.tracked or 0) + int(routers[i].tracking)
+                    if tracker:
+                        s.tracked = (s.tracked or 0) + int(routers[i].tracking)
         inputs[:, 0:2] = contract.clip_action(act)
         for i, s in enumerate(state):
             if s is None:
