@@ -221,3 +221,26 @@ def test_no_spell_is_counted_when_there_is_no_route_to_fly():
             rp.step(np.zeros(contract.N_SONARS), 50.0, 10.0, 0.0, (10.0, 90.0))
         assert rp.using_route and (rp.breaches > 0) == (cost > 0)
         assert rp.tracks == 0 and rp.tracked_ticks == 0 and not rp.tracking
+
+
+def test_the_controller_reports_the_tracker(tmp_path):
+    """Onboard, with the tracker turned on: the ground station's `route` value reads 2 while it
+    flies, and the run's JSON summary counts its spells and ticks."""
+    from types import SimpleNamespace
+
+    from mapless.controller.runtime import Controller as Onboard, ControllerConfig
+
+    mission = tmp_path / "m.json"
+    mission.write_text('{"targets": [[100, 0]]}')
+    on = Onboard(ControllerConfig(connect="udpin:127.0.0.1:0", mission=str(mission),
+                                  route_set={"track_after_ticks": 10, "stall_ticks": 0}))
+    sent = {}
+    on.gcs = SimpleNamespace(mav=SimpleNamespace(named_value_float_send=lambda ms, name, value: sent.update({name: value})))
+    on._send_status()
+    assert sent[b"route"] == 0.0  # flying at the target
+    _hold(on.router, 10, (100.0, 0.0))
+    assert on.router.tracking
+    on._send_status()
+    assert sent[b"route"] == 2.0
+    route = on.summary(1.0)["route"]
+    assert route["tracks"] == 1 and route["tracked_ticks"] == 1
