@@ -375,17 +375,9 @@ class RoutePlanner:
         path = self._path
         if not path or len(path) < 2 or self._breach:
             return None  # a breach is for the sonars to look at from close by, not to fly into
-        c = self.cfg.cell_m
-        aim = None
-        for k in range(1, len(path)):
-            cell = path[k]
-            p = self.target if k == len(path) - 1 else (
-                self.origin[0] + (cell[0] + 0.5) * c, self.origin[1] + (cell[1] + 0.5) * c)
-            if aim is not None and (math.hypot(p[0] - north, p[1] - east) > self.cfg.track_lookahead_m
-                                    or not self._line_clear((north, east), p)):
-                break
-            aim = p
-        return aim
+        # the point after the vehicle's own cell, whatever its distance, then on along the route
+        aim = self._in_sight(path, north, east, self.target, self.cfg.track_lookahead_m, start=2, sighted_from=2)
+        return aim if aim is not None else self._route_point(path, 1, self.target)
 
     def command(self, action, north: float, east: float, psi: float, u: float) -> np.ndarray:
         """The action to apply this tick: the tracker's while it flies (see _update_track),
@@ -926,19 +918,30 @@ class RoutePlanner:
             k = pred[k]
         return path
 
+    def _route_point(self, path, k: int, target) -> tuple[float, float]:
+        """Route point k in metres: its cell's centre, or the target for the last one."""
+        if k == len(path) - 1:
+            return target
+        c = self.cfg.cell_m
+        return self.origin[0] + (path[k][0] + 0.5) * c, self.origin[1] + (path[k][1] + 0.5) * c
+
+    def _in_sight(self, path, north: float, east: float, target, reach: float, start: int = 0, sighted_from: int = 1):
+        """Walking the route from point `start`: the last point before the first one beyond
+        `reach` of the vehicle or, from point `sighted_from` on, out of its clear sight (never
+        aim across a corner of the route); None: not even point `start`."""
+        point = None
+        for k in range(start, len(path)):
+            p = self._route_point(path, k, target)
+            if math.hypot(p[0] - north, p[1] - east) > reach:
+                break
+            if k >= sighted_from and not self._line_clear((north, east), p):
+                break
+            point = p
+        return point
+
     def _subgoal(self, path, north, east, target) -> tuple[float, float]:
         cfg = self.cfg
-        c = cfg.cell_m
-        point = None
-        for k, cell in enumerate(path):
-            p = (self.origin[0] + (cell[0] + 0.5) * c, self.origin[1] + (cell[1] + 0.5) * c)
-            if k == len(path) - 1:
-                p = target
-            if math.hypot(p[0] - north, p[1] - east) > cfg.lookahead_m:
-                break
-            if k > 0 and not self._line_clear((north, east), p):
-                break  # never aim across a corner of the route: aim at the last point in clear sight
-            point = p
+        point = self._in_sight(path, north, east, target, cfg.lookahead_m)
         if point is None or point == target:
             return target
         dn, de = point[0] - north, point[1] - east
