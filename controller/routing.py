@@ -113,6 +113,8 @@ class RouteConfig:
     gap_cost: float = 12.0  # > 0: one plan with narrow_inflate_m, a gap narrower than 2 x inflate_m costing up to this much more per metre (0: tried only when nothing else is left)
     shore_run_m: float = 20.0  # returns running this far straight away from the fence: a wall from the shore (0: off; docs/routing.md)
     shore_proof: bool = True  # ... assumed only once a wall has been seen standing on the shore in this mission (False: from the start)
+    shore_flip_m: float = 0.0  # ... a wall's shore taken by nearness is taken again when the other end is this much nearer (0: kept)
+    shore_narrow: bool = False  # ... and kept where it leaves a way through a priced gap, not only at the full inflation
     breach_cost: float = 10.0  # no route at all: one through the weakest returns, each this many metres dearer per count of evidence (0: off)
     track_after_ticks: int = 0  # headway along the route over this many ticks (0, the default: never track; 40 tried) ...
     track_progress_m: float = 8.0  # ... under this (route cost-metres; metres in clear sight of the target): the tracker flies ...
@@ -120,6 +122,7 @@ class RouteConfig:
     track_ticks: int = 120
     track_narrow_m: float = 8.0  # ... with a sonar reading under this (a channel the policy turns back from) ...
     track_near_m: float = 15.0  # ... or the target nearer than this (one the policy circles)
+    track_gap: bool = False  # ... or the route's next track_near_m pass nearer a return than inflate_m (a gap the policy will not fly)
     track_surge: float = 0.3  # the tracker's surge command with open water ahead (about 1 m/s in still water) ...
     track_slow_m: float = 10.0  # ... down to a third of it as the nearest forward range falls from this to track_stop_m
     track_lookahead_m: float = 5.0  # ... aimed at the route's point this far ahead (the target when in clear sight)
@@ -339,7 +342,8 @@ class RoutePlanner:
         if len(self._credit) > cfg.track_after_ticks:
             self._credit.popleft()
         confined = float(s.min()) < cfg.track_narrow_m or math.hypot(
-            self.target[0] - north, self.target[1] - east) < cfg.track_near_m
+            self.target[0] - north, self.target[1] - east) < cfg.track_near_m or (
+            cfg.track_gap and self._gap_ahead())
         aim = self._track_aim(north, east)
         if self.tick < self._track_until:
             flown = self.tick - self._track_from
@@ -364,6 +368,15 @@ class RoutePlanner:
             self._turn = 0.0  # the next spell chooses its turning side afresh
         else:
             self.tracked_ticks += 1
+
+    def _gap_ahead(self) -> bool:
+        """The route's next track_near_m pass nearer a return than inflate_m: a priced gap (step
+        8), which the wall-shy policy will not fly."""
+        path = self._path
+        if not self.using_route or not path or self._breach:
+            return False
+        k = int(math.ceil(self.cfg.track_near_m / self.cfg.cell_m))
+        return any(self.blocked[c] for c in path[1 : k + 1])
 
     def _track_aim(self, north: float, east: float):
         """The tracker's aim: the target in clear sight, else the route's farthest point within
@@ -703,7 +716,8 @@ class RoutePlanner:
                 if at_lo != at_hi:
                     lo_wins, hi_wins = at_lo, at_hi
                     side[a:z] = -1 if lo_wins else 1
-                elif known.size:
+                elif known.size and not (cfg.shore_flip_m > 0 and self._flips(
+                        first_lo[a:z][ok_lo[a:z]].min(), first_hi[a:z][ok_hi[a:z]].min(), known.sum())):
                     lo_wins = known.sum() < 0
                     hi_wins = known.sum() > 0
                 else:
@@ -724,6 +738,12 @@ class RoutePlanner:
         a0, a1, b0, b1 = max(0, i0 - r), min(self.n_cells, i1 + r), max(0, j0 - r), min(self.n_cells, j1 + r)
         self.shade = np.zeros_like(self.blocked)
         self.shade[a0:a1, b0:b1] = binary_dilation(self.shadow[a0:a1, b0:b1], structure=self._disk)
+
+    def _flips(self, near_lo: int, near_hi: int, kept: int) -> bool:
+        """A wall's shore, taken by nearness (cells from each edge to its seen part), is taken
+        afresh when the other edge has become nearer by shore_flip_m."""
+        k = self.cfg.shore_flip_m / self.cfg.cell_m
+        return bool(near_lo + k <= near_hi) if kept > 0 else bool(near_hi + k <= near_lo)
 
     # -- route ------------------------------------------------------------------------------
     def _plan(self, here, target) -> None:
@@ -841,7 +861,11 @@ class RoutePlanner:
             # a way with the full inflation (as without pricing: a U's arms taken for piers fence
             # the target in, and then a priced squeeze beside the guess is no way out)
             keep = shadow is not None and attempt(cfg.inflate_m, True)[2]
-            to_go, pred, found = attempt(cfg.narrow_inflate_m, keep)
+            found = False
+            if not keep and shadow is not None and cfg.shore_narrow:
+                to_go, pred, found = attempt(cfg.narrow_inflate_m, True)
+            if not found:
+                to_go, pred, found = attempt(cfg.narrow_inflate_m, keep)
         else:
             variants = [(inflate, shore) for inflate in (cfg.inflate_m, cfg.narrow_inflate_m) if inflate > 0
                         for shore in ((True, False) if shadow is not None else (False,))]

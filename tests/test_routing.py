@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from scipy.ndimage import binary_dilation
 
 from mapless.controller import contract
 from mapless.controller.routing import RouteConfig, RoutePlanner, config_from
@@ -355,6 +356,35 @@ def test_a_wall_seen_in_its_middle_is_taken_to_stand_on_the_nearer_shore_and_kep
     assert assumed() == west
 
 
+def test_a_shore_taken_by_nearness_is_taken_again_when_the_other_end_is_clearly_nearer():
+    """`shore_flip_m`: the wall of the test above, first seen nearer the west edge, then seen
+    on to 33 m from the east edge and 53 m from the west one. Kept by default; with
+    shore_flip_m=10 the east edge, now 20 m nearer, is taken instead, and the route turns back
+    to go round the west end (in a harbour the wall's far end, seen on and on, was searched for
+    until its root was in sight: development world piers-701418)."""
+    walls = [(-200.0, 200.0)]
+    target = (30.0, 70.0)
+    fence = (-50.0, 50.0, -60.0, 110.0)
+    sides = {}
+    for flip in (0.0, 10.0):
+        rp = RoutePlanner(RouteConfig(shore_run_m=20.0, shore_proof=False, shore_flip_m=flip), fence=fence)
+        c = rp.cfg.cell_m
+        _drive_along(rp, walls, target, east=(10.0, 20.0))
+        row = rp._cell(10.0, 0.0)[0]
+        first = [rp.origin[1] + (j + 0.5) * c for j in np.flatnonzero(rp.shadow[row])]
+        assert first and max(first) < 5.0  # the west shore, by nearness
+        _drive_along(rp, walls, target, east=(20.0, 60.0))
+        now = [rp.origin[1] + (j + 0.5) * c for j in np.flatnonzero(rp.shadow[row])]
+        here = (0.0, 58.0)
+        rp._plan(rp._cell(*here), target)
+        sides[flip] = (now, rp._trace(rp._cell(*here)), rp)
+    kept, path_k, rp_k = sides[0.0]
+    assert kept and max(kept) < 5.0 and _east_of(rp_k, path_k) > 75.0  # still looking east
+    flipped, path_f, rp_f = sides[10.0]
+    assert flipped and min(flipped) > 65.0 and max(flipped) > 100.0  # the east shore now
+    assert _west_of(rp_f, path_f) < -7.0  # round the west end
+
+
 def _blank_shore_memory(here, target, cfg=SHORE):
     """A planner (the shore option by default) in a 100 m square fence whose grid is fixed at
     `here` and holds no evidence yet (the tests set its memory directly), and its cell lookup."""
@@ -422,6 +452,43 @@ def test_with_shore_proof_walls_are_taken_to_reach_the_shore_only_once_one_was_s
     rp._shore_shadow()
     assert rp._shore_proven and rp.shadow is not None
     assert rp.shadow[cell(80.0, 50.0)] or rp.shadow[cell(20.0, 50.0)]  # the first pier: one shore now
+
+
+def test_the_shore_guess_is_kept_through_a_priced_gap_with_shore_narrow():
+    """A target in a slip whose one mouth is 10 m wide, between the west boundary and the T-head
+    of a pier that stands on the north shore (seen from its free end at north = 40 to 70; a
+    second wall seen standing on the south shore proves the harbour). No way keeps the full
+    inflation there, and by default the guess is then dropped: the route looks for a way
+    over the pier's unseen root, a dead end. With `shore_narrow` the guess is kept where it
+    leaves a way through a priced gap, and the route takes the mouth."""
+    paths = {}
+    for narrow in (False, True):
+        cfg = RouteConfig(shore_run_m=20.0, shore_proof=True, shore_narrow=narrow)
+        rp, cell = _blank_shore_memory((55.0, 40.0), (80.0, 10.0), cfg)
+        for n in np.arange(40.0, 71.0, 2.0):
+            rp.occ[cell(n, 20.0)] = 5  # the pier
+        for e in np.arange(10.0, 29.0, 2.0):
+            rp.occ[cell(40.0, e)] = 5  # its T-head
+        for n in np.arange(6.0, 41.0, 2.0):
+            rp.occ[cell(n, 80.0)] = 5  # a wall seen from the south boundary's band on: the proof
+        for n in np.arange(24.0, 37.0, 2.0):
+            for e in np.arange(2.0, 37.0, 2.0):
+                rp.free[cell(n, e)] = 5  # the water south of the head, seen clear
+        for n in np.arange(38.0, 51.0, 2.0):
+            for e in np.arange(2.0, 9.0, 2.0):
+                rp.free[cell(n, e)] = 5  # ... and the mouth beside it
+        rp.blocked[...] = binary_dilation(rp.occ > rp.free, structure=rp._disk)  # as _mark inflates
+        rp._shore_shadow()
+        assert rp._shore_proven and rp.shadow[cell(90.0, 20.0)]  # the pier, taken to reach the north shore
+        rp._plan(cell(55.0, 40.0), (80.0, 10.0))
+        path = rp._trace(cell(55.0, 40.0))
+        assert path
+        paths[narrow] = [(rp.origin[0] + (i + 0.5) * rp.cfg.cell_m, rp.origin[1] + (j + 0.5) * rp.cfg.cell_m)
+                         for i, j in path]
+    crossing = lambda path: [n for n, e in path if 18.0 < e < 22.0]
+    assert max(crossing(paths[False])) > 70.0  # over the unseen root
+    assert max(crossing(paths[True])) < 40.0  # under the head, and up through the mouth
+    assert min(e for n, e in paths[True] if 38.0 < n < 42.0) < 10.0
 
 
 def _slip(cfg, pier_clear=0):
