@@ -35,7 +35,9 @@ and changes only the point the policy is asked to reach:
   is taken to reach the fence through the water not yet seen between them (`shore_run_m`;
   piers, jetties and slalom walls stand on the shore), unless that water was seen clear; one
   seen running towards two opposite edges, neither end seen, is taken to stand on the edge its
-  seen part lies nearer to, and kept there. The route tries without this when it leaves no way.
+  seen part lies nearer to, and kept there until the other edge is `shore_flip_m` nearer. The
+  route tries without this when it leaves no way, at the full inflation or (`shore_narrow`)
+  through a priced gap.
   With `shore_proof` (the default) the guess waits until some wall has been seen standing on
   the shore in this mission: it wins in a harbour of piers and loses among free-standing
   obstacles, which never give that proof (docs/routing.md step 11);
@@ -55,7 +57,7 @@ and changes only the point the policy is asked to reach:
 * breach: when nothing above leaves a way, the memory holds the vehicle or the target shut in,
   and part of that is smear (a mission's targets are reachable); the route then goes through
   the weakest returns (`breach_cost`), for the sonars to look at from close by;
-* tracker (an option, off by default): a policy that makes under `track_progress_m` of headway
+* tracker (on by default; `track_after_ticks=0` turns it off): a policy that makes under `track_progress_m` of headway
   along the route in `track_after_ticks` ticks is not flying it (a channel or a corner it shies
   from); a slow pure-pursuit loop then flies the route (`command`) while the water is confined
   and it gets on.
@@ -113,16 +115,15 @@ class RouteConfig:
     gap_cost: float = 12.0  # > 0: one plan with narrow_inflate_m, a gap narrower than 2 x inflate_m costing up to this much more per metre (0: tried only when nothing else is left)
     shore_run_m: float = 20.0  # returns running this far straight away from the fence: a wall from the shore (0: off; docs/routing.md)
     shore_proof: bool = True  # ... assumed only once a wall has been seen standing on the shore in this mission (False: from the start)
-    shore_flip_m: float = 0.0  # ... a wall's shore taken by nearness is taken again when the other end is this much nearer (0: kept)
-    shore_narrow: bool = False  # ... and kept where it leaves a way through a priced gap, not only at the full inflation
+    shore_flip_m: float = 20.0  # ... a wall's shore taken by nearness is taken afresh when the other edge is this much nearer (0: kept)
+    shore_narrow: bool = True  # ... and kept where it leaves a way through a priced gap, not only at the full inflation (False: dropped)
     breach_cost: float = 10.0  # no route at all: one through the weakest returns, each this many metres dearer per count of evidence (0: off)
-    track_after_ticks: int = 0  # headway along the route over this many ticks (0, the default: never track; 40 tried) ...
+    track_after_ticks: int = 40  # headway along the route over this many ticks (0: never track) ...
     track_progress_m: float = 8.0  # ... under this (route cost-metres; metres in clear sight of the target): the tracker flies ...
     track_min_ticks: int = 10  # ... for at least this many ticks, and on (up to track_ticks) while it makes headway ...
     track_ticks: int = 120
     track_narrow_m: float = 8.0  # ... with a sonar reading under this (a channel the policy turns back from) ...
     track_near_m: float = 15.0  # ... or the target nearer than this (one the policy circles)
-    track_gap: bool = False  # ... or the route's next track_near_m pass nearer a return than inflate_m (a gap the policy will not fly)
     track_surge: float = 0.3  # the tracker's surge command with open water ahead (about 1 m/s in still water) ...
     track_slow_m: float = 10.0  # ... down to a third of it as the nearest forward range falls from this to track_stop_m
     track_lookahead_m: float = 5.0  # ... aimed at the route's point this far ahead (the target when in clear sight)
@@ -342,8 +343,7 @@ class RoutePlanner:
         if len(self._credit) > cfg.track_after_ticks:
             self._credit.popleft()
         confined = float(s.min()) < cfg.track_narrow_m or math.hypot(
-            self.target[0] - north, self.target[1] - east) < cfg.track_near_m or (
-            cfg.track_gap and self._gap_ahead())
+            self.target[0] - north, self.target[1] - east) < cfg.track_near_m
         aim = self._track_aim(north, east)
         if self.tick < self._track_until:
             flown = self.tick - self._track_from
@@ -368,15 +368,6 @@ class RoutePlanner:
             self._turn = 0.0  # the next spell chooses its turning side afresh
         else:
             self.tracked_ticks += 1
-
-    def _gap_ahead(self) -> bool:
-        """The route's next track_near_m pass nearer a return than inflate_m: a priced gap (step
-        8), which the wall-shy policy will not fly."""
-        path = self._path
-        if not self.using_route or not path or self._breach:
-            return False
-        k = int(math.ceil(self.cfg.track_near_m / self.cfg.cell_m))
-        return any(self.blocked[c] for c in path[1 : k + 1])
 
     def _track_aim(self, north: float, east: float):
         """The tracker's aim: the target in clear sight, else the route's farthest point within

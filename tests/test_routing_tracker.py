@@ -83,10 +83,12 @@ def _hold(rp, ticks, target, pos=(0.0, 0.0), psi=0.0, sonar=NARROW):
         rp.step(sonar, pos[0], pos[1], psi, target)
 
 
-def test_the_tracker_is_off_by_default():
-    rp = RoutePlanner()
-    _hold(rp, 200, (100.0, 0.0))
-    assert rp.tracks == 0 and not rp.tracking
+def test_the_tracker_is_on_by_default_and_0_turns_it_off():
+    on, off = RoutePlanner(), RoutePlanner(RouteConfig(track_after_ticks=0))
+    for rp in (on, off):
+        _hold(rp, 200, (100.0, 0.0))  # no headway in a channel
+    assert on.tracks > 0
+    assert off.tracks == 0 and not off.tracking
 
 
 def test_the_tracker_takes_over_from_a_policy_that_makes_no_progress():
@@ -190,7 +192,7 @@ def test_a_target_in_a_corner_is_reached_with_the_tracker():
     scn = _world([], start=(60.0, 70.0, 90.0), target=(6.0, 134.0), max_steps=400)
     from mapless.evaluation.metrics import summarize
 
-    on = 40  # the tracker is off by default (docs/routing.md step 13); this is the setting measured
+    on = 40  # the default (docs/routing.md step 13); 0 turns the tracker off
     outcomes, results = {}, {}
     for after in (0, on):
         spec = EvalSpec(scn, policy=str(DEFAULT_POLICY), route={"track_after_ticks": after}, episodes=4, seed=0,

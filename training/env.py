@@ -29,6 +29,7 @@ checkpoint resume).
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import gymnasium as gym
@@ -158,6 +159,8 @@ class VectorAUVEnv:
             from mapless.controller.routing import RoutePlanner, config_from
 
             cfg = config_from(route)  # bad settings fail here, naming the parameter
+            # its tracker never flies in training (_guard), so it is not run either
+            cfg = dataclasses.replace(cfg, track_after_ticks=0)
             self.routers = [RoutePlanner(cfg) for _ in range(self.num_envs)]
         self.seed(seed)
 
