@@ -232,7 +232,8 @@ class RoutePlanner:
         self.shadow = None
         self.shade = None
         # per grid line, the shore a wall on it was taken to stand on when neither end was seen
-        # (-1: south or west, 1: north or east, 0: none yet): [columns, rows]
+        # (-1: south or west, 1: north or east, by nearness; -2, 2: seen reaching that edge; 0: none
+        # yet): [columns, rows]
         self._shore_side = (np.zeros(self.n_cells, dtype=np.int8), np.zeros(self.n_cells, dtype=np.int8))
         self._shore_proven = False  # a wall has been seen standing on the shore (shore_proof)
         self.tick = 0
@@ -700,19 +701,19 @@ class RoutePlanner:
             for a, z in zip(starts, ends):
                 if not (ok_lo[a:z].any() and ok_hi[a:z].any()):
                     continue
-                known = side[a:z][side[a:z] != 0]
+                known = side[a:z][side[a:z] != 0]  # +-2: seen reaching that edge; +-1: by nearness
+                near_lo, near_hi = first_lo[a:z][ok_lo[a:z]].min(), first_hi[a:z][ok_hi[a:z]].min()
                 # a wall seen to reach one edge (its returns run on from the band along the
                 # boundary) stands on that shore, whatever was guessed before
                 at_lo, at_hi = (ok_lo[a:z] & (first_lo[a:z] <= b + 1)).any(), (ok_hi[a:z] & (first_hi[a:z] <= b + 1)).any()
                 if at_lo != at_hi:
                     lo_wins, hi_wins = at_lo, at_hi
-                    side[a:z] = -1 if lo_wins else 1
-                elif known.size and not (cfg.shore_flip_m > 0 and self._flips(
-                        first_lo[a:z][ok_lo[a:z]].min(), first_hi[a:z][ok_hi[a:z]].min(), known.sum())):
+                    side[a:z] = -2 if lo_wins else 2
+                elif known.size and not (cfg.shore_flip_m > 0 and np.abs(known).max() == 1
+                                         and self._flips(near_lo, near_hi, int(known.sum()))):
                     lo_wins = known.sum() < 0
                     hi_wins = known.sum() > 0
                 else:
-                    near_lo, near_hi = first_lo[a:z][ok_lo[a:z]].min(), first_hi[a:z][ok_hi[a:z]].min()
                     lo_wins, hi_wins = near_lo < near_hi, near_hi < near_lo
                     if lo_wins or hi_wins:
                         side[a:z] = -1 if lo_wins else 1
@@ -732,7 +733,10 @@ class RoutePlanner:
 
     def _flips(self, near_lo: int, near_hi: int, kept: int) -> bool:
         """A wall's shore, taken by nearness (cells from each edge to its seen part), is taken
-        afresh when the other edge has become nearer by shore_flip_m."""
+        afresh when the other edge has become nearer by shore_flip_m (a tie of the kept
+        lines' votes, `kept` 0, is no shore either way and stays so)."""
+        if kept == 0:
+            return False
         k = self.cfg.shore_flip_m / self.cfg.cell_m
         return bool(near_lo + k <= near_hi) if kept > 0 else bool(near_hi + k <= near_lo)
 
@@ -848,9 +852,12 @@ class RoutePlanner:
             return to_go, pred, bool(np.isfinite(to_go.reshape(h, w)[near]).any())
 
         if priced:
-            # one inflation: gaps are priced, not closed. The guess is kept only where it leaves
-            # a way with the full inflation (as without pricing: a U's arms taken for piers fence
-            # the target in, and then a priced squeeze beside the guess is no way out)
+            # one inflation: gaps are priced, not closed. The guess is kept where it leaves a
+            # way with the full inflation (as without pricing: a U's arms taken for piers fence
+            # the target in, and then a priced squeeze beside the guess is no way out) and, with
+            # shore_narrow, where it leaves one through a priced gap (in a proven harbour: a
+            # slip's narrow mouth; among free-standing traps the proof never comes); else it is
+            # dropped
             keep = shadow is not None and attempt(cfg.inflate_m, True)[2]
             found = False
             if not keep and shadow is not None and cfg.shore_narrow:

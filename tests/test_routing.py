@@ -335,11 +335,12 @@ def test_a_wall_running_to_the_shore_is_taken_to_reach_it():
 def test_a_wall_seen_in_its_middle_is_taken_to_stand_on_the_nearer_shore_and_kept_there():
     """Neither end of the wall seen: it is taken to stand on the edge its seen part lies nearer
     to (a wall from a shore covers the stretch from the shore to its free end), and that choice
-    is kept as more of it is seen, so that the route does not swing between the two ends."""
+    is kept as more of it is seen, so that the route does not swing between the two ends
+    (`shore_flip_m=0`: kept for good; the default takes it afresh at 20 m, the next test)."""
     walls = [(-200.0, 200.0)]  # beyond both edges
     target = (30.0, 70.0)
     fence = (-50.0, 50.0, -60.0, 110.0)
-    rp = RoutePlanner(SHORE, fence=fence)
+    rp = RoutePlanner(RouteConfig(shore_run_m=20.0, shore_proof=False, shore_flip_m=0.0), fence=fence)
     c = rp.cfg.cell_m
 
     def assumed():
@@ -358,10 +359,11 @@ def test_a_wall_seen_in_its_middle_is_taken_to_stand_on_the_nearer_shore_and_kep
 
 def test_a_shore_taken_by_nearness_is_taken_again_when_the_other_end_is_clearly_nearer():
     """`shore_flip_m`: the wall of the test above, first seen nearer the west edge, then seen
-    on to 33 m from the east edge and 53 m from the west one. Kept by default; with
-    shore_flip_m=10 the east edge, now 20 m nearer, is taken instead, and the route turns back
-    to go round the west end (in a harbour the wall's far end, seen on and on, was searched for
-    until its root was in sight: development world piers-701418)."""
+    on until the east edge is 18 m nearer than the west one (20 and 29 cells). Kept with
+    shore_flip_m=0; with shore_flip_m=10 the east edge is taken instead, and the route turns
+    back to go round the west end (in a harbour the wall's far end, seen on and on, was searched
+    for until its root was in sight: development world piers-701418). A side seen reaching its
+    edge is never re-taken by nearness."""
     walls = [(-200.0, 200.0)]
     target = (30.0, 70.0)
     fence = (-50.0, 50.0, -60.0, 110.0)
@@ -383,6 +385,15 @@ def test_a_shore_taken_by_nearness_is_taken_again_when_the_other_end_is_clearly_
     flipped, path_f, rp_f = sides[10.0]
     assert flipped and min(flipped) > 65.0 and max(flipped) > 100.0  # the east shore now
     assert _west_of(rp_f, path_f) < -7.0  # round the west end
+    # a side set by the proof (seen reaching the edge: +-2) stays, however near the other edge
+    row_side = rp_f._shore_side[1]  # the wall's grid lines run east-west
+    decided = np.flatnonzero(row_side != 0)
+    assert decided.size and all(row_side[decided] == 1)
+    row_side[decided] = -2  # as if it had been seen reaching the west edge
+    rp_f._shore_shadow()
+    assert all(row_side[decided] == -2)
+    west = [rp_f.origin[1] + (j + 0.5) * rp_f.cfg.cell_m for j in np.flatnonzero(rp_f.shadow[rp_f._cell(10.0, 0.0)[0]])]
+    assert west and max(west) < 5.0  # the west shore, whatever nearness says
 
 
 def _blank_shore_memory(here, target, cfg=SHORE):
@@ -455,19 +466,20 @@ def test_with_shore_proof_walls_are_taken_to_reach_the_shore_only_once_one_was_s
 
 
 def test_the_shore_guess_is_kept_through_a_priced_gap_with_shore_narrow():
-    """A target in a slip whose one mouth is 10 m wide, between the west boundary and the T-head
+    """A target in a slip whose one mouth is 8 m wide, between the west boundary and the T-head
     of a pier that stands on the north shore (seen from its free end at north = 40 to 70; a
     second wall seen standing on the south shore proves the harbour). No way keeps the full
     inflation there, and by default the guess is then dropped: the route looks for a way
     over the pier's unseen root, a dead end. With `shore_narrow` the guess is kept where it
-    leaves a way through a priced gap, and the route takes the mouth."""
+    leaves a way through a priced gap, and the route takes the mouth; where it leaves none (the
+    mouth never seen clear), it is dropped as before."""
     paths = {}
-    for narrow in (False, True):
+    for narrow, mouth_seen in ((False, True), (True, True), (True, False)):
         cfg = RouteConfig(shore_run_m=20.0, shore_proof=True, shore_narrow=narrow)
         rp, cell = _blank_shore_memory((55.0, 40.0), (80.0, 10.0), cfg)
         for n in np.arange(40.0, 71.0, 2.0):
             rp.occ[cell(n, 20.0)] = 5  # the pier
-        for e in np.arange(10.0, 29.0, 2.0):
+        for e in np.arange(8.0, 29.0, 2.0):
             rp.occ[cell(40.0, e)] = 5  # its T-head
         for n in np.arange(6.0, 41.0, 2.0):
             rp.occ[cell(n, 80.0)] = 5  # a wall seen from the south boundary's band on: the proof
@@ -475,20 +487,22 @@ def test_the_shore_guess_is_kept_through_a_priced_gap_with_shore_narrow():
             for e in np.arange(2.0, 37.0, 2.0):
                 rp.free[cell(n, e)] = 5  # the water south of the head, seen clear
         for n in np.arange(38.0, 51.0, 2.0):
-            for e in np.arange(2.0, 9.0, 2.0):
-                rp.free[cell(n, e)] = 5  # ... and the mouth beside it
+            for e in np.arange(2.0, 7.0, 2.0):
+                rp.free[cell(n, e)] = 5 if mouth_seen else 0  # ... and the mouth beside it
         rp.blocked[...] = binary_dilation(rp.occ > rp.free, structure=rp._disk)  # as _mark inflates
         rp._shore_shadow()
         assert rp._shore_proven and rp.shadow[cell(90.0, 20.0)]  # the pier, taken to reach the north shore
         rp._plan(cell(55.0, 40.0), (80.0, 10.0))
         path = rp._trace(cell(55.0, 40.0))
         assert path
-        paths[narrow] = [(rp.origin[0] + (i + 0.5) * rp.cfg.cell_m, rp.origin[1] + (j + 0.5) * rp.cfg.cell_m)
+        paths[narrow, mouth_seen] = [(rp.origin[0] + (i + 0.5) * rp.cfg.cell_m, rp.origin[1] + (j + 0.5) * rp.cfg.cell_m)
                          for i, j in path]
     crossing = lambda path: [n for n, e in path if 18.0 < e < 22.0]
-    assert max(crossing(paths[False])) > 70.0  # over the unseen root
-    assert max(crossing(paths[True])) < 40.0  # under the head, and up through the mouth
-    assert min(e for n, e in paths[True] if 38.0 < n < 42.0) < 10.0
+    assert max(crossing(paths[False, True])) > 70.0  # over the unseen root
+    assert max(crossing(paths[True, True])) < 40.0  # under the head, and up through the mouth
+    assert min(e for n, e in paths[True, True] if 38.0 < n < 42.0) < 10.0
+    # a mouth never seen clear is no priced gap: the guess leaves no way, and is dropped still
+    assert max(crossing(paths[True, False])) > 70.0
 
 
 def _slip(cfg, pier_clear=0):
