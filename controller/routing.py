@@ -345,8 +345,9 @@ class RoutePlanner:
             self._credit.popleft()
         confined = float(s.min()) < cfg.track_narrow_m or math.hypot(
             self.target[0] - north, self.target[1] - east) < cfg.track_near_m
-        aim = self._track_aim(north, east)
+        aim = None  # the walk along the route is done only when the tracker flies or may take over
         if self.tick < self._track_until:
+            aim = self._track_aim(north, east)
             flown = self.tick - self._track_from
             if self._front_m < cfg.track_stop_m or aim is None:
                 # a return close ahead that the memory did not hold: the policy, which avoids what
@@ -359,8 +360,9 @@ class RoutePlanner:
         elif self._track_until >= 0:
             self._track_until = -1  # its time is up: the policy gets a whole window before it comes back
             self._credit.clear()
-        elif (confined and aim is not None and self._front_m >= cfg.track_stop_m
-              and len(self._credit) >= cfg.track_after_ticks and sum(self._credit) < cfg.track_progress_m):
+        elif (confined and self._front_m >= cfg.track_stop_m and len(self._credit) >= cfg.track_after_ticks
+              and sum(self._credit) < cfg.track_progress_m
+              and (aim := self._track_aim(north, east)) is not None):
             self._track_from, self._track_until = self.tick, self.tick + cfg.track_ticks
             self.tracks += 1
             self._credit.clear()

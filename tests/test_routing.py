@@ -297,12 +297,24 @@ def test_a_stalled_vehicle_is_shown_more_room_and_a_goal_astern_brought_abeam():
 SHORE = RouteConfig(shore_run_m=20.0, shore_proof=False)  # step 11, the guess made from the start
 
 
+def _path_m(rp, path):
+    """A route's cells as (north, east) in metres."""
+    c = rp.cfg.cell_m
+    return [(rp.origin[0] + (i + 0.5) * c, rp.origin[1] + (j + 0.5) * c) for i, j in path]
+
+
 def _east_of(rp, path):
-    return max(rp.origin[1] + (j + 0.5) * rp.cfg.cell_m for _, j in path)
+    return max(e for _, e in _path_m(rp, path))
 
 
 def _west_of(rp, path):
-    return min(rp.origin[1] + (j + 0.5) * rp.cfg.cell_m for _, j in path)
+    return min(e for _, e in _path_m(rp, path))
+
+
+def _shadow_east(rp, north):
+    """The east coordinates (m) of the cells on the row through `north` taken for a wall that
+    runs to the shore."""
+    return [rp.origin[1] + (j + 0.5) * rp.cfg.cell_m for j in np.flatnonzero(rp.shadow[rp._cell(north, 0.0)[0]])]
 
 
 def test_a_wall_running_to_the_shore_is_taken_to_reach_it():
@@ -322,9 +334,7 @@ def test_a_wall_running_to_the_shore_is_taken_to_reach_it():
     assert blind.shadow is None
     path_b = blind._trace(blind._cell(*here))
     assert _east_of(blind, path_b) > 40.0 and _west_of(blind, path_b) > -12.0  # east, through the unseen
-    c = shore.cfg.cell_m
-    row = shore._cell(10.0, 0.0)[0]
-    assumed = [shore.origin[1] + (j + 0.5) * c for j in np.flatnonzero(shore.shadow[row])]
+    assumed = _shadow_east(shore, 10.0)
     assert assumed and min(assumed) > 30.0 and max(assumed) > 100.0  # from the seen part to the edge
     path_s = shore._trace(shore._cell(*here))
     assert _west_of(shore, path_s) < -12.0  # round the free end
@@ -341,11 +351,9 @@ def test_a_wall_seen_in_its_middle_is_taken_to_stand_on_the_nearer_shore_and_kep
     target = (30.0, 70.0)
     fence = (-50.0, 50.0, -60.0, 110.0)
     rp = RoutePlanner(RouteConfig(shore_run_m=20.0, shore_proof=False, shore_flip_m=0.0), fence=fence)
-    c = rp.cfg.cell_m
 
     def assumed():
-        row = rp._cell(10.0, 0.0)[0]
-        return [rp.origin[1] + (j + 0.5) * c for j in np.flatnonzero(rp.shadow[row])]
+        return _shadow_east(rp, 10.0)
 
     _drive_along(rp, walls, target, east=(10.0, 20.0))  # seen from about e = -7 to 37: nearer the west edge
     here = (0.0, 18.0)
@@ -370,13 +378,11 @@ def test_a_shore_taken_by_nearness_is_taken_again_when_the_other_end_is_clearly_
     sides = {}
     for flip in (0.0, 10.0):
         rp = RoutePlanner(RouteConfig(shore_run_m=20.0, shore_proof=False, shore_flip_m=flip), fence=fence)
-        c = rp.cfg.cell_m
         _drive_along(rp, walls, target, east=(10.0, 20.0))
-        row = rp._cell(10.0, 0.0)[0]
-        first = [rp.origin[1] + (j + 0.5) * c for j in np.flatnonzero(rp.shadow[row])]
+        first = _shadow_east(rp, 10.0)
         assert first and max(first) < 5.0  # the west shore, by nearness
         _drive_along(rp, walls, target, east=(20.0, 60.0))
-        now = [rp.origin[1] + (j + 0.5) * c for j in np.flatnonzero(rp.shadow[row])]
+        now = _shadow_east(rp, 10.0)
         here = (0.0, 58.0)
         rp._plan(rp._cell(*here), target)
         sides[flip] = (now, rp._trace(rp._cell(*here)), rp)
@@ -392,7 +398,7 @@ def test_a_shore_taken_by_nearness_is_taken_again_when_the_other_end_is_clearly_
     row_side[decided] = -2  # as if it had been seen reaching the west edge
     rp_f._shore_shadow()
     assert all(row_side[decided] == -2)
-    west = [rp_f.origin[1] + (j + 0.5) * rp_f.cfg.cell_m for j in np.flatnonzero(rp_f.shadow[rp_f._cell(10.0, 0.0)[0]])]
+    west = _shadow_east(rp_f, 10.0)
     assert west and max(west) < 5.0  # the west shore, whatever nearness says
 
 
@@ -495,8 +501,7 @@ def test_the_shore_guess_is_kept_through_a_priced_gap_with_shore_narrow():
         rp._plan(cell(55.0, 40.0), (80.0, 10.0))
         path = rp._trace(cell(55.0, 40.0))
         assert path
-        paths[narrow, mouth_seen] = [(rp.origin[0] + (i + 0.5) * rp.cfg.cell_m, rp.origin[1] + (j + 0.5) * rp.cfg.cell_m)
-                         for i, j in path]
+        paths[narrow, mouth_seen] = _path_m(rp, path)
     crossing = lambda path: [n for n, e in path if 18.0 < e < 22.0]
     assert max(crossing(paths[False, True])) > 70.0  # over the unseen root
     assert max(crossing(paths[True, True])) < 40.0  # under the head, and up through the mouth

@@ -29,8 +29,7 @@ checkpoint resume).
 """
 from __future__ import annotations
 
-import dataclasses
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import gymnasium as gym
 import numpy as np
@@ -160,7 +159,7 @@ class VectorAUVEnv:
 
             cfg = config_from(route)  # bad settings fail here, naming the parameter
             # its tracker never flies in training (_guard), so it is not run either
-            cfg = dataclasses.replace(cfg, track_after_ticks=0)
+            cfg = replace(cfg, track_after_ticks=0)
             self.routers = [RoutePlanner(cfg) for _ in range(self.num_envs)]
         self.seed(seed)
 
