@@ -96,6 +96,9 @@ class RouteConfig:
     subgoal_m: float = 25.0  # ... pushed out to this distance along its bearing
     return_m: float = 0.5  # a range within this of the maximum is "no return"
     free_margin_m: float = 3.0  # a cone is clear up to this short of its range (free evidence)
+    fence_return_m: float = 0.0  # > 0: a range within this of the fence's nearest point in the cone is the fence's: its arc is marked on the fence only (0: all of it; docs/routing.md, "Explained returns")
+    known_wall_ratio: float = 0.0  # > 0: an arc crossing a cell with more than this times as much return as clear evidence ...
+    known_wall_min: int = 5  # ... and at least this many returns is that wall's: marked there only
     approach_m: float = 12.0  # within this of the target, the policy's sonar ranges read ...
     approach_bias_m: float = 5.0  # ... this much longer (a wall-shy policy then reaches a target near a wall) ...
     approach_floor_m: float = 6.0  # ... except ranges under this, which it always gets as they are
@@ -117,6 +120,7 @@ class RouteConfig:
     shore_proof: bool = True  # ... assumed only once a wall has been seen standing on the shore in this mission (False: from the start)
     shore_flip_m: float = 20.0  # ... a wall's shore taken by nearness is taken afresh when the other edge is this much nearer (0: kept)
     shore_narrow: bool = True  # ... and kept where it leaves a way through a priced gap, not only at the full inflation (False: dropped)
+    gap_unseen: bool = False  # ... and with the guess in force, water never seen is priced in a gap as water seen clear is (False: only water seen clear)
     breach_cost: float = 10.0  # no route at all: one through the weakest returns, each this many metres dearer per count of evidence (0: off)
     track_after_ticks: int = 40  # headway along the route over this many ticks (0: never track) ...
     track_progress_m: float = 8.0  # ... under this (route cost-metres; metres in clear sight of the target): the tracker flies ...
@@ -561,7 +565,32 @@ class RoutePlanner:
         if ret.any():
             a = psi + _BEARINGS[ret][:, None] + self._arc[None, :]
             r = sonar[ret][:, None]
-            occ_cells = self._cells_of((north + r * np.cos(a)).ravel(), (east + r * np.sin(a)).ravel())
+            pn, pe = north + r * np.cos(a), east + r * np.sin(a)
+            # a range a wall already known explains is marked on that wall only: the rest of the
+            # arc at that range holds no evidence of anything else (its nearest point is the wall)
+            point = np.zeros(pn.shape, dtype=bool)  # the explaining points of each arc
+            if self.fence is not None and cfg.fence_return_m > 0:
+                # a cone that meets the fence (a walled area's boundary) at a slant returns the
+                # range to its nearest point there, and the arc sweeps on into the water beside
+                # it: between the fence and a pier's T-head that is a slip's one mouth (7-9 m),
+                # which such arcs closed for good
+                n0, n1, e0, e1 = self.fence
+                on = np.minimum(np.minimum(pn - n0, n1 - pn), np.minimum(pe - e0, e1 - pe)) <= cfg.fence_return_m
+                point |= on & (np.abs(self._fence_range(north, east, a) - r[:, 0]) <= cfg.fence_return_m)[:, None]
+            if cfg.known_wall_ratio > 0:
+                # the same for a wall seen many times over: a pier head's corner seen from the
+                # slip sweeps its arc across the mouth beside it on every look
+                c, n = cfg.cell_m, self.n_cells
+                i = ((pn - self.origin[0]) // c).astype(np.int64)
+                j = ((pe - self.origin[1]) // c).astype(np.int64)
+                ok = (i >= 0) & (i < n) & (j >= 0) & (j < n)
+                i, j = np.where(ok, i, 0), np.where(ok, j, 0)
+                o = self.occ[i, j]
+                point |= ok & (o >= cfg.known_wall_min) & (o > cfg.known_wall_ratio * self.free[i, j])
+            if point.any():
+                keep = point | ~point.any(axis=1)[:, None]
+                pn, pe = pn[keep], pe[keep]
+            occ_cells = self._cells_of(pn.ravel(), pe.ravel())
         if free_cells.size == 0 and occ_cells.size == 0:
             return False
         touched = np.union1d(free_cells, occ_cells)
@@ -584,6 +613,17 @@ class RoutePlanner:
         changed = bool(np.any(inner != self.blocked[i0:i1, j0:j1]))
         self.blocked[i0:i1, j0:j1] = inner
         return changed
+
+    def _fence_range(self, north: float, east: float, a) -> np.ndarray:
+        """Per row of ray bearings `a` (a cone's arc), the distance from (north, east) to the
+        fence along the nearest of them: the range the cone would return if the fence were all
+        there is (a point inside the fence)."""
+        n0, n1, e0, e1 = self.fence
+        c, s = np.cos(a), np.sin(a)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            tn = np.where(c > 1e-9, (n1 - north) / c, np.where(c < -1e-9, (n0 - north) / c, np.inf))
+            te = np.where(s > 1e-9, (e1 - east) / s, np.where(s < -1e-9, (e0 - east) / s, np.inf))
+        return np.minimum(tn, te).min(axis=1)
 
     def _line_clear(self, a, b, shade: bool = False) -> bool:
         """No blocked cell on the segment a-b (sampled at half a cell); with `shade`, nor a wall
@@ -837,6 +877,12 @@ class RoutePlanner:
                 # full inflation, and so does water never seen (the unseen stretch between a
                 # wall's last return and the shore is most often more wall)
                 seen_clear = (self.free[i0:i1, j0:j1] > 0) & ~hits
+                if shore and cfg.gap_unseen:
+                    # with the guess in force, the unseen stretch between a wall's last return and
+                    # the shore is wall already (shade, below); what unseen water is left in a gap
+                    # is most often water: a slip's mouth between a T-head's end and the shore,
+                    # never seen because it lies round the head's corner from every look
+                    seen_clear = ~hits
                 free = (dist >= cfg.inflate_m) | ((dist >= inflate) & seen_clear)
                 if shore:
                     free &= ~self.shade[i0:i1, j0:j1]

@@ -230,6 +230,82 @@ def test_the_fence_keeps_the_route_inside_the_operating_area():
     assert east_of(path_f) < 55.0 and west_of(path_f) < -12.0  # round the seen west end
 
 
+def test_a_return_from_the_fence_at_a_slant_is_marked_on_the_fence_not_across_its_arc():
+    """A cone that meets the fence (a walled area's boundary) at a slant returns the range to
+    its nearest point there, and the arc at that range sweeps metres on into the water beside
+    it (in a harbour: a slip's narrow mouth). The fence explains those ranges, so only its own
+    cells are marked (`fence_return_m`, off by default); a range the fence does not explain
+    (something nearer) is marked across its arc."""
+    fence = (0.0, 100.0, 0.0, 100.0)
+    here = (50.0, 10.0)  # heading north, 10 m from the west edge: the port cones see it
+
+    def fence_scan():
+        scan = FREE.copy()
+        for k, b in enumerate(contract.SONAR_BEARING_DEG):
+            a = np.radians(b + np.linspace(-contract.SONAR_CONE_DEG / 2, contract.SONAR_CONE_DEG / 2, 201))
+            west = np.where(np.sin(a) < 0, -here[1] / np.minimum(np.sin(a), -1e-12), np.inf)
+            scan[k] = min(contract.SONAR_RANGE_M, float(west.min()))
+        return scan
+
+    def marked_east(cfg, scan, ticks=5):
+        rp = RoutePlanner(cfg, fence=fence)
+        for _ in range(ticks):
+            rp.step(scan, here[0], here[1], 0.0, (90.0, 90.0))
+        i, j = np.nonzero(rp.hits)
+        return rp.origin[1] + (j + 0.5) * rp.cfg.cell_m
+
+    scan = fence_scan()
+    assert (scan < contract.SONAR_RANGE_M).sum() == 4  # the four port cones up to 40 deg off the bow
+    assert marked_east(RouteConfig(fence_return_m=1.0), scan).max() < 1.5  # the fence's own cells only
+    assert marked_east(RouteConfig(), scan).max() > 2.5  # off (the default): the water beside it
+    nearer = scan.copy()
+    nearer[contract.SONAR_BEARING_DEG.index(-50.0)] = 8.0  # a return 3.5 m short of the fence's range
+    assert marked_east(RouteConfig(fence_return_m=1.0), nearer).max() > 2.5  # marked across its arc
+
+
+def _segment_scan(here, psi_deg, a, b) -> np.ndarray:
+    """Ranges of the ten cones from `here` (heading psi_deg) to the segment a-b, each the
+    nearest point inside the cone (201 rays a cone), or the full range."""
+    scan = FREE.copy()
+    p, a, b = np.asarray(here, float), np.asarray(a, float), np.asarray(b, float)
+    d = b - a
+    for k, bearing in enumerate(contract.SONAR_BEARING_DEG):
+        ang = np.radians(psi_deg + bearing + np.linspace(-contract.SONAR_CONE_DEG / 2, contract.SONAR_CONE_DEG / 2, 201))
+        u = np.stack([np.cos(ang), np.sin(ang)], 1)  # (north, east) of each ray
+        den = u[:, 0] * d[1] - u[:, 1] * d[0]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = ((a[0] - p[0]) * d[1] - (a[1] - p[1]) * d[0]) / den  # along the ray
+            s = ((a[0] - p[0]) * u[:, 1] - (a[1] - p[1]) * u[:, 0]) / den  # along the segment
+        t = np.where((np.abs(den) > 1e-12) & (t > 0) & (s >= 0) & (s <= 1), t, np.inf)
+        scan[k] = min(contract.SONAR_RANGE_M, float(t.min()))
+    return scan
+
+
+def test_a_wall_seen_many_times_explains_the_range_of_a_cone_on_its_corner():
+    """A wall's face, seen from in front many times over, is known; then a cone meets its end
+    from beside it, and the arc at the corner's range sweeps 5 m on into the open water beyond
+    the end (in a harbour: the mouth between a T-head and the shore). With known_wall_ratio
+    (off by default) the known wall explains that range and the water beyond gets no more return evidence, so
+    it stays open; without, every look adds to it until it is taken for wall."""
+    wall = ((20.0, 10.0), (20.0, 40.0))  # its face looks south; its west end is at east 10
+
+    def beyond_the_end(cfg):
+        rp = RoutePlanner(cfg)
+        for e in np.arange(10.0, 36.0, 0.5):  # along the face, 15 m off: its cells are known
+            rp.step(_segment_scan((5.0, e), 0.0, *wall), 5.0, e, 0.0, (60.0, 25.0))
+        west = (slice(None), slice(None, rp._cell(0.0, 9.0)[1]))  # cells wholly west of east 9
+        before = int(rp.occ[west].sum())
+        for _ in range(10):  # below the end: the corner is in the cone 10 deg to port
+            rp.step(_segment_scan((5.0, 10.0), 0.0, *wall), 5.0, 10.0, 0.0, (60.0, 25.0))
+        i, j = np.nonzero(rp.hits)
+        assert np.all(np.abs(rp.origin[0] + (i + 0.5) * rp.cfg.cell_m - 20.0) < 2.5)  # all on the face's row
+        return int(rp.occ[west].sum()) - before, int(rp.hits[west].sum())
+
+    assert beyond_the_end(RouteConfig(known_wall_ratio=2.0, known_wall_min=3)) == (0, 0)
+    added, walls = beyond_the_end(RouteConfig(known_wall_ratio=0.0))
+    assert added >= 10 and walls >= 1
+
+
 def test_a_gap_narrower_than_twice_the_inflation_is_still_a_way():
     """Two walls with a 10 m gap, fenced in at both ends: the full inflation (6 m) closes the gap,
     and the planner then plans again with `narrow_inflate_m` rather than give up."""
@@ -478,10 +554,11 @@ def test_the_shore_guess_is_kept_through_a_priced_gap_with_shore_narrow():
     inflation there, and by default the guess is then dropped: the route looks for a way
     over the pier's unseen root, a dead end. With `shore_narrow` the guess is kept where it
     leaves a way through a priced gap, and the route takes the mouth; where it leaves none (the
-    mouth never seen clear), it is dropped as before."""
+    mouth never seen clear), it is dropped as before, unless `gap_unseen` prices water never
+    seen in a gap too (the guess already takes the pier's unseen root for wall)."""
     paths = {}
-    for narrow, mouth_seen in ((False, True), (True, True), (True, False)):
-        cfg = RouteConfig(shore_run_m=20.0, shore_proof=True, shore_narrow=narrow)
+    for narrow, mouth_seen, unseen in ((False, True, False), (True, True, False), (True, False, False), (True, False, True)):
+        cfg = RouteConfig(shore_run_m=20.0, shore_proof=True, shore_narrow=narrow, gap_unseen=unseen)
         rp, cell = _blank_shore_memory((55.0, 40.0), (80.0, 10.0), cfg)
         for n in np.arange(40.0, 71.0, 2.0):
             rp.occ[cell(n, 20.0)] = 5  # the pier
@@ -501,13 +578,14 @@ def test_the_shore_guess_is_kept_through_a_priced_gap_with_shore_narrow():
         rp._plan(cell(55.0, 40.0), (80.0, 10.0))
         path = rp._trace(cell(55.0, 40.0))
         assert path
-        paths[narrow, mouth_seen] = _path_m(rp, path)
+        paths[narrow, mouth_seen, unseen] = _path_m(rp, path)
     crossing = lambda path: [n for n, e in path if 18.0 < e < 22.0]
-    assert max(crossing(paths[False, True])) > 70.0  # over the unseen root
-    assert max(crossing(paths[True, True])) < 40.0  # under the head, and up through the mouth
-    assert min(e for n, e in paths[True, True] if 38.0 < n < 42.0) < 10.0
+    assert max(crossing(paths[False, True, False])) > 70.0  # over the unseen root
+    for through in (paths[True, True, False], paths[True, False, True]):
+        assert max(crossing(through)) < 40.0  # under the head, and up through the mouth
+        assert min(e for n, e in through if 38.0 < n < 42.0) < 10.0
     # a mouth never seen clear is no priced gap: the guess leaves no way, and is dropped still
-    assert max(crossing(paths[True, False])) > 70.0
+    assert max(crossing(paths[True, False, False])) > 70.0
 
 
 def _slip(cfg, pier_clear=0):
