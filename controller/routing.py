@@ -121,6 +121,7 @@ class RouteConfig:
     shore_flip_m: float = 20.0  # ... a wall's shore taken by nearness is taken afresh when the other edge is this much nearer (0: kept)
     shore_narrow: bool = True  # ... and kept where it leaves a way through a priced gap, not only at the full inflation (False: dropped)
     gap_unseen: bool = False  # ... and with the guess in force, water never seen is priced in a gap as water seen clear is (False: only water seen clear)
+    sight_exempt_m: float = 0.0  # > 0: the line of sight ignores the inflated cells the vehicle starts in for this far only (0: all of that stretch)
     breach_cost: float = 10.0  # no route at all: one through the weakest returns, each this many metres dearer per count of evidence (0: off)
     track_after_ticks: int = 40  # headway along the route over this many ticks (0: never track) ...
     track_progress_m: float = 8.0  # ... under this (route cost-metres; metres in clear sight of the target): the tracker flies ...
@@ -637,9 +638,15 @@ class RoutePlanner:
             return False
         blocked = self.blocked[i, j]
         # the vehicle may be inside the inflation when it passes close: ignore the stretch of
-        # inflated cells it starts in (no obstacle on it, checked above)
+        # inflated cells it starts in (no obstacle on it, checked above); with sight_exempt_m,
+        # only its first metres: a line that runs on inside the inflation runs along a wall or
+        # through a gap, where the route's mid-gap cells are the way (a straight line through a
+        # slip's mouth passed 0.3 m inside the end of a T-head never seen)
         if blocked.size and blocked[0]:
-            blocked = blocked[np.argmax(~blocked):] if (~blocked).any() else blocked[:0]
+            k = int(np.argmax(~blocked)) if (~blocked).any() else blocked.size
+            if self.cfg.sight_exempt_m > 0:
+                k = min(k, int(self.cfg.sight_exempt_m / (0.5 * self.cfg.cell_m)) + 1)
+            blocked = blocked[k:]
         return not blocked.any()
 
     def _shore_shadow(self) -> None:

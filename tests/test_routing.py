@@ -306,6 +306,23 @@ def test_a_wall_seen_many_times_explains_the_range_of_a_cone_on_its_corner():
     assert added >= 10 and walls >= 1
 
 
+def test_the_line_of_sight_ignores_the_inflation_it_starts_in_only_as_far_as_sight_exempt_m():
+    """A vehicle 4 m from a wall is inside its inflation. A line that leaves the inflation at
+    once is clear either way; one that runs on beside the wall for 30 m is clear by default
+    (the whole stretch the vehicle starts in is ignored) and blocked with sight_exempt_m=6, so
+    the route, not the straight line, is flown there (with gap_unseen: a slip's mouth)."""
+    sight = {}
+    for exempt in (0.0, 6.0):
+        rp, cell = _blank_shore_memory((50.0, 20.0), (90.0, 90.0), RouteConfig(sight_exempt_m=exempt))
+        for e in np.arange(10.0, 61.0, 2.0):
+            rp.occ[cell(54.0, e)] = 5  # a wall along north = 54
+        rp.blocked[...] = binary_dilation(rp.occ > rp.free, structure=rp._disk)
+        assert rp.blocked[cell(50.0, 20.0)]
+        sight[exempt] = (rp._line_clear((50.0, 20.0), (50.0, 50.0)), rp._line_clear((50.0, 20.0), (30.0, 20.0)))
+    assert sight[0.0] == (True, True)
+    assert sight[6.0] == (False, True)
+
+
 def test_a_gap_narrower_than_twice_the_inflation_is_still_a_way():
     """Two walls with a 10 m gap, fenced in at both ends: the full inflation (6 m) closes the gap,
     and the planner then plans again with `narrow_inflate_m` rather than give up."""
