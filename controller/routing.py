@@ -567,30 +567,8 @@ class RoutePlanner:
             a = psi + _BEARINGS[ret][:, None] + self._arc[None, :]
             r = sonar[ret][:, None]
             pn, pe = north + r * np.cos(a), east + r * np.sin(a)
-            # a range a wall already known explains is marked on that wall only: the rest of the
-            # arc at that range holds no evidence of anything else (its nearest point is the wall)
-            point = np.zeros(pn.shape, dtype=bool)  # the explaining points of each arc
-            if self.fence is not None and cfg.fence_return_m > 0:
-                # a cone that meets the fence (a walled area's boundary) at a slant returns the
-                # range to its nearest point there, and the arc sweeps on into the water beside
-                # it: between the fence and a pier's T-head that is a slip's one mouth (7-9 m),
-                # which such arcs closed for good
-                n0, n1, e0, e1 = self.fence
-                on = np.minimum(np.minimum(pn - n0, n1 - pn), np.minimum(pe - e0, e1 - pe)) <= cfg.fence_return_m
-                point |= on & (np.abs(self._fence_range(north, east, a) - r[:, 0]) <= cfg.fence_return_m)[:, None]
-            if cfg.known_wall_ratio > 0:
-                # the same for a wall seen many times over: a pier head's corner seen from the
-                # slip sweeps its arc across the mouth beside it on every look
-                c, n = cfg.cell_m, self.n_cells
-                i = ((pn - self.origin[0]) // c).astype(np.int64)
-                j = ((pe - self.origin[1]) // c).astype(np.int64)
-                ok = (i >= 0) & (i < n) & (j >= 0) & (j < n)
-                i, j = np.where(ok, i, 0), np.where(ok, j, 0)
-                o = self.occ[i, j]
-                point |= ok & (o >= cfg.known_wall_min) & (o > cfg.known_wall_ratio * self.free[i, j])
-            if point.any():
-                keep = point | ~point.any(axis=1)[:, None]
-                pn, pe = pn[keep], pe[keep]
+            if (self.fence is not None and cfg.fence_return_m > 0) or cfg.known_wall_ratio > 0:
+                pn, pe = self._explained(pn, pe, north, east, a, r[:, 0])
             occ_cells = self._cells_of(pn.ravel(), pe.ravel())
         if free_cells.size == 0 and occ_cells.size == 0:
             return False
@@ -614,6 +592,33 @@ class RoutePlanner:
         changed = bool(np.any(inner != self.blocked[i0:i1, j0:j1]))
         self.blocked[i0:i1, j0:j1] = inner
         return changed
+
+    def _explained(self, pn, pe, north: float, east: float, a, r):
+        """The points of each returning cone's arc (rows of pn, pe at bearings a, range r) to
+        mark: where a wall already known explains the range, that wall's points only (the rest
+        of the arc holds no evidence of anything else: the range is the nearest point in the
+        cone, and the wall is there); elsewhere the whole arc. Flattened."""
+        cfg = self.cfg
+        point = np.zeros(pn.shape, dtype=bool)  # the explaining points of each arc
+        if self.fence is not None and cfg.fence_return_m > 0:
+            # a cone that meets the fence (a walled area's boundary) at a slant returns the range
+            # to its nearest point there, and the arc sweeps on into the water beside it: between
+            # the fence and a pier's T-head that is a slip's one mouth (7-9 m), closed for good
+            n0, n1, e0, e1 = self.fence
+            on = np.minimum(np.minimum(pn - n0, n1 - pn), np.minimum(pe - e0, e1 - pe)) <= cfg.fence_return_m
+            point |= on & (np.abs(self._fence_range(north, east, a) - r) <= cfg.fence_return_m)[:, None]
+        if cfg.known_wall_ratio > 0:
+            # the same for a wall seen many times over: a pier head's corner seen from the slip
+            # sweeps its arc across the mouth beside it on every look
+            c, n = cfg.cell_m, self.n_cells
+            i = ((pn - self.origin[0]) // c).astype(np.int64)
+            j = ((pe - self.origin[1]) // c).astype(np.int64)
+            ok = (i >= 0) & (i < n) & (j >= 0) & (j < n)
+            i, j = np.where(ok, i, 0), np.where(ok, j, 0)
+            o = self.occ[i, j]
+            point |= ok & (o >= cfg.known_wall_min) & (o > cfg.known_wall_ratio * self.free[i, j])
+        keep = point | ~point.any(axis=1)[:, None]
+        return pn[keep], pe[keep]
 
     def _fence_range(self, north: float, east: float, a) -> np.ndarray:
         """Per row of ray bearings `a` (a cone's arc), the distance from (north, east) to the
