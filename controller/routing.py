@@ -537,12 +537,16 @@ class RoutePlanner:
         """Cells taken for obstacles: more return evidence than clear evidence."""
         return self.occ > self.free
 
-    def _indices(self, pn, pe):
-        """Grid indices (i, j) of the points that fall on the grid."""
+    def _grid_index(self, pn, pe):
+        """Grid indices (i, j) of the points, in their shape, and which fall on the grid."""
         c = self.cfg.cell_m
         i = ((pn - self.origin[0]) // c).astype(np.int64)
         j = ((pe - self.origin[1]) // c).astype(np.int64)
-        ok = (i >= 0) & (i < self.n_cells) & (j >= 0) & (j < self.n_cells)
+        return i, j, (i >= 0) & (i < self.n_cells) & (j >= 0) & (j < self.n_cells)
+
+    def _indices(self, pn, pe):
+        """Grid indices (i, j) of the points that fall on the grid."""
+        i, j, ok = self._grid_index(pn, pe)
         return i[ok], j[ok]
 
     def _cells_of(self, pn, pe):
@@ -610,10 +614,7 @@ class RoutePlanner:
         if cfg.known_wall_ratio > 0:
             # the same for a wall seen many times over: a pier head's corner seen from the slip
             # sweeps its arc across the mouth beside it on every look
-            c, n = cfg.cell_m, self.n_cells
-            i = ((pn - self.origin[0]) // c).astype(np.int64)
-            j = ((pe - self.origin[1]) // c).astype(np.int64)
-            ok = (i >= 0) & (i < n) & (j >= 0) & (j < n)
+            i, j, ok = self._grid_index(pn, pe)
             i, j = np.where(ok, i, 0), np.where(ok, j, 0)
             o = self.occ[i, j]
             point |= ok & (o >= cfg.known_wall_min) & (o > cfg.known_wall_ratio * self.free[i, j])
@@ -888,13 +889,11 @@ class RoutePlanner:
                 # between returns, and seen open: a wall assumed to reach the shore keeps the
                 # full inflation, and so does water never seen (the unseen stretch between a
                 # wall's last return and the shore is most often more wall)
-                seen_clear = (self.free[i0:i1, j0:j1] > 0) & ~hits
-                if shore and cfg.gap_unseen:
-                    # with the guess in force, the unseen stretch between a wall's last return and
-                    # the shore is wall already (shade, below); what unseen water is left in a gap
-                    # is most often water: a slip's mouth between a T-head's end and the shore,
-                    # never seen because it lies round the head's corner from every look
-                    seen_clear = ~hits
+                # with gap_unseen and the guess in force, the unseen stretch between a wall's last
+                # return and the shore is wall already (shade, below), and what unseen water is
+                # left in a gap is most often water: a slip's mouth between a T-head's end and
+                # the shore, never seen because it lies round the head's corner from every look
+                seen_clear = ~hits if shore and cfg.gap_unseen else (self.free[i0:i1, j0:j1] > 0) & ~hits
                 free = (dist >= cfg.inflate_m) | ((dist >= inflate) & seen_clear)
                 if shore:
                     free &= ~self.shade[i0:i1, j0:j1]

@@ -230,39 +230,6 @@ def test_the_fence_keeps_the_route_inside_the_operating_area():
     assert east_of(path_f) < 55.0 and west_of(path_f) < -12.0  # round the seen west end
 
 
-def test_a_return_from_the_fence_at_a_slant_is_marked_on_the_fence_not_across_its_arc():
-    """A cone that meets the fence (a walled area's boundary) at a slant returns the range to
-    its nearest point there, and the arc at that range sweeps metres on into the water beside
-    it (in a harbour: a slip's narrow mouth). The fence explains those ranges, so only its own
-    cells are marked (`fence_return_m`, off by default); a range the fence does not explain
-    (something nearer) is marked across its arc."""
-    fence = (0.0, 100.0, 0.0, 100.0)
-    here = (50.0, 10.0)  # heading north, 10 m from the west edge: the port cones see it
-
-    def fence_scan():
-        scan = FREE.copy()
-        for k, b in enumerate(contract.SONAR_BEARING_DEG):
-            a = np.radians(b + np.linspace(-contract.SONAR_CONE_DEG / 2, contract.SONAR_CONE_DEG / 2, 201))
-            west = np.where(np.sin(a) < 0, -here[1] / np.minimum(np.sin(a), -1e-12), np.inf)
-            scan[k] = min(contract.SONAR_RANGE_M, float(west.min()))
-        return scan
-
-    def marked_east(cfg, scan, ticks=5):
-        rp = RoutePlanner(cfg, fence=fence)
-        for _ in range(ticks):
-            rp.step(scan, here[0], here[1], 0.0, (90.0, 90.0))
-        i, j = np.nonzero(rp.hits)
-        return rp.origin[1] + (j + 0.5) * rp.cfg.cell_m
-
-    scan = fence_scan()
-    assert (scan < contract.SONAR_RANGE_M).sum() == 4  # the four port cones up to 40 deg off the bow
-    assert marked_east(RouteConfig(fence_return_m=1.0), scan).max() < 1.5  # the fence's own cells only
-    assert marked_east(RouteConfig(), scan).max() > 2.5  # off (the default): the water beside it
-    nearer = scan.copy()
-    nearer[contract.SONAR_BEARING_DEG.index(-50.0)] = 8.0  # a return 3.5 m short of the fence's range
-    assert marked_east(RouteConfig(fence_return_m=1.0), nearer).max() > 2.5  # marked across its arc
-
-
 def _segment_scan(here, psi_deg, a, b) -> np.ndarray:
     """Ranges of the ten cones from `here` (heading psi_deg) to the segment a-b, each the
     nearest point inside the cone (201 rays a cone), or the full range."""
@@ -279,6 +246,31 @@ def _segment_scan(here, psi_deg, a, b) -> np.ndarray:
         t = np.where((np.abs(den) > 1e-12) & (t > 0) & (s >= 0) & (s <= 1), t, np.inf)
         scan[k] = min(contract.SONAR_RANGE_M, float(t.min()))
     return scan
+
+
+def test_a_return_from_the_fence_at_a_slant_is_marked_on_the_fence_not_across_its_arc():
+    """A cone that meets the fence (a walled area's boundary) at a slant returns the range to
+    its nearest point there, and the arc at that range sweeps metres on into the water beside
+    it (in a harbour: a slip's narrow mouth). The fence explains those ranges, so only its own
+    cells are marked (`fence_return_m`, off by default); a range the fence does not explain
+    (something nearer) is marked across its arc."""
+    fence = (0.0, 100.0, 0.0, 100.0)
+    here = (50.0, 10.0)  # heading north, 10 m from the west edge: the port cones see it
+
+    def marked_east(cfg, scan, ticks=5):
+        rp = RoutePlanner(cfg, fence=fence)
+        for _ in range(ticks):
+            rp.step(scan, here[0], here[1], 0.0, (90.0, 90.0))
+        i, j = np.nonzero(rp.hits)
+        return rp.origin[1] + (j + 0.5) * rp.cfg.cell_m
+
+    scan = _segment_scan(here, 0.0, (0.0, 0.0), (100.0, 0.0))  # the west edge, the only one in range
+    assert (scan < contract.SONAR_RANGE_M).sum() == 4  # the four port cones up to 40 deg off the bow
+    assert marked_east(RouteConfig(fence_return_m=1.0), scan).max() < 1.5  # the fence's own cells only
+    assert marked_east(RouteConfig(), scan).max() > 2.5  # off (the default): the water beside it
+    nearer = scan.copy()
+    nearer[contract.SONAR_BEARING_DEG.index(-50.0)] = 8.0  # a return 3.5 m short of the fence's range
+    assert marked_east(RouteConfig(fence_return_m=1.0), nearer).max() > 2.5  # marked across its arc
 
 
 def test_a_wall_seen_many_times_explains_the_range_of_a_cone_on_its_corner():
