@@ -121,7 +121,10 @@ class RouteConfig:
     shore_flip_m: float = 20.0  # ... a wall's shore taken by nearness is taken afresh when the other edge is this much nearer (0: kept)
     shore_narrow: bool = True  # ... and kept where it leaves a way through a priced gap, not only at the full inflation (False: dropped)
     gap_unseen: bool = False  # ... and with the guess in force, water never seen is priced in a gap as water seen clear is (False: only water seen clear)
+    fence_gap_unseen: bool = False  # water never seen within inflate_m of the fence is priced in a gap as water seen clear is (a slip's mouth between the shore and a T-head's end; False: only water seen clear)
     sight_exempt_m: float = 0.0  # > 0: the line of sight ignores the inflated cells the vehicle starts in for this far only (0: all of that stretch)
+    entry_sight: bool = False  # the vehicle's cell cut off: the route is entered only at a cell in straight sight through no return (False: any within reach, across a wall too)
+    subgoal_next: bool = False  # the route's next point out of clear sight: the subgoal is still along it (False: towards the vehicle's own cell's centre)
     breach_cost: float = 10.0  # no route at all: one through the weakest returns, each this many metres dearer per count of evidence (0: off)
     track_after_ticks: int = 40  # headway along the route over this many ticks (0: never track) ...
     track_progress_m: float = 8.0  # ... under this (route cost-metres; metres in clear sight of the target): the tracker flies ...
@@ -847,6 +850,13 @@ class RoutePlanner:
             shadow = None
         priced = cfg.gap_cost > 0 and 0 < cfg.narrow_inflate_m < cfg.inflate_m
 
+        def reaches(to_go) -> bool:
+            """The vehicle's neighbourhood reaches the target on this plan: its own cell, or (its
+            cell cut off) a cell it can enter the route at (_entry)."""
+            if cfg.entry_sight:
+                return self._entry(to_go, (i0, j0, h, w), here) is not None
+            return bool(np.isfinite(to_go.reshape(h, w)[near]).any())
+
         def gap_priced(inflate):
             """The step cost with water closer than inflate_m to a return dearer the closer it
             lies, up to gap_cost more per metre at `inflate` from it."""
@@ -894,6 +904,11 @@ class RoutePlanner:
                 # left in a gap is most often water: a slip's mouth between a T-head's end and
                 # the shore, never seen because it lies round the head's corner from every look
                 seen_clear = ~hits if shore and cfg.gap_unseen else (self.free[i0:i1, j0:j1] > 0) & ~hits
+                if cfg.fence_gap_unseen and edge is not None:
+                    # the fence is where it is: water beside it is not closed for being unseen,
+                    # only for lying near a return (the gap between the shore and a T-head's end
+                    # lies round the head's corner from every look, and is never seen clear)
+                    seen_clear = seen_clear | ((edge < cfg.inflate_m) & ~hits)
                 free = (dist >= cfg.inflate_m) | ((dist >= inflate) & seen_clear)
                 if shore:
                     free &= ~self.shade[i0:i1, j0:j1]
@@ -908,7 +923,7 @@ class RoutePlanner:
                 box = (slice(max(0, ci - i0 - r), max(0, ci - i0 + r + 1)), slice(max(0, cj - j0 - r), max(0, cj - j0 + r + 1)))
                 free[box] |= ~wall[box]
             to_go, pred = self._solve(free, step_cost, g)
-            return to_go, pred, bool(np.isfinite(to_go.reshape(h, w)[near]).any())
+            return to_go, pred, reaches(to_go)
 
         if priced:
             # one inflation: gaps are priced, not closed. The guess is kept where it leaves a
@@ -947,7 +962,7 @@ class RoutePlanner:
             # costs more, and the next plan tries elsewhere
             margin = np.maximum(self.occ[i0:i1, j0:j1] - self.free[i0:i1, j0:j1], 0)
             to_go, pred = self._solve(~fence_wall, cost + cfg.breach_cost * margin, g)
-            found = bool(np.isfinite(to_go.reshape(h, w)[near]).any())
+            found = reaches(to_go)
             self._last_resort = self._breach = found
             self.breaches += found
         self._route = ((i0, j0, h, w), pred, to_go)
@@ -978,7 +993,13 @@ class RoutePlanner:
             return None
         k = li * w + lj
         path = []
-        if not np.isfinite(to_go[k]):
+        if not np.isfinite(to_go[k]) and self.cfg.entry_sight:
+            entry = self._entry(to_go, (i0, j0, h, w), here)
+            if entry is None:
+                return None
+            path.append(here)
+            k = entry
+        elif not np.isfinite(to_go[k]):
             # the vehicle's cell is cut off (it passes close to a return): start from the best
             # reachable cell next to it
             r = self._r + 2
@@ -998,6 +1019,39 @@ class RoutePlanner:
             path.append((i0 + k // w, j0 + k % w))
             k = pred[k]
         return path
+
+    def _entry(self, to_go, window, here):
+        """Where the vehicle enters the route when its own cell is cut off (it passes close to
+        a return, in the cells next to it that no route crosses): the reachable cell within the
+        inflation radius and 2 cells that has the least cost-to-go plus the straight step to it
+        and is in straight sight through no return. A cell across a thin wall or across a slip's
+        mouth closed by smear is no way in: taken for one, the plan counted the vehicle as on
+        its way (no last resort, no breach) while the route leapt through a T-head. The flat
+        index in the window, its own cell's if that is reachable; None: no way in."""
+        i0, j0, h, w = window
+        li, lj = here[0] - i0, here[1] - j0
+        if not (0 <= li < h and 0 <= lj < w):
+            return None
+        grid = to_go.reshape(h, w)
+        if np.isfinite(grid[li, lj]):
+            return li * w + lj
+        r = self._r + 2
+        a0, b0 = max(0, li - r), max(0, lj - r)
+        sub = grid[a0 : li + r + 1, b0 : lj + r + 1]
+        ii, jj = np.nonzero(np.isfinite(sub))
+        if ii.size == 0:
+            return None
+        ii, jj = ii + a0, jj + b0
+        cost = sub[ii - a0, jj - b0] + self.cfg.cell_m * np.hypot(ii - li, jj - lj)
+        for k in np.argsort(cost, kind="stable"):
+            di, dj = int(ii[k]) - li, int(jj[k]) - lj
+            t = np.linspace(0.0, 1.0, max(2, int(math.ceil(2 * math.hypot(di, dj))) + 1))
+            ci = (i0 + li + np.floor(0.5 + t * di)).astype(np.int64)
+            cj = (j0 + lj + np.floor(0.5 + t * dj)).astype(np.int64)
+            away = (ci != i0 + li) | (cj != j0 + lj)  # the vehicle's own cell may hold smear
+            if not np.any(self.occ[ci[away], cj[away]] > self.free[ci[away], cj[away]]):
+                return int(ii[k]) * w + int(jj[k])
+        return None
 
     def _route_point(self, path, k: int, target) -> tuple[float, float]:
         """Route point k in metres: its cell's centre, or the target for the last one."""
@@ -1023,6 +1077,10 @@ class RoutePlanner:
     def _subgoal(self, path, north, east, target) -> tuple[float, float]:
         cfg = self.cfg
         point = self._in_sight(path, north, east, target, cfg.lookahead_m)
+        if cfg.subgoal_next and len(path) > 1 and point == self._route_point(path, 0, target):
+            # not even the route's next point is in clear sight (the vehicle sits in the
+            # inflation beside a wall): its own cell's centre is no direction; the next point is
+            point = self._route_point(path, 1, target)
         if point is None or point == target:
             return target
         dn, de = point[0] - north, point[1] - east

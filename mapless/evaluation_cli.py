@@ -27,8 +27,9 @@ def register(sub) -> None:
     )
     p.add_argument("--scenario", help="bundled scenario name (training, single-target, multi-target) or a .toml file")
     p.add_argument("--suite", metavar="NAME", help="instead of --scenario: a fixed suite of held-out generated worlds, "
-                   "several controllers side by side: generalisation (docs/evaluation.md), or development (60 other "
-                   "worlds per family, seeds 700000+, for tuning)")
+                   "several controllers side by side: generalisation (docs/evaluation.md), wide (held out too: 200 "
+                   "worlds per family, seeds 910000+, one episode each with --episodes-per-family 200), or "
+                   "development (60 other worlds per family, seeds 700000+, for tuning)")
     p.add_argument("--policy", metavar="FILE.onnx", action="append",
                    help="ONNX policy (default: the shipped controller/policies/default.onnx); with --suite: a further "
                    "policy beside the shipped one (repeatable; recurrent policies with h_in/h_out are fine)")

@@ -185,6 +185,10 @@ def test_suite_seeds_are_held_out_and_fixed():
     assert len({S.episode_seed(0, f, j) for f in family_names() for j in range(10)}) == 60
     dev = S.world_seeds("development")  # where the route planner is tuned: other worlds, also never trained on
     assert len(dev) == 60 and all(0 <= s < HELD_OUT_SEEDS for s in dev) and not set(dev) & set(seeds)
+    wide = S.world_seeds("wide")  # held out as well: one episode on each of 200 worlds per family
+    assert len(wide) == 200 and all(0 <= s < HELD_OUT_SEEDS for s in wide)
+    assert not set(wide) & (set(seeds) | set(range(700_000, 710_000)))  # neither the suite's nor the tuning range
+    assert S.episodes_per_world(200, len(wide)) == [1] * 200
     assert S.episode_seed(1, "bars", 3) != S.episode_seed(0, "bars", 3)
 
 

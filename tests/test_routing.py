@@ -637,6 +637,68 @@ def test_a_vehicle_cut_off_in_a_slip_takes_a_gap_the_smear_closed():
     assert path and _leaves_by_the_gap(rp, path)  # out by the gap, below the head, not through the pier
 
 
+def test_an_unseen_mouth_beside_the_fence_is_priced_with_fence_gap_unseen():
+    """A wall at north = 60 from east = 9 to 85 in a 100 m square fence, seen from the south (the
+    water south of it seen clear east of 12 m); the vehicle at (40, 10), the target at (80, 10).
+    The 9 m mouth between the west fence and the wall's end was never seen: by default it is
+    no priced gap (unseen water within 6 m of a return), and the route goes round the far end,
+    80 m east; with `fence_gap_unseen` the water beside the fence is priced as if seen clear,
+    and the route takes the mouth, mid-way between the fence and the wall's end."""
+    where = {}
+    for fg in (False, True):
+        rp, cell = _blank_shore_memory((40.0, 10.0), (80.0, 10.0), RouteConfig(fence_gap_unseen=fg))
+        for e in np.arange(9.0, 86.0, 2.0):
+            rp.occ[cell(60.0, e)] = 5
+            for n in np.arange(2.0, 57.0, 2.0):
+                if e > 12.0:
+                    rp.free[cell(n, e)] = 3
+        rp._plan(cell(40.0, 10.0), (80.0, 10.0))
+        path = _path_m(rp, rp._trace(cell(40.0, 10.0)))
+        where[fg] = [e for n, e in path if 58.0 < n < 62.0]
+    assert where[False] and min(where[False]) > 85.0  # round the far end
+    assert where[True] and all(3.0 <= e <= 6.0 for e in where[True])  # through the mouth, 3 m off each side
+
+
+def test_the_subgoal_follows_the_route_when_not_even_its_next_point_is_in_clear_sight():
+    """The vehicle in the south-east corner of its cell, a return in the cell east of it, the
+    route running north-east from its cell: the line to the route's next cell crosses the
+    return. The last point in clear sight is then the vehicle's own cell's centre, north-west
+    of it, and the subgoal was pushed out that way, off the route; with `subgoal_next` it lies
+    towards the next point."""
+    bearing = {}
+    for nxt in (False, True):
+        rp = RoutePlanner(RouteConfig(subgoal_next=nxt))
+        rp.step(np.zeros(contract.N_SONARS), 50.0, 50.0, 0.0, (90.0, 90.0))
+        c = rp.cfg.cell_m
+        i, j = rp._cell(50.0, 50.0)
+        pos = (rp.origin[0] + i * c + 0.2, rp.origin[1] + j * c + 1.8)
+        rp.occ[i, j + 1] = 3
+        g = rp._subgoal([(i, j), (i + 1, j + 1), (i + 2, j + 2), (i + 3, j + 3)], pos[0], pos[1], (90.0, 90.0))
+        bearing[nxt] = math.degrees(math.atan2(g[1] - pos[1], g[0] - pos[0]))
+    assert bearing[False] < 0.0  # north-west: towards the own cell's centre
+    assert 0.0 < bearing[True] < 45.0  # north-east, towards the next cell's centre
+
+
+def test_a_vehicle_cut_off_beside_a_wall_enters_the_route_in_sight_not_across_the_wall():
+    """The slip above, the vehicle 3 m inside the T-head (its cell next to the head's returns,
+    which no route crosses). Cells across the head lie within reach and have a way to the
+    target: taking the cheapest of them for the way in, the route leapt through the head and
+    the plan counted the vehicle as on its way. With `entry_sight` the way in must be in
+    straight sight through no return, so the plan finds none at the usual inflations and the
+    last resort leaves by the gap."""
+    out = {}
+    for sight in (False, True):
+        rp, cell = _slip(RouteConfig(entry_sight=sight))
+        here = cell(33.0, 14.0)
+        rp._plan(here, (10.0, 90.0))
+        out[sight] = (rp._trace(here), rp._last_resort, rp)
+    path, last, rp = out[False]
+    assert not last and _path_m(rp, path)[1][0] < 30.0  # its second point is beyond the head
+    path, last, rp = out[True]
+    assert last and _leaves_by_the_gap(rp, path)
+    assert all(n > 30.0 for n, _ in _path_m(rp, path)[:3])  # in at a cell on its own side
+
+
 def test_the_last_resort_sees_through_a_smear_seen_clear_nearly_as_often_but_not_through_a_wall():
     """The slip above, its T-head seen from afar: the arcs of its returns smear on across the
     gap to 4 m from the boundary, where clear looks were nearly as many (5 returns, 4 clear); the

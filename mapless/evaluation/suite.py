@@ -44,10 +44,13 @@ SUITE_VERSION = 1  # bump when the worlds, their episodes or the metrics change
 WORLDS_PER_FAMILY = 10
 WORLD_SEED0 = 900_000
 # name: (first world seed, worlds per family). "generalisation" is the held-out measure of
-# record; "development" (seeds 700000+, never the suite's nor training's) is where controllers
-# and the route planner are tuned: many worlds, one episode each, since a world's episodes fail
-# or succeed together
-SUITE_WORLDS = {"generalisation": (WORLD_SEED0, WORLDS_PER_FAMILY), "development": (700_000, 60)}
+# record; "wide" is held out too (seeds 910000-910199, never looked at while tuning): 200 worlds
+# per family, one episode each, because a world's episodes fail or succeed together and a
+# family's rate over 10 worlds hinges on one hard world (its interval over worlds is wide);
+# "development" (seeds 700000+, never the suites' nor training's) is where controllers and the
+# route planner are tuned: many worlds, one episode each
+SUITE_WORLDS = {"generalisation": (WORLD_SEED0, WORLDS_PER_FAMILY), "wide": (910_000, 200),
+                "development": (700_000, 60)}
 SUITES = tuple(SUITE_WORLDS)
 N_TARGETS = 3
 DEFAULT_EPISODES_PER_FAMILY = 200
