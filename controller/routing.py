@@ -96,9 +96,9 @@ class RouteConfig:
     subgoal_m: float = 25.0  # ... pushed out to this distance along its bearing
     return_m: float = 0.5  # a range within this of the maximum is "no return"
     free_margin_m: float = 3.0  # a cone is clear up to this short of its range (free evidence)
-    fence_return_m: float = 0.0  # > 0: a range within this of the fence's nearest point in the cone is the fence's: its arc is marked on the fence only (0: all of it; docs/routing.md, "Explained returns")
-    known_wall_ratio: float = 0.0  # > 0: an arc crossing a cell with more than this times as much return as clear evidence ...
-    known_wall_min: int = 5  # ... and at least this many returns is that wall's: marked there only
+    fence_return_m: float = 1.0  # > 0: a range within this of the fence's nearest point in the cone is the fence's: its arc is marked on the fence only (0: all of it; docs/routing.md, "Explained returns")
+    known_wall_ratio: float = 5.0  # > 0: an arc crossing a cell with more than this times as much return as clear evidence ...
+    known_wall_min: int = 12  # ... and at least this many returns is that wall's: marked there only
     approach_m: float = 12.0  # within this of the target, the policy's sonar ranges read ...
     approach_bias_m: float = 5.0  # ... this much longer (a wall-shy policy then reaches a target near a wall) ...
     approach_floor_m: float = 6.0  # ... except ranges under this, which it always gets as they are
@@ -121,10 +121,10 @@ class RouteConfig:
     shore_flip_m: float = 20.0  # ... a wall's shore taken by nearness is taken afresh when the other edge is this much nearer (0: kept)
     shore_narrow: bool = True  # ... and kept where it leaves a way through a priced gap, not only at the full inflation (False: dropped)
     gap_unseen: bool = False  # ... and with the guess in force, water never seen is priced in a gap as water seen clear is (False: only water seen clear)
-    fence_gap_unseen: bool = False  # water never seen within inflate_m of the fence is priced in a gap as water seen clear is (a slip's mouth between the shore and a T-head's end; False: only water seen clear)
+    fence_gap_unseen: bool = True  # water never seen within inflate_m of the fence is priced in a gap as water seen clear is (a slip's mouth between the shore and a T-head's end; False: only water seen clear)
     sight_exempt_m: float = 0.0  # > 0: the line of sight ignores the inflated cells the vehicle starts in for this far only (0: all of that stretch)
-    entry_sight: bool = False  # the vehicle's cell cut off: the route is entered only at a cell in straight sight through no return (False: any within reach, across a wall too)
-    subgoal_next: bool = False  # the route's next point out of clear sight: the subgoal is still along it (False: towards the vehicle's own cell's centre)
+    entry_sight: bool = True  # the vehicle's cell cut off: the route is entered only at a cell in straight sight through no return (False: any within reach, across a wall too)
+    subgoal_next: bool = True  # the route's next point out of clear sight: the subgoal is still along it (False: towards the vehicle's own cell's centre)
     breach_cost: float = 10.0  # no route at all: one through the weakest returns, each this many metres dearer per count of evidence (0: off)
     track_after_ticks: int = 40  # headway along the route over this many ticks (0: never track) ...
     track_progress_m: float = 8.0  # ... under this (route cost-metres; metres in clear sight of the target): the tracker flies ...

@@ -211,23 +211,30 @@ def _drive_along(rp, walls, target, wall_n=10.0, east=(-30.0, 70.0)):
 
 def test_the_fence_keeps_the_route_inside_the_operating_area():
     """A wall that runs to the edge of the operating area: without the fence the planner would
-    look for its unseen end beyond the edge; with it, the way round is the other end."""
+    look for its unseen end beyond the edge; with it, the way round is the other end, or (with
+    `fence_gap_unseen`, the default) a priced gap in the unseen stretch beside the fence, never
+    beyond it. That gap is the trade-off of `fence_gap_unseen` (docs/routing.md, "Entering the
+    route in sight"): here the wall runs on to the fence, and flying there the sonars find it;
+    at a slip's mouth it is the one way out."""
     walls = [(-12.0, 100.0)]  # seen from e = -24 on: its west end is in view, its east end never is
     target = (30.0, 40.0)
-    fenced = RoutePlanner(fence=(-50.0, 50.0, -60.0, 55.0))
+    fenced = RoutePlanner(RouteConfig(fence_gap_unseen=False), fence=(-50.0, 50.0, -60.0, 55.0))
+    guessed = RoutePlanner(fence=(-50.0, 50.0, -60.0, 55.0))
     open_ = RoutePlanner()
-    for rp in (fenced, open_):
+    for rp in (fenced, guessed, open_):
         _drive_along(rp, walls, target, east=(-10.0, 36.0))
     here = (0.0, 34.0)
-    for rp in (fenced, open_):
+    for rp in (fenced, guessed, open_):
         rp._plan(rp._cell(*here), target)
     path_f = fenced._trace(fenced._cell(*here))
+    path_g = guessed._trace(guessed._cell(*here))
     path_o = open_._trace(open_._cell(*here))
     c = fenced.cfg.cell_m
     east_of = lambda path: max(fenced.origin[1] + (j + 0.5) * c for _, j in path)
     west_of = lambda path: min(fenced.origin[1] + (j + 0.5) * c for _, j in path)
     assert east_of(path_o) > 55.0  # round the unseen east end, past the edge of the area
     assert east_of(path_f) < 55.0 and west_of(path_f) < -12.0  # round the seen west end
+    assert 46.0 < east_of(path_g) <= 55.0 - guessed.cfg.narrow_inflate_m and west_of(path_g) > 30.0  # beside the fence
 
 
 def _segment_scan(here, psi_deg, a, b) -> np.ndarray:
@@ -267,7 +274,7 @@ def test_a_return_from_the_fence_at_a_slant_is_marked_on_the_fence_not_across_it
     scan = _segment_scan(here, 0.0, (0.0, 0.0), (100.0, 0.0))  # the west edge, the only one in range
     assert (scan < contract.SONAR_RANGE_M).sum() == 4  # the four port cones up to 40 deg off the bow
     assert marked_east(RouteConfig(fence_return_m=1.0), scan).max() < 1.5  # the fence's own cells only
-    assert marked_east(RouteConfig(), scan).max() > 2.5  # off (the default): the water beside it
+    assert marked_east(RouteConfig(fence_return_m=0.0), scan).max() > 2.5  # off: the water beside it
     nearer = scan.copy()
     nearer[contract.SONAR_BEARING_DEG.index(-50.0)] = 8.0  # a return 3.5 m short of the fence's range
     assert marked_east(RouteConfig(fence_return_m=1.0), nearer).max() > 2.5  # marked across its arc
@@ -567,7 +574,8 @@ def test_the_shore_guess_is_kept_through_a_priced_gap_with_shore_narrow():
     seen in a gap too (the guess already takes the pier's unseen root for wall)."""
     paths = {}
     for narrow, mouth_seen, unseen in ((False, True, False), (True, True, False), (True, False, False), (True, False, True)):
-        cfg = RouteConfig(shore_run_m=20.0, shore_proof=True, shore_narrow=narrow, gap_unseen=unseen)
+        cfg = RouteConfig(shore_run_m=20.0, shore_proof=True, shore_narrow=narrow, gap_unseen=unseen,
+                          fence_gap_unseen=False)  # the mouth lies beside the fence: that option would price it
         rp, cell = _blank_shore_memory((55.0, 40.0), (80.0, 10.0), cfg)
         for n in np.arange(40.0, 71.0, 2.0):
             rp.occ[cell(n, 20.0)] = 5  # the pier
@@ -629,12 +637,17 @@ def test_a_vehicle_cut_off_in_a_slip_takes_a_gap_the_smear_closed():
     The last resort (`last_inflate_m`) takes the gap."""
     routes = {}
     for last in (0.0, 2.5):
-        rp, cell = _slip(RouteConfig(last_inflate_m=last, breach_cost=0.0 if last == 0.0 else 10.0))
+        rp, cell = _slip(RouteConfig(last_inflate_m=last, breach_cost=0.0 if last == 0.0 else 10.0,
+                                     fence_gap_unseen=False))  # the mouth is beside the fence: that would price it
         rp._plan(cell(50.0, 10.0), (10.0, 90.0))
         routes[last] = rp._trace(cell(50.0, 10.0))
     assert routes[0.0] is None  # no route: cut off
     path = routes[2.5]
     assert path and _leaves_by_the_gap(rp, path)  # out by the gap, below the head, not through the pier
+    rp, cell = _slip(RouteConfig())  # the defaults: the unseen mouth beside the fence is a priced gap
+    rp._plan(cell(50.0, 10.0), (10.0, 90.0))
+    path = rp._trace(cell(50.0, 10.0))
+    assert path and _leaves_by_the_gap(rp, path) and not rp._last_resort
 
 
 def test_an_unseen_mouth_beside_the_fence_is_priced_with_fence_gap_unseen():
@@ -688,7 +701,7 @@ def test_a_vehicle_cut_off_beside_a_wall_enters_the_route_in_sight_not_across_th
     last resort leaves by the gap."""
     out = {}
     for sight in (False, True):
-        rp, cell = _slip(RouteConfig(entry_sight=sight))
+        rp, cell = _slip(RouteConfig(entry_sight=sight, fence_gap_unseen=False))
         here = cell(33.0, 14.0)
         rp._plan(here, (10.0, 90.0))
         out[sight] = (rp._trace(here), rp._last_resort, rp)
@@ -710,7 +723,7 @@ def test_the_last_resort_sees_through_a_smear_seen_clear_nearly_as_often_but_not
     without the last resort, the ranges are as measured again."""
     routes = {}
     for ratio in (0.0, 1.5):
-        rp, cell = _slip(RouteConfig(last_wall_ratio=ratio, breach_cost=0.0), pier_clear=2)
+        rp, cell = _slip(RouteConfig(last_wall_ratio=ratio, breach_cost=0.0, fence_gap_unseen=False), pier_clear=2)
         for n in (50.0, 52.0):
             rp.occ[cell(n, 20.0)], rp.free[cell(n, 20.0)] = 4, 5  # a hole in the pier's face
         for e in (4.0, 6.0):
