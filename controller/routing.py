@@ -840,8 +840,6 @@ class RoutePlanner:
         # themselves or the cells next to them: no route through a thin wall
         solid = binary_dilation(hits, structure=np.ones((3, 3), dtype=bool))
         g = (goal[0] - i0) * w + (goal[1] - j0)
-        li, lj = here[0] - i0, here[1] - j0
-        near = (slice(max(0, li - self._r - 2), li + self._r + 3), slice(max(0, lj - self._r - 2), lj + self._r + 3))
         # at each inflation, walls assumed to run on to the shore first (a way round a pier's
         # free end, not its shore end), then without them (the guess fenced the target in: the
         # arms of a U, not two piers); dropping the guess comes before squeezing through a gap
@@ -853,9 +851,7 @@ class RoutePlanner:
         def reaches(to_go) -> bool:
             """The vehicle's neighbourhood reaches the target on this plan: its own cell, or (its
             cell cut off) a cell it can enter the route at (_entry)."""
-            if cfg.entry_sight:
-                return self._entry(to_go, (i0, j0, h, w), here) is not None
-            return bool(np.isfinite(to_go.reshape(h, w)[near]).any())
+            return self._entry(to_go, (i0, j0, h, w), here) is not None
 
         def gap_priced(inflate):
             """The step cost with water closer than inflate_m to a return dearer the closer it
@@ -993,28 +989,13 @@ class RoutePlanner:
             return None
         k = li * w + lj
         path = []
-        if not np.isfinite(to_go[k]) and self.cfg.entry_sight:
-            entry = self._entry(to_go, (i0, j0, h, w), here)
-            if entry is None:
+        if not np.isfinite(to_go[k]):
+            # the vehicle's cell is cut off (it passes close to a return): start from where it
+            # enters the route
+            k = self._entry(to_go, (i0, j0, h, w), here)
+            if k is None:
                 return None
             path.append(here)
-            k = entry
-        elif not np.isfinite(to_go[k]):
-            # the vehicle's cell is cut off (it passes close to a return): start from the best
-            # reachable cell next to it
-            r = self._r + 2
-            best, best_cost = None, math.inf
-            for di in range(-r, r + 1):
-                for dj in range(-r, r + 1):
-                    a, b = li + di, lj + dj
-                    if 0 <= a < h and 0 <= b < w and np.isfinite(to_go[a * w + b]):
-                        c = to_go[a * w + b] + self.cfg.cell_m * math.hypot(di, dj)
-                        if c < best_cost:
-                            best, best_cost = a * w + b, c
-            if best is None:
-                return None
-            path.append(here)
-            k = best
         while k >= 0:
             path.append((i0 + k // w, j0 + k % w))
             k = pred[k]
@@ -1024,10 +1005,11 @@ class RoutePlanner:
         """Where the vehicle enters the route when its own cell is cut off (it passes close to
         a return, in the cells next to it that no route crosses): the reachable cell within the
         inflation radius and 2 cells that has the least cost-to-go plus the straight step to it
-        and is in straight sight through no return. A cell across a thin wall or across a slip's
-        mouth closed by smear is no way in: taken for one, the plan counted the vehicle as on
-        its way (no last resort, no breach) while the route leapt through a T-head. The flat
-        index in the window, its own cell's if that is reachable; None: no way in."""
+        and, with `entry_sight`, is in straight sight through no return. A cell across a thin
+        wall or across a slip's mouth closed by smear is no way in: taken for one, the plan
+        counted the vehicle as on its way (no last resort, no breach) while the route leapt
+        through a T-head. The flat index in the window, its own cell's if that is reachable;
+        None: no way in."""
         i0, j0, h, w = window
         li, lj = here[0] - i0, here[1] - j0
         if not (0 <= li < h and 0 <= lj < w):
@@ -1044,6 +1026,8 @@ class RoutePlanner:
         ii, jj = ii + a0, jj + b0
         cost = sub[ii - a0, jj - b0] + self.cfg.cell_m * np.hypot(ii - li, jj - lj)
         for k in np.argsort(cost, kind="stable"):
+            if not self.cfg.entry_sight:
+                return int(ii[k]) * w + int(jj[k])
             di, dj = int(ii[k]) - li, int(jj[k]) - lj
             t = np.linspace(0.0, 1.0, max(2, int(math.ceil(2 * math.hypot(di, dj))) + 1))
             ci = (i0 + li + np.floor(0.5 + t * di)).astype(np.int64)
