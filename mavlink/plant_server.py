@@ -26,6 +26,7 @@ current frame has arrived; timestamps are simulated time, so it runs as fast as 
 from __future__ import annotations
 
 import json
+import logging
 import math
 import os
 import signal
@@ -38,12 +39,15 @@ import numpy as np
 
 from mapless.controller.contract import ACTION_HIGH, ACTION_LOW, N_SONARS
 from mapless.errors import UserError
-from mapless.mavlink import link
+from mapless.mavlink import link, validate
 from mapless.mavlink.link import LocalOrigin, mavlink
+
+logger = logging.getLogger(__name__)
 
 MANUAL = link.ARDUSUB_MODES["MANUAL"]
 # the planar plant flies these alike (no depth, roll or pitch to hold)
 ACCEPTED_MODES = (link.ARDUSUB_MODES["MANUAL"], link.ARDUSUB_MODES["STABILIZE"], link.ARDUSUB_MODES["ALT_HOLD"])
+PILOT_INPUT_DISABLED, PILOT_INPUT_WARN, PILOT_INPUT_DISARM = 0, 1, 2  # FS_PILOT_INPUT's values
 SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
            | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink.MAV_SYS_STATUS_SENSOR_LASER_POSITION
            | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS)
@@ -62,6 +66,9 @@ class PlantServerConfig:
     depth: float = 2.0  # m, reported (the plant is planar)
     signing_key: bytes | None = None
     pilot_timeout: float = 1.5  # s without MANUAL_CONTROL -> zero thrust (ArduSub FS_PILOT_TIMEOUT)
+    pilot_input_action: int = PILOT_INPUT_WARN  # FS_PILOT_INPUT
+    guided_speed: float = 1.5  # m/s, WPNAV_SPEED
+    wp_radius: float | None = None  # m, WPNAV_RADIUS (None: the scenario's target radius)
     preload_mission: bool = True  # the scenario's targets are the vehicle's mission
     ins_noise: dict = field(default_factory=dict)  # FMU parameters ins_pos_std, ... (and seed)
     result_json: str | None = None
@@ -70,6 +77,46 @@ class PlantServerConfig:
     wait_timeout: float = 0.2  # lockstep: resend the frame when no command came in this (wall) time
     idle_timeout: float | None = None  # exit after this long (wall) without any message
     quiet: bool = False
+
+
+@dataclass(frozen=True)
+class Param:
+    """An ArduSub parameter: its @Range (and whole-number rule), where the server keeps its value,
+    and whether a PARAM_SET may change it here."""
+
+    attr: str | None  # PlantServerConfig field holding the value (None: a constant)
+    lo: float
+    hi: float
+    value: float = 0.0  # a constant's value
+    whole: bool = False
+    settable: bool = True
+    scale: float = 1.0  # the parameter's unit over the field's (cm per m: 100)
+
+    def get(self, srv) -> float:
+        return float(getattr(srv.cfg, self.attr) * self.scale if self.attr else self.value)
+
+    def problem(self, v: float) -> str | None:
+        if not self.settable or self.attr is None:
+            return "read-only on this vehicle"
+        return validate.Rule(self.lo, self.hi, whole=self.whole).problem(v)
+
+    def set(self, srv, v: float) -> None:
+        setattr(srv.cfg, self.attr, int(v) if self.whole else float(v) / self.scale)
+
+
+# ArduSub's parameters that mean something on this vehicle, with ArduSub's @Range
+# (ArduSub/Parameters.cpp; WPNAV_* from AC_WPNav). Read-only ones report what the plant does.
+PARAMS = {
+    "SYSID_THISMAV": Param("sysid", 1, 255, whole=True, settable=False),
+    "SYSID_MYGCS": Param("gcs_sysid", 1, 255, whole=True),  # MANUAL_CONTROL only from this system
+    "FS_PILOT_INPUT": Param("pilot_input_action", 0, 2, whole=True),  # 0 disabled, 1 warn (neutral), 2 disarm
+    "FS_PILOT_TIMEOUT": Param("pilot_timeout", 0.1, 3.0),  # s
+    "JS_GAIN_DEFAULT": Param(None, 0.1, 1.0, 1.0),  # MANUAL_CONTROL x/1000 is the command itself
+    "JS_GAIN_MAX": Param(None, 0.2, 1.0, 1.0),
+    "RNGFND1_MAX_CM": Param(None, 0, 10000, 2000.0),  # the sonars' 20 m
+    "WPNAV_SPEED": Param("guided_speed", 20, 2000, scale=100.0),  # cm/s: GUIDED and AUTO speed limit
+    "WPNAV_RADIUS": Param("wp_radius", 5, 1000, scale=100.0),  # cm: a waypoint's radius when its param2 is 0
+}
 
 
 def _norm_angle(a: float) -> float:
@@ -87,6 +134,26 @@ class PlantServer:
             if not (h > 0 and abs(round(h / 0.02) * 0.02 - h) < 1e-9):
                 raise UserError(f"--{name.replace('_', '-')} {h}: must be a positive multiple of the plant's "
                                 "0.02 s internal step")
+        for flag, v, lo, hi in (("--sysid", config.sysid, 1, 255), ("--gcs-sysid", config.gcs_sysid, 1, 255),
+                                ("--pilot-timeout", config.pilot_timeout, 0.1, 3.0)):
+            why = validate.Rule(lo, hi).problem(v)
+            if why:
+                raise UserError(f"{flag} {v}: {why} (ArduSub's range)")
+        if config.wp_radius is None:
+            config.wp_radius = float(getattr(scenario, "target_radius", 3.0))
+        self.area = validate.OperatingArea.of(scenario, config.origin)
+        self.param_specs = PARAMS
+        self._handlers = {"MANUAL_CONTROL": self.handle_manual, "NAMED_VALUE_INT": self.handle_named_value,
+                          "COMMAND_LONG": self.handle_command, "COMMAND_INT": self.handle_command,
+                          "SET_MODE": self.handle_set_mode}
+        for kind in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"):
+            self._handlers[kind] = self.handle_param
+        for kind in ("MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_REQUEST_LIST",
+                     "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_CLEAR_ALL", "MISSION_SET_CURRENT",
+                     "MISSION_ACK"):
+            self._handlers[kind] = self.handle_mission
+        self.refused: dict[str, int] = {}  # messages refused by their field rules, by type
+        self.handler_errors = 0  # exceptions caught while handling one message (each logged)
         self._tmpdir = None
         if fmu_path is None:
             self._tmpdir = tempfile.TemporaryDirectory(prefix="mapless-plant-")
@@ -273,6 +340,9 @@ class PlantServer:
                 self.handle(msg)
             except UserError as exc:
                 self.log(f"refused {msg.get_type()}: {exc}")
+            except Exception:  # noqa: BLE001 - the last line of defence: one message never ends the vehicle
+                self.handler_errors += 1
+                logger.exception("plant-server: error while handling %s", msg)
         return len(msgs)
 
     def _for_me(self, msg, field_sys="target_system", field_comp="target_component") -> bool:
@@ -280,107 +350,130 @@ class PlantServer:
         tc = getattr(msg, field_comp, 0) if field_comp else 0
         return ts in (self.cfg.sysid, 0) and tc in (self.cfg.compid, 0)
 
+    def _addressed(self, msg) -> bool:
+        kind = msg.get_type()
+        if kind == "MANUAL_CONTROL":
+            return True  # counted as ignored in handle_manual when it is not ours
+        if kind == "NAMED_VALUE_INT":
+            return msg.get_srcSystem() == self.cfg.gcs_sysid
+        if kind == "SET_MODE":
+            return msg.target_system == self.cfg.sysid
+        return self._for_me(msg)
+
     def handle(self, msg):
         kind = msg.get_type()
-        if kind == "BAD_DATA":
+        handler = self._handlers.get(kind)
+        if handler is None or not self._addressed(msg):
             return
-        if kind == "MANUAL_CONTROL":
-            if msg.get_srcSystem() != self.cfg.gcs_sysid or msg.target != self.cfg.sysid:
-                self.manual_ignored += 1
-                return
-            self.manual_count += 1
-            self.last_manual_t = self.t
-            self._manual_wall = time.monotonic()
-            if self.pilot_failsafe:
-                self.pilot_failsafe = False
-                self.status("pilot input restored")
-            if self.armed:
-                self.surge = float(np.clip(msg.x / 1000.0, ACTION_LOW[0], ACTION_HIGH[0]))
-                self.yaw = float(np.clip(msg.r / 1000.0, ACTION_LOW[1], ACTION_HIGH[1]))
-            else:
-                self.surge = self.yaw = 0.0
-            # lockstep: the command counts for this frame only when the controller tagged it with
-            # the frame's time (NAMED_VALUE_INT "lockstep" just before); untagged senders are taken as is
-            if self._tag_ms is None or self._tag_ms == self._ms():
-                self.pending_command = True
-        elif kind == "NAMED_VALUE_INT":
-            if msg.get_srcSystem() == self.cfg.gcs_sysid and msg.name.rstrip("\x00") == "lockstep":
-                self._tag_ms = int(msg.value)
-        elif kind == "COMMAND_LONG":
-            if self._for_me(msg):
-                self.handle_command(msg)
-        elif kind == "SET_MODE":
-            if msg.target_system == self.cfg.sysid:
-                if msg.custom_mode in ACCEPTED_MODES:
-                    self.mode = msg.custom_mode
-        elif kind in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"):
-            if self._for_me(msg):
-                self.handle_param(msg)
-        elif kind in ("MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_REQUEST_LIST",
-                      "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_CLEAR_ALL", "MISSION_SET_CURRENT",
-                      "MISSION_ACK"):
-            if self._for_me(msg):
-                self.handle_mission(msg)
+        refusal = validate.check(msg, self.area)
+        if refusal is not None:
+            self.refuse(msg, refusal)
+            return
+        handler(msg)
 
-    # -- parameters (the few an operator checks; ground stations load the list at connect) ------
+    def refuse(self, msg, r: validate.Refusal):
+        """Answer a message whose field breaks its rule (mavlink/validate.py) and carry on."""
+        kind = msg.get_type()
+        self.refused[kind] = self.refused.get(kind, 0) + 1
+        self.log(f"refused {r}")
+        peer = (msg.get_srcSystem(), msg.get_srcComponent())
+        if kind in ("COMMAND_LONG", "COMMAND_INT"):
+            self.ack(msg, mavlink.MAV_RESULT_DENIED)
+        elif kind in ("MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_COUNT"):
+            self.upload = None  # as ArduPilot: an error ends the transaction
+            self.conn.mav.mission_ack_send(peer[0], peer[1], r.mission_result, mavlink.MAV_MISSION_TYPE_MISSION)
+        elif kind == "PARAM_SET":
+            if msg.param_id in self.param_specs:
+                self._param_value(msg.param_id)  # the value in force: the ground station sees its write did not take
+
+    def handle_manual(self, msg):
+        if msg.get_srcSystem() != self.cfg.gcs_sysid or msg.target != self.cfg.sysid:
+            self.manual_ignored += 1
+            return
+        self.manual_count += 1
+        self.last_manual_t = self.t
+        self._manual_wall = time.monotonic()
+        if self.pilot_failsafe:
+            self.pilot_failsafe = False
+            self.status("pilot input restored")
+        x = 0 if msg.x == validate.AXIS_UNUSED else msg.x
+        r = 0 if msg.r == validate.AXIS_UNUSED else msg.r
+        if self.armed:
+            self.surge = float(np.clip(x / 1000.0, ACTION_LOW[0], ACTION_HIGH[0]))
+            self.yaw = float(np.clip(r / 1000.0, ACTION_LOW[1], ACTION_HIGH[1]))
+        else:
+            self.surge = self.yaw = 0.0
+        # lockstep: the command counts for this frame only when the controller tagged it with
+        # the frame's time (NAMED_VALUE_INT "lockstep" just before); untagged senders are taken as is
+        if self._tag_ms is None or self._tag_ms == self._ms():
+            self.pending_command = True
+
+    def handle_named_value(self, msg):
+        if msg.name.rstrip("\x00") == "lockstep":
+            self._tag_ms = int(msg.value)
+
+    def handle_set_mode(self, msg):
+        """SET_MODE (deprecated, still what MAVProxy's `mode` sends): answered as ArduPilot does,
+        with a COMMAND_ACK for MAV_CMD_DO_SET_MODE."""
+        ok = msg.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED and msg.custom_mode in ACCEPTED_MODES
+        if ok:
+            self.mode = msg.custom_mode
+        self.conn.mav.command_ack_send(mavlink.MAV_CMD_DO_SET_MODE,
+                                       mavlink.MAV_RESULT_ACCEPTED if ok else mavlink.MAV_RESULT_UNSUPPORTED, 0, 0,
+                                       msg.get_srcSystem(), msg.get_srcComponent())
+        if ok:
+            self.send_heartbeat()
+
+    # -- parameters (ArduSub's names and @Range, for those that have a meaning here) ----------
     def params(self) -> dict:
-        return {"SYSID_THISMAV": float(self.cfg.sysid), "SYSID_MYGCS": float(self.cfg.gcs_sysid),
-                "FS_PILOT_INPUT": 1.0, "FS_PILOT_TIMEOUT": float(self.cfg.pilot_timeout), "JS_GAIN_DEFAULT": 1.0,
-                "JS_GAIN_MAX": 1.0, "RNGFND1_MAX_CM": 2000.0}
+        return {name: spec.get(self) for name, spec in self.param_specs.items()}
 
     def _param_value(self, name, index=None):
-        params = self.params()
-        names = list(params)
-        self.conn.mav.param_value_send(name.encode(), params[name], mavlink.MAV_PARAM_TYPE_REAL32, len(names),
-                                       names.index(name) if index is None else index)
+        names = list(self.param_specs)
+        self.conn.mav.param_value_send(name.encode(), self.param_specs[name].get(self), mavlink.MAV_PARAM_TYPE_REAL32,
+                                       len(names), names.index(name) if index is None else index)
 
     def handle_param(self, msg):
         kind = msg.get_type()
-        names = list(self.params())
+        names = list(self.param_specs)
         if kind == "PARAM_REQUEST_LIST":
             with self.batch:
                 for i, name in enumerate(names):
                     self._param_value(name, i)
         elif kind == "PARAM_REQUEST_READ":
-            name = msg.param_id if msg.param_index < 0 else (names[msg.param_index] if msg.param_index < len(names) else "")
-            if name in names:
+            idx = msg.param_index
+            name = msg.param_id if idx < 0 else (names[idx] if idx < len(names) else "")
+            if name in self.param_specs:
                 self._param_value(name)
         elif kind == "PARAM_SET":
-            name, value = msg.param_id, float(msg.param_value)
-            if name == "FS_PILOT_TIMEOUT" and value > 0:
-                self.cfg.pilot_timeout = value
-            elif name == "SYSID_MYGCS" and 1 <= value <= 255:
-                self.cfg.gcs_sysid = int(value)
-            if name in names:
-                self._param_value(name)  # the value now in force (unchanged when read-only)
+            spec = self.param_specs.get(msg.param_id)
+            if spec is None:
+                return  # as ArduPilot: an unknown name gets no answer
+            why = spec.problem(msg.param_value)
+            if why:
+                self.refused["PARAM_SET"] = self.refused.get("PARAM_SET", 0) + 1
+                self.status(f"{msg.param_id} {msg.param_value:g} refused: {why}", mavlink.MAV_SEVERITY_WARNING)
+            else:
+                spec.set(self, msg.param_value)
+            self._param_value(msg.param_id)  # the value now in force
 
+    # -- commands -------------------------------------------------------------------------
     def ack(self, msg, result):
         self.conn.mav.command_ack_send(msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
 
     def handle_command(self, msg):
+        """COMMAND_LONG and COMMAND_INT alike (their params 1..4 are the same; none of the commands
+        handled here reads x, y or z)."""
         cmd = msg.command
         self.commands[cmd] = self.commands.get(cmd, 0) + 1
         R = mavlink
         if cmd == R.MAV_CMD_COMPONENT_ARM_DISARM:
-            arm = msg.param1 >= 0.5
+            arm = msg.param1 == 1
             if arm and self.mode not in ACCEPTED_MODES:
                 self.ack(msg, R.MAV_RESULT_DENIED)
                 return
-            if arm != self.armed:
-                self.armed = arm
-                if arm:
-                    self.was_armed = True
-                    if self._armed_t is None:
-                        self._armed_t = self.t
-                else:
-                    self._disarmed_wall = time.monotonic()
-                    self._disarmed_t = self.t
-                self.surge = self.yaw = 0.0
-                self.status("ARMED" if arm else "DISARMED")
             self.ack(msg, R.MAV_RESULT_ACCEPTED)
-            self.send_heartbeat()
-            if not arm and self.cfg.exit_on_disarm and self.was_armed:
-                self._stop = True
+            self._set_armed(arm)
         elif cmd == R.MAV_CMD_DO_SET_MODE:
             custom = int(msg.param2)
             if int(msg.param1) & R.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED and custom in ACCEPTED_MODES:
@@ -391,6 +484,8 @@ class PlantServer:
                 self.ack(msg, R.MAV_RESULT_UNSUPPORTED)
         elif cmd == R.MAV_CMD_DO_SET_MISSION_CURRENT:
             seq = int(msg.param1)
+            if seq == -1:
+                seq = self.mission_current
             if 0 <= seq <= len(self.mission):
                 self._set_current(seq, skipped=True)
                 self.ack(msg, R.MAV_RESULT_ACCEPTED)
@@ -413,6 +508,22 @@ class PlantServer:
             self.ack(msg, R.MAV_RESULT_ACCEPTED if cmd == R.MAV_CMD_SET_MESSAGE_INTERVAL else R.MAV_RESULT_UNSUPPORTED)
         else:
             self.ack(msg, R.MAV_RESULT_UNSUPPORTED)
+
+    def _set_armed(self, arm: bool):
+        if arm != self.armed:
+            self.armed = arm
+            if arm:
+                self.was_armed = True
+                if self._armed_t is None:
+                    self._armed_t = self.t
+            else:
+                self._disarmed_wall = time.monotonic()
+                self._disarmed_t = self.t
+            self.surge = self.yaw = 0.0
+            self.status("ARMED" if arm else "DISARMED")
+        self.send_heartbeat()
+        if not arm and self.cfg.exit_on_disarm and self.was_armed:
+            self._stop = True
 
     def _set_current(self, seq, skipped=False):
         if skipped and seq > self.mission_current:
@@ -543,7 +654,11 @@ class PlantServer:
         return out
 
     def check_pilot_timeout(self, now_wall):
-        if not self.armed or self.pilot_failsafe:
+        """ArduSub's pilot-input failsafe (failsafe_pilot_input_check): no MANUAL_CONTROL for
+        FS_PILOT_TIMEOUT -> neutral controls, STATUSTEXT "Lost manual control" (CRITICAL), HEARTBEAT
+        MAV_STATE_CRITICAL until input returns; FS_PILOT_INPUT 2 disarms as well, 0 turns it off."""
+        action = self.cfg.pilot_input_action
+        if not self.armed or self.pilot_failsafe or action == PILOT_INPUT_DISABLED:
             return
         last = getattr(self, "_manual_wall", None)
         if last is None:
@@ -551,7 +666,12 @@ class PlantServer:
             return
         if now_wall - last > self.cfg.pilot_timeout:
             self.pilot_failsafe = True
-            self.status("pilot input failsafe: no MANUAL_CONTROL, thrust zero", mavlink.MAV_SEVERITY_CRITICAL)
+            self.log(f"pilot input failsafe: no MANUAL_CONTROL for {self.cfg.pilot_timeout:g} s, thrust zero")
+            link.statustext(self.conn, "Lost manual control", mavlink.MAV_SEVERITY_CRITICAL)
+            self.send_heartbeat()
+            self.send_slow()
+            if action == PILOT_INPUT_DISARM:
+                self._set_armed(False)
 
     # -- run --------------------------------------------------------------------------------
     def stop(self, *args):
@@ -687,6 +807,8 @@ class PlantServer:
             "manual_control": self.manual_count,
             "receive_errors": self.conn.mav.total_receive_errors,
             "manual_control_ignored": self.manual_ignored,
+            "refused": dict(self.refused),
+            "handler_errors": self.handler_errors,
             "commands": {str(k): v for k, v in self.commands.items()},
             "signing": self.signing.as_dict(self.conn) if self.signing else None,
             "trajectory": {"north": self.truth_n, "east": self.truth_e},

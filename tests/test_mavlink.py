@@ -307,3 +307,123 @@ def test_controller_holds_zero_thrust_when_the_vehicle_leaves_its_mode(tmp_path)
     texts = [e["text"] for e in result["events"]]
     assert any("FAILSAFE vehicle in mode STABILIZE, not MANUAL" in t for t in texts), texts
     assert any("all clear, resuming" in t for t in texts)
+
+
+def _upload_one(gcs, item, timeout=3.0):
+    """MISSION_COUNT 1, then `item` on the vehicle's request; the vehicle's MISSION_ACK."""
+    gcs.mav.mission_count_send(1, 1, 1, 0)
+    assert _recv(gcs, "MISSION_REQUEST_INT", timeout) is not None
+    gcs.mav.send(item)
+    return _recv(gcs, "MISSION_ACK", timeout)
+
+
+def test_frames_that_ended_the_vehicle_are_refused_and_it_carries_on(vehicle):
+    """Issue 24, defect 1: seven valid frames each ended the plant-server with a traceback."""
+    srv, gcs = vehicle
+    assert _recv(gcs, "HEARTBEAT") is not None
+    nan, inf = float("nan"), float("inf")
+    C = mavlink
+    for cmd, params in ((C.MAV_CMD_DO_SET_MODE, (1, inf)), (C.MAV_CMD_DO_SET_MODE, (1, nan)),
+                        (C.MAV_CMD_DO_SET_MISSION_CURRENT, (nan,)), (C.MAV_CMD_REQUEST_MESSAGE, (nan,)),
+                        (C.MAV_CMD_COMPONENT_ARM_DISARM, (nan,)), (C.MAV_CMD_COMPONENT_ARM_DISARM, (-inf,))):
+        ack = _command(gcs, cmd, *params)
+        assert ack is not None and ack.result == C.MAV_RESULT_DENIED, (cmd, params)
+    assert not srv.armed  # ARM with NaN was taken as disarm, now it is neither
+    origin = LocalOrigin()
+    mission_before = list(srv.mission)
+    for field, value, result in (("x", nan, C.MAV_MISSION_INVALID_PARAM5_X), ("x", inf, C.MAV_MISSION_INVALID_PARAM5_X),
+                                 ("y", -inf, C.MAV_MISSION_INVALID_PARAM6_Y),
+                                 ("param2", inf, C.MAV_MISSION_INVALID_PARAM2)):
+        lat, lon = origin.to_global(50.0, 60.0)
+        item = C.MAVLink_mission_item_message(1, 1, 0, C.MAV_FRAME_GLOBAL_RELATIVE_ALT, C.MAV_CMD_NAV_WAYPOINT, 0, 1,
+                                              0, 2.0, 0, nan, lat, lon, 0.0, 0)
+        setattr(item, field, value)
+        ack = _upload_one(gcs, item)
+        assert ack is not None and ack.type == result, (field, value)
+    item = link.waypoint_item(0, 50.0, 60.0, 2.0, origin, 1, 1)
+    item.param2 = inf  # acknowledged, then refused by the FMU as an input
+    assert _upload_one(gcs, item).type == C.MAV_MISSION_INVALID_PARAM2
+    assert srv.mission == mission_before  # no refused upload replaced the mission
+    assert srv.handler_errors == 0 and sum(srv.refused.values()) >= 11
+    # still flying: telemetry on, and a good command still answered
+    assert _recv(gcs, "HEARTBEAT") is not None
+    assert _command(gcs, C.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == C.MAV_RESULT_ACCEPTED
+
+
+def test_an_exception_in_one_handler_is_logged_and_the_vehicle_carries_on(vehicle, caplog):
+    srv, gcs = vehicle
+    assert _recv(gcs, "HEARTBEAT") is not None
+
+    def broken(msg):
+        raise RuntimeError("a handler bug")
+
+    srv._handlers["MISSION_CLEAR_ALL"] = broken
+    with caplog.at_level("ERROR", logger="mapless.mavlink.plant_server"):
+        gcs.mav.mission_clear_all_send(1, 1, 0)
+        end = time.monotonic() + 3
+        while srv.handler_errors == 0 and time.monotonic() < end:
+            time.sleep(0.02)
+    assert srv.handler_errors == 1
+    assert any("MISSION_CLEAR_ALL" in r.getMessage() and r.exc_info for r in caplog.records)
+    assert _command(gcs, mavlink.MAV_CMD_GET_HOME_POSITION).result == mavlink.MAV_RESULT_ACCEPTED
+
+
+def test_out_of_range_values_are_refused(vehicle):
+    """Issue 24, defect 2: a waypoint at latitude 214 deg or 214 km away, FS_PILOT_TIMEOUT inf or 1e-9."""
+    srv, gcs = vehicle
+    assert _recv(gcs, "HEARTBEAT") is not None
+    C = mavlink
+    origin = LocalOrigin()
+    item = link.waypoint_item(0, 50.0, 60.0, 2.0, origin, 1, 1)
+    item.x = 2_140_000_000  # 214 deg
+    assert _upload_one(gcs, item).type == C.MAV_MISSION_INVALID_PARAM5_X
+    item = link.waypoint_item(0, 214_000.0, 60.0, 2.0, origin, 1, 1, global_frame=False)  # 214 km north
+    assert _upload_one(gcs, item).type == C.MAV_MISSION_INVALID_PARAM5_X
+    item = link.waypoint_item(0, 50.0, -30.0, 2.0, origin, 1, 1)  # west of the world
+    assert _upload_one(gcs, item).type == C.MAV_MISSION_INVALID_PARAM6_Y
+    ok = link.waypoint_item(0, 50.0, 60.0, 2.0, origin, 1, 1)
+    assert _upload_one(gcs, ok).type == C.MAV_MISSION_ACCEPTED
+    for bad in (float("inf"), 1e-9, 3.5, float("nan")):  # ArduSub's FS_PILOT_TIMEOUT @Range: 0.1 3.0
+        gcs.mav.param_set_send(1, 1, b"FS_PILOT_TIMEOUT", bad, C.MAV_PARAM_TYPE_REAL32)
+        m = _recv(gcs, "PARAM_VALUE", cond=lambda m: m.param_id == "FS_PILOT_TIMEOUT")
+        assert m.param_value == pytest.approx(1.5) and srv.cfg.pilot_timeout == pytest.approx(1.5), bad
+    gcs.mav.param_set_send(1, 1, b"FS_PILOT_INPUT", 7, C.MAV_PARAM_TYPE_REAL32)  # 0, 1 or 2
+    assert _recv(gcs, "PARAM_VALUE", cond=lambda m: m.param_id == "FS_PILOT_INPUT").param_value == 1
+    assert srv.refused["PARAM_SET"] == 5 and srv.handler_errors == 0
+
+
+def test_bad_ids_on_the_command_line_are_one_clear_line():
+    from mapless.errors import UserError
+
+    with pytest.raises(UserError, match=r"--sysid 300: is outside \[1, 255\]"):
+        PlantServer(load_scenario("single-target"), PlantServerConfig(sysid=300))
+    with pytest.raises(UserError, match="--pilot-timeout"):
+        PlantServer(load_scenario("single-target"), PlantServerConfig(pilot_timeout=float("inf")))
+
+
+def test_the_field_rules_table():
+    from mapless.mavlink import validate
+
+    C = mavlink
+    area = validate.OperatingArea(LocalOrigin(), 400.0, 400.0)
+
+    def cmd(command, *p):
+        p = list(p) + [0.0] * (7 - len(p))
+        return C.MAVLink_command_long_message(1, 1, command, 0, *p)
+
+    assert validate.check(cmd(C.MAV_CMD_DO_SET_MODE, 1, 19)) is None
+    r = validate.check(cmd(C.MAV_CMD_DO_SET_MODE, 1, 19.5))
+    assert r.field == "param2" and "whole" in r.reason and str(r).startswith("COMMAND_LONG.param2 = 19.5")
+    assert validate.check(cmd(C.MAV_CMD_COMPONENT_ARM_DISARM, 2)).param == 1
+    assert validate.check(cmd(31337, float("nan"))) is None  # not handled: answered UNSUPPORTED by the vehicle
+    mc = C.MAVLink_manual_control_message(1, 1000, 0, 500, 32767, 0)  # INT16_MAX: axis unused
+    assert validate.check(mc) is None
+    mc.x = -32768
+    assert validate.check(mc).field == "x"
+    nan_yaw = link.waypoint_item(1, 10.0, 10.0, 2.0, LocalOrigin(), 1, 1)  # yaw NaN: keep the heading
+    assert validate.check(nan_yaw, area) is None
+    sp = C.MAVLink_set_position_target_local_ned_message(0, 1, 1, C.MAV_FRAME_LOCAL_NED, 0b0000_1111_1100_0111,
+                                                         float("nan"), 0, 0, 1.0, 0.0, 0, 0, 0, 0, 0, 0.1)
+    assert validate.check(sp, area) is None  # x masked out: never read
+    sp.vx = float("inf")
+    assert validate.check(sp, area).field == "vx"
