@@ -1,25 +1,75 @@
 """The mission: targets in order, reach detection on the navigation estimate.
 
 A mission comes from the vehicle (downloaded with the MAVLink mission protocol: what a ground
-station uploaded, or what a SITL scenario preloads), or from `--mission FILE`:
+station uploaded, or what a SITL scenario preloads), from a ground station's GUIDED target
+(controller/ground_station.py), or from `--mission FILE` (controller/mission_files.py: the
+project's JSON, QGroundControl's .plan, QGC WPL 110 .waypoints, or a scenario).
 
-* JSON: {"targets": [[north, east], ...], "radius": 3.0, "max_steps_per_target": 500}
-  (metres in the vehicle's local frame; radius and max_steps optional), or
-* a scenario: a bundled name (multi-target) or a .toml file; its targets in order.
+Targets are metres in the vehicle's local frame (north, east). Geographic targets (a .plan, a
+.waypoints file) are placed when the vehicle's HOME_POSITION is known (`needs_home`,
+`localise`): the home's latitude and longitude are its local (x, y), so a target's local
+position is the home's plus its flat-earth offset from the home (link.LocalOrigin).
 
 States: "idle" (no mission), "active", "complete", "aborted". Complete and aborted mean
 thrust to zero; the loop says so on the log, in a STATUSTEXT, and in its summary.
 """
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
 
-from mapless.errors import UserError
+from mapless.controller.contract import OBSERVATION_LIMITS
 
 DEFAULT_RADIUS = 3.0
+# A target farther than this from the local origin is refused: the policy's observation check
+# refuses a target this far from the vehicle anyway (contract.OBSERVATION_LIMITS "target_body").
+MAX_TARGET_M = OBSERVATION_LIMITS["target_body"][1]
+
+
+def target_problem(north, east) -> str | None:
+    """What is wrong with a local target (not a finite number, too far); None if it is fine."""
+    for name, x in (("north", north), ("east", east)):
+        if isinstance(x, bool) or not isinstance(x, (int, float)):
+            return f"{name} = {x!r} is not a number"
+        if not math.isfinite(x):
+            return f"{name} = {x!r} is not a finite number"
+        if abs(x) > MAX_TARGET_M:
+            return f"{name} = {x:g} m is more than {MAX_TARGET_M:g} m from the local origin"
+    return None
+
+
+def geo_problem(lat, lon) -> str | None:
+    """What is wrong with a latitude/longitude (degrees); None if it is fine."""
+    for name, x, limit in (("latitude", lat, 90.0), ("longitude", lon, 180.0)):
+        if isinstance(x, bool) or not isinstance(x, (int, float)):
+            return f"{name} = {x!r} is not a number"
+        if not math.isfinite(x) or abs(x) > limit:
+            return f"{name} = {x!r} is outside [-{limit:g}, {limit:g}] degrees"
+    return None
+
+
+@dataclass(frozen=True)
+class Home:
+    """The vehicle's home (HOME_POSITION): latitude/longitude (deg) and its local north/east (m)."""
+
+    lat: float
+    lon: float
+    north: float = 0.0
+    east: float = 0.0
+
+    @classmethod
+    def from_message(cls, msg) -> "Home | None":
+        """From a HOME_POSITION; None when its values are not a usable home."""
+        lat, lon = msg.latitude / 1e7, msg.longitude / 1e7
+        if geo_problem(lat, lon) or target_problem(msg.x, msg.y):
+            return None
+        return cls(lat, lon, float(msg.x), float(msg.y))
+
+    def to_local(self, lat: float, lon: float) -> tuple[float, float]:
+        from mapless.mavlink.link import LocalOrigin
+
+        dn, de = LocalOrigin(self.lat, self.lon).to_local(lat, lon)
+        return self.north + dn, self.east + de
 
 
 @dataclass
@@ -29,6 +79,8 @@ class Mission:
     max_steps_per_target: int | None = None  # abort when a target takes longer (None: never)
     source: str = ""
     fence: tuple[float, float, float, float] | None = None  # operating area (north_min, north_max, east_min, east_max)
+    geo: list[tuple[float, float]] | None = None  # (lat, lon) of each target until localise() places them
+    seqs: list[int] | None = None  # the mission seq of each target (the vehicle's, or the file's): home is seq 0
     index: int = 0
     state: str = "idle"
     reached: list[int] = field(default_factory=list)
@@ -43,7 +95,39 @@ class Mission:
 
     @property
     def total(self) -> int:
-        return len(self.targets)
+        return len(self.targets) or len(self.geo or ())
+
+    @property
+    def needs_home(self) -> bool:
+        """Geographic targets not yet placed in the local frame."""
+        return bool(self.geo) and not self.targets
+
+    def localise(self, home: Home) -> str | None:
+        """Place the geographic targets at the vehicle's home; returns what is wrong, or None."""
+        targets = []
+        for i, (lat, lon) in enumerate(self.geo or ()):
+            north, east = home.to_local(lat, lon)
+            problem = target_problem(north, east)
+            if problem:
+                return f"target {i + 1} ({lat:.7f}, {lon:.7f}) lies {problem.split(' is ', 1)[-1]} (home {home.lat:.7f}, {home.lon:.7f})"
+            targets.append((north, east))
+        self.targets = targets
+        if self.state == "idle":
+            self.state = "active"
+        return None
+
+    def seq_of(self, index: int) -> int:
+        """The mission seq of target `index` (the index itself where no seqs are given; past the
+        last target: one past the last seq, the "complete" seq)."""
+        if self.seqs is None:
+            return index
+        return self.seqs[index] if 0 <= index < len(self.seqs) else (self.seqs[-1] + 1 if self.seqs else 0)
+
+    def index_of(self, seq: int) -> int | None:
+        """The target index of mission seq `seq`, or None when it is not one of the targets."""
+        if self.seqs is not None:
+            return self.seqs.index(seq) if seq in self.seqs else None
+        return seq
 
     @property
     def active(self) -> bool:
@@ -102,46 +186,10 @@ class Mission:
 
 
 def load_mission_file(path) -> Mission:
-    """A mission from a JSON file or a scenario (bundled name or .toml)."""
-    p = Path(path)
-    if p.suffix.lower() == ".json":
-        try:
-            data = json.loads(p.read_text())
-        except FileNotFoundError:
-            raise UserError(f"mission {p}: no such file") from None
-        except json.JSONDecodeError as exc:
-            raise UserError(f"mission {p}: not valid JSON ({exc})") from None
-        if not isinstance(data, dict) or not isinstance(data.get("targets"), list) or not data["targets"]:
-            raise UserError(f"mission {p}: expected {{\"targets\": [[north, east], ...]}} with at least one target")
-        targets = []
-        for i, t in enumerate(data["targets"]):
-            if not (isinstance(t, (list, tuple)) and len(t) == 2 and all(isinstance(x, (int, float)) for x in t)):
-                raise UserError(f"mission {p}: targets[{i}] = {t!r}: expected [north, east] in metres")
-            targets.append((float(t[0]), float(t[1])))
-        radius = data.get("radius", DEFAULT_RADIUS)
-        if not isinstance(radius, (int, float)) or radius <= 0:
-            raise UserError(f"mission {p}: radius = {radius!r}: expected a positive number of metres")
-        unknown = set(data) - {"targets", "radius", "max_steps_per_target", "fence"}
-        if unknown:
-            raise UserError(f"mission {p}: unknown key(s) {', '.join(sorted(unknown))}")
-        fence = data.get("fence")
-        if fence is not None:
-            if not (isinstance(fence, list) and len(fence) == 4 and all(isinstance(x, (int, float)) for x in fence)
-                    and fence[0] < fence[1] and fence[2] < fence[3]):
-                raise UserError(f"mission {p}: fence = {fence!r}: expected [north_min, north_max, east_min, east_max] "
-                                "in metres, each minimum below its maximum")
-            fence = tuple(float(x) for x in fence)
-            outside = [i for i, (n, e) in enumerate(targets) if not (fence[0] < n < fence[1] and fence[2] < e < fence[3])]
-            if outside:
-                raise UserError(f"mission {p}: targets[{outside[0]}] = {list(targets[outside[0]])} lies outside the fence {list(fence)}")
-        return Mission(targets, float(radius), data.get("max_steps_per_target"), source=str(p), fence=fence)
-    from mapless.plant.scenario import load_scenario
+    """A mission from a file (controller/mission_files.py: JSON, .plan, .waypoints, a scenario)."""
+    from mapless.controller.mission_files import load_mission_file as load
 
-    scn = load_scenario(path)
-    if not scn.target_points:
-        raise UserError(f"mission {path}: the scenario has no fixed targets (they are drawn per episode)")
-    return Mission(list(scn.target_points), scn.target_radius, scn.max_steps_per_target, source=scn.source,
-                   fence=scenario_fence(scn))
+    return load(path)
 
 
 def scenario_fence(scn) -> tuple[float, float, float, float] | None:
