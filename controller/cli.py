@@ -90,7 +90,12 @@ def config_from_args(args):
 def _run(args) -> int:
     from mapless.controller.runtime import Controller
 
-    summary = Controller(config_from_args(args)).run()
+    ctrl = Controller(config_from_args(args))
+    summary = ctrl.run()
+    if ctrl.stop_signals.signum is not None:
+        from mapless.signals import exit_by_signal
+
+        exit_by_signal(ctrl.stop_signals.signum)  # stopped cleanly, then ended by the signal (README section 2)
     return 0 if summary["mission_state"] in ("complete", "idle") or args.max_time else 1
 
 

@@ -38,6 +38,7 @@ from mapless.controller.loop import FixedRateLoop, LoopStats, TickRecord
 from mapless.controller.mission import Mission, load_mission_file
 from mapless.controller.policy import load_policy
 from mapless.errors import UserError
+from mapless.signals import Stopped, StopSignals
 
 
 @dataclass
@@ -168,6 +169,8 @@ class Controller:
         self.commanded_current = None
         self._mission_rx = None  # collects mission-protocol replies while downloading
         self._filter_s = 0.0  # filter time spent on INS samples since the last tick
+        self.stop_signals = StopSignals(deferred=True)  # SIGTERM / SIGINT: raised at the next pump
+        self.stopped_by = None  # the signal's name, when one stopped the run
 
     # -- logging ----------------------------------------------------------------------------
     def now(self) -> float:
@@ -225,6 +228,7 @@ class Controller:
     def pump(self, timeout: float = 0.0) -> int:
         from mapless.mavlink import link
 
+        self.stop_signals.check()  # a stop request ends the loop here, between messages
         if timeout > 0:
             link.wait_readable([self.conn, self.gcs], timeout)
         msgs = link.recv_messages(self.conn)
@@ -675,6 +679,8 @@ class Controller:
     def disarm(self) -> None:
         from mapless.mavlink.link import mavlink
 
+        if self.conn is None:
+            return  # never connected: nothing to stop
         self._send_manual(0.0, 0.0)
         if self.armed_by_us:
             res = self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (0, 0, 0, 0, 0, 0, 0), timeout=0.5, tries=3)
@@ -682,28 +688,37 @@ class Controller:
             self.armed_by_us = False
 
     def run(self) -> dict:
-        self.open()
-        if self._period_note:
-            self.log(self._period_note)
         t_wall0 = time.monotonic()
-        try:
-            self.wait_vehicle()
-            self._run_loop()
-        except KeyboardInterrupt:
-            self.log("interrupted: thrust zero")
-        finally:
+        with self.stop_signals:
             try:
-                self.disarm()
-            except Exception:
-                pass
-            summary = self.summary(time.monotonic() - t_wall0)
-            if self.cfg.json_out:
-                Path(self.cfg.json_out).parent.mkdir(parents=True, exist_ok=True)
-                Path(self.cfg.json_out).write_text(json.dumps(summary, indent=1))
-            if self.cfg.timing_csv:
-                self.write_timing(self.cfg.timing_csv)
-            self.close()
-        return summary
+                self.open()
+                if self._period_note:
+                    self.log(self._period_note)
+                self.wait_vehicle()
+                self._run_loop()
+            except KeyboardInterrupt as exc:  # Ctrl-C, or SIGINT / SIGTERM through stop_signals
+                self.stopped_by = exc.name if isinstance(exc, Stopped) else "SIGINT"
+                self.log(f"stopped by {self.stopped_by}: thrust zero, disarming", status=True)
+            finally:
+                try:
+                    self._shut_down(time.monotonic() - t_wall0)
+                finally:
+                    self.close()
+        return self.final_summary
+
+    def _shut_down(self, wall: float) -> None:
+        """Zero thrust, disarm, then the summary and the timing, however the run ended (signals
+        that come meanwhile are ignored, so this runs to its end)."""
+        try:
+            self.disarm()
+        except Exception as exc:  # noqa: BLE001 - a dead link must not cost the summary
+            self.log(f"disarm failed: {exc}")
+        self.final_summary = self.summary(wall)
+        if self.cfg.json_out:
+            Path(self.cfg.json_out).parent.mkdir(parents=True, exist_ok=True)
+            Path(self.cfg.json_out).write_text(json.dumps(self.final_summary, indent=1))
+        if self.cfg.timing_csv:
+            self.write_timing(self.cfg.timing_csv)
 
     def _run_loop(self) -> None:
         cfg = self.cfg
@@ -774,6 +789,7 @@ class Controller:
             "vehicle_reached": sorted(set(self.v.reached)),
             "mission_state": self.mission.state,
             "abort_reason": self.mission.abort_reason,
+            "stopped_by": self.stopped_by,  # SIGTERM / SIGINT, when a signal ended the run
             "time_s": elapsed,
             "wall_s": wall,
             "lockstep": self.cfg.lockstep,

@@ -92,6 +92,12 @@ def _main(args) -> int:
                     telemetry_period=args.telemetry_period, timeout=args.timeout, plot=not args.no_plot,
                     quiet=args.quiet)
     s = run_hil(cfg)
+    if s.get("stopped_by"):
+        import signal
+
+        from mapless.signals import exit_by_signal
+
+        exit_by_signal(signal.Signals[s["stopped_by"]])
     ok = s["controller_exit"] == 0 and not s["timed_out"]
     return 0 if ok else 1
 

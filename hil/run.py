@@ -20,6 +20,10 @@ frame with its times on the system-wide monotonic clock, so the run is timed fro
 
 Out (under out_dir): timing.csv (one row per tick), latency.png, hil.json, controller.json,
 plant.json, the two processes' logs and the controller's .tlog.
+
+SIGTERM or SIGINT to the supervisor stops the controller first (thrust zero, disarm, its summary),
+then the vehicle, and the run's figures are still written (`stopped_by` names the signal);
+`mapless hil` then ends by that signal (mapless.signals).
 """
 from __future__ import annotations
 
@@ -34,6 +38,7 @@ from pathlib import Path
 
 from mapless.errors import UserError
 from mapless.hil.impair import LinkImpairment, SerialImpairRelay, UdpImpairProxy
+from mapless.signals import Stopped, StopSignals
 
 os.environ.setdefault("MAVLINK20", "1")
 
@@ -296,7 +301,7 @@ def _read_json(path: Path) -> dict:
 def run_hil(cfg: HilConfig) -> dict:
     from mapless.hil.budget import budget
     from mapless.mavlink.link import free_udp_port
-    from mapless.mavlink.sitl import controller_command, plant_server_command, start_process, stop_process
+    from mapless.mavlink.sitl import controller_command, plant_server_command, start_process, stop_children
     from mapless.plant.scenario import load_scenario
 
     if cfg.link not in ("serial", "udp"):
@@ -347,41 +352,47 @@ def run_hil(cfg: HilConfig) -> dict:
     relay.start()
     t0 = relay.t0
     t_wall0 = time.monotonic()
-    ctrl = start_process(ctrl_cmd, out / "controller.log", not cfg.quiet, "  ")
-    srv = start_process(srv_cmd, out / "plant-server.log", False, "  ")
+    ctrl = srv = None
     timed_out = False
     bauds = {}
-    try:
-        while ctrl.poll() is None:
-            if time.monotonic() - t_wall0 > timeout:
-                timed_out = True
-                if not cfg.quiet:
-                    print(f"hil: timed out after {timeout:.0f} s", flush=True)
-                ctrl.terminate()
-                break
-            if srv.poll() is not None:
-                time.sleep(3.0)  # the vehicle is gone: the controller's failsafe, then its exit
-                if ctrl.poll() is None:
+    with StopSignals() as stop:  # SIGTERM / SIGINT: stop the controller (it disarms), then the vehicle
+        try:
+            ctrl = start_process(ctrl_cmd, out / "controller.log", not cfg.quiet, "  ")
+            srv = start_process(srv_cmd, out / "plant-server.log", False, "  ")
+            while ctrl.poll() is None:
+                if time.monotonic() - t_wall0 > timeout:
+                    timed_out = True
+                    if not cfg.quiet:
+                        print(f"hil: timed out after {timeout:.0f} s", flush=True)
                     ctrl.terminate()
-                break
-            time.sleep(0.1)
-        try:
-            ctrl.wait(15)
-        except Exception:  # noqa: BLE001
-            ctrl.kill()
-        try:
-            srv.wait(8)  # it exits on the controller's disarm
-        except Exception:  # noqa: BLE001
-            srv.terminate()
-    finally:
-        stop_process(ctrl)
-        stop_process(srv)
-        if cfg.link == "serial":
-            bauds = relay.port_bauds()  # what the two ends set on their ports (termios keeps it)
-        relay.close()
+                    break
+                if srv.poll() is not None:
+                    time.sleep(3.0)  # the vehicle is gone: the controller's failsafe, then its exit
+                    if ctrl.poll() is None:
+                        ctrl.terminate()
+                    break
+                time.sleep(0.1)
+            try:
+                ctrl.wait(15)
+            except Exception:  # noqa: BLE001
+                ctrl.kill()
+            try:
+                srv.wait(8)  # it exits on the controller's disarm
+            except Exception:  # noqa: BLE001
+                srv.terminate()
+        except Stopped as exc:
+            if not cfg.quiet:
+                print(f"hil: {exc.name}: stopping the controller (thrust zero, disarm), then the vehicle", flush=True)
+        finally:
+            stop_children(ctrl, srv)
+            if cfg.link == "serial":
+                bauds = relay.port_bauds()  # what the two ends set on their ports (termios keeps it)
+            relay.close()
     wall = time.monotonic() - t_wall0
     c = _read_json(ctrl_json)
     p = _read_json(plant_json)
+    if stop.signum is not None and not c:
+        raise Stopped(stop.signum)  # stopped before the controller was up: nothing to sum up
     if not c:
         tail = (out / "controller.log").read_text()[-2000:] if (out / "controller.log").exists() else ""
         raise UserError(f"hil: the controller ended without a summary (exit {ctrl.returncode}); "
@@ -401,6 +412,7 @@ def run_hil(cfg: HilConfig) -> dict:
         "duration_s": cfg.duration,
         "wall_s": wall,
         "timed_out": timed_out,
+        "stopped_by": stop.name,  # SIGTERM / SIGINT to `mapless hil`: stopped, not finished
         "controller_exit": ctrl.returncode,
         "plant_exit": srv.returncode,
         # the loop, as the controller measured it (absolute deadlines on the monotonic clock)

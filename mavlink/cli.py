@@ -40,6 +40,12 @@ def _sitl(args) -> int:
     scenario = load_scenario(args.scenario)
     summary = run_sitl(scenario, args.policy, realtime=args.realtime, gcs=args.gcs, json_out=args.json_out,
                        out_dir=args.out, signing_key=args.signing_key, ins_noise=args.ins_noise)
+    if summary.get("stopped_by"):
+        import signal
+
+        from mapless.signals import exit_by_signal
+
+        exit_by_signal(signal.Signals[summary["stopped_by"]])
     ok = summary["targets_reached"] == summary["targets_total"] and not summary["collided"]
     return 0 if ok else 1
 

@@ -7,6 +7,10 @@ simulated time: far faster than real time); --realtime runs both on the monotoni
 Writes under out_dir: <scenario>.tlog (every message, from the controller's side),
 <scenario>.png (the true trajectory on the map), controller.json, plant.json (ground truth),
 timing.csv (the controller's per-tick timing) and the two processes' logs; returns (and writes to json_out) the summary.
+
+SIGTERM or SIGINT to the supervisor stops the controller first (it zeroes the thrust, disarms and
+writes its summary), then the vehicle; the summary's `stopped_by` names the signal, and
+`mapless sitl` then ends by that signal (mapless.signals).
 """
 from __future__ import annotations
 
@@ -19,6 +23,7 @@ import time
 from pathlib import Path
 
 from mapless.errors import UserError
+from mapless.signals import Stopped, StopSignals
 
 PROGRESS_WORDS = ("target", "mission", "FAILSAFE", "failsafe", "armed", "COLLISION", "refused", "error", "Error")
 DEFAULT_INS_NOISE = {"ins_pos_std": 0.5, "ins_psi_std": 0.01, "ins_vel_std": 0.05, "ins_r_std": 0.005}
@@ -111,6 +116,14 @@ def stop_process(proc, timeout: float = 5.0) -> None:
         pipe.join(timeout=2.0)
 
 
+def stop_children(controller, vehicle) -> None:
+    """The controller first (SIGTERM: it zeroes the thrust, disarms and writes its summary), then
+    the vehicle (it exits on the disarm, or on SIGTERM)."""
+    for proc, grace in ((controller, 10.0), (vehicle, 5.0)):
+        if proc is not None:
+            stop_process(proc, grace)
+
+
 def run_sitl(scenario, policy_path=None, realtime: bool = False, gcs: str | None = None, json_out: str | None = None,
              out_dir: str = "out/sitl", signing_key: str | None = None, ins_noise=False, timeout: float | None = None,
              show_progress: bool = True, controller_extra=(), server_extra=(), png: bool = True) -> dict:
@@ -147,34 +160,40 @@ def run_sitl(scenario, policy_path=None, realtime: bool = False, gcs: str | None
         print(f"sitl: {name}, {scenario.n_targets} targets, {'real time' if realtime else 'lockstep'}, "
               f"UDP 127.0.0.1:{port}{', gcs ' + gcs if gcs else ''}", flush=True)
     t0 = time.monotonic()
-    ctrl = start_process(ctrl_cmd, out / "controller.log", show_progress, "  ")
-    srv = start_process(srv_cmd, out / "plant-server.log", show_progress and False, "  ")
-    try:
-        while ctrl.poll() is None:
-            if time.monotonic() - t0 > timeout:
-                if show_progress:
-                    print(f"sitl: timed out after {timeout:.0f} s", flush=True)
-                ctrl.terminate()
-                break
-            if srv.poll() is not None and ctrl.poll() is None:
-                time.sleep(2.0)  # the vehicle is gone: the controller's failsafe then its exit
-                if ctrl.poll() is None:
+    ctrl = srv = None
+    with StopSignals() as stop:  # SIGTERM / SIGINT: stop the controller (it disarms), then the vehicle
+        try:
+            ctrl = start_process(ctrl_cmd, out / "controller.log", show_progress, "  ")
+            srv = start_process(srv_cmd, out / "plant-server.log", show_progress and False, "  ")
+            while ctrl.poll() is None:
+                if time.monotonic() - t0 > timeout:
+                    if show_progress:
+                        print(f"sitl: timed out after {timeout:.0f} s", flush=True)
                     ctrl.terminate()
-                break
-            time.sleep(0.05)
-        try:
-            ctrl.wait(10)
-        except subprocess.TimeoutExpired:
-            ctrl.kill()
-        # the plant-server exits on the controller's disarm; give it a moment, then stop it
-        try:
-            srv.wait(5)
-        except subprocess.TimeoutExpired:
-            srv.terminate()
-    finally:
-        stop_process(ctrl)
-        stop_process(srv)
+                    break
+                if srv.poll() is not None and ctrl.poll() is None:
+                    time.sleep(2.0)  # the vehicle is gone: the controller's failsafe then its exit
+                    if ctrl.poll() is None:
+                        ctrl.terminate()
+                    break
+                time.sleep(0.05)
+            try:
+                ctrl.wait(10)
+            except subprocess.TimeoutExpired:
+                ctrl.kill()
+            # the plant-server exits on the controller's disarm; give it a moment, then stop it
+            try:
+                srv.wait(5)
+            except subprocess.TimeoutExpired:
+                srv.terminate()
+        except Stopped as exc:
+            if show_progress:
+                print(f"sitl: {exc.name}: stopping the controller (thrust zero, disarm), then the vehicle", flush=True)
+        finally:
+            stop_children(ctrl, srv)
     wall = time.monotonic() - t0
+    if stop.signum is not None and not ctrl_json.exists():
+        raise Stopped(stop.signum)  # stopped before the controller was up: nothing to sum up
     if not ctrl_json.exists():
         tail = (out / "controller.log").read_text()[-2000:] if (out / "controller.log").exists() else ""
         raise UserError(f"sitl: the controller ended without a summary (exit {ctrl.returncode}); "
@@ -188,6 +207,7 @@ def run_sitl(scenario, policy_path=None, realtime: bool = False, gcs: str | None
         "targets_reached_estimate": c.get("targets_reached_estimate"),
         "mission_state": c.get("mission_state"),
         "abort_reason": c.get("abort_reason"),
+        "stopped_by": stop.name,  # SIGTERM / SIGINT to `mapless sitl`: the run was stopped, not finished
         "collided": bool(p.get("collided", False)),
         "distance_m": p.get("distance_m"),
         "time_s": p.get("time_s"),
