@@ -179,16 +179,18 @@ class PlantServer:
         self.pending_command = False  # lockstep: a MANUAL_CONTROL arrived for this frame
         self._tag_ms = None  # lockstep: the frame time the controller's last command answered
         # mission
-        self.mission: list[tuple[float, float, float]] = []  # (north, east, radius)
-        self.mission_items: list = []
+        # The mission as ArduSub keeps it: seq 0 is home (never flown), the targets are seq 1..N.
+        # Inside, mission_current is the index of the target flown to (0..N-1; N: complete).
+        self.mission: list[tuple[float, float, float]] = []  # the targets: (north, east, radius)
+        self.mission_items: list = []  # their MISSION_ITEM_INT, seq 1..N
         self.mission_current = 0
         self.reached: list[int] = []
         self.skipped: list[int] = []
         self.upload = None  # {"count", "items", "peer", "last_t"}
         radius = getattr(scenario, "target_radius", 3.0)
         if config.preload_mission and scenario.target_points:
-            for i, (n, e) in enumerate(scenario.target_points):
-                self._add_item(i, n, e, radius)
+            for n, e in scenario.target_points:
+                self._add_item(n, e, radius)
         self.mission_complete = False
         # truth
         out = self.plant.outputs()
@@ -210,12 +212,28 @@ class PlantServer:
         self._apply_current()
 
     # -- mission helpers ------------------------------------------------------------------
-    def _add_item(self, seq, north, east, radius, item=None):
+    def _add_item(self, north, east, radius, item=None):
+        seq = len(self.mission) + 1
         if item is None:
             item = link.waypoint_item(seq, north, east, radius, self.cfg.origin, self.cfg.gcs_sysid, 0, True,
                                       self.cfg.depth)
+        item.seq = seq
         self.mission.append((float(north), float(east), float(radius)))
         self.mission_items.append(item)
+
+    def _home_item(self):
+        """Mission seq 0: home (where the vehicle started), as ArduPilot reports it on download."""
+        return link.waypoint_item(0, self.truth_n[0], self.truth_e[0], 0.0, self.cfg.origin, self.cfg.gcs_sysid, 0,
+                                  True, 0.0)
+
+    def _index_of_seq(self, seq: int) -> int | None:
+        """The target index a DO_SET_MISSION_CURRENT / MISSION_SET_CURRENT seq means, or None:
+        -1 the current one, 0 (home) restarts at the first target as ArduPilot does, 1..N."""
+        if seq == -1:
+            return self.mission_current
+        if seq == 0:
+            return 0
+        return seq - 1 if 1 <= seq <= len(self.mission) else None
 
     def _set_target_inputs(self):
         if self.mission and self.mission_current < len(self.mission):
@@ -310,9 +328,11 @@ class PlantServer:
                                                int(round(ve * 100)), 0, hdg)
 
     def send_mission_current(self):
+        """seq 1..N (on the last target and after it, seq == total), total = N: home is not counted
+        (MAVLink's MISSION_CURRENT; ArduPilot's send_mission_current)."""
         total = len(self.mission)
-        self.conn.mav.mission_current_send(min(self.mission_current, max(total - 1, 0)), total,
-                                           self._mission_state(), 0)
+        seq = min(self.mission_current + 1, total) if total else 0
+        self.conn.mav.mission_current_send(seq, total, self._mission_state(), 0)
 
     def send_frame_end(self):
         self.conn.mav.system_time_send(int((self.t_unix0 + self.t) * 1e6), self._ms())
@@ -483,11 +503,9 @@ class PlantServer:
             else:
                 self.ack(msg, R.MAV_RESULT_UNSUPPORTED)
         elif cmd == R.MAV_CMD_DO_SET_MISSION_CURRENT:
-            seq = int(msg.param1)
-            if seq == -1:
-                seq = self.mission_current
-            if 0 <= seq <= len(self.mission):
-                self._set_current(seq, skipped=True)
+            index = self._index_of_seq(int(msg.param1))
+            if index is not None:
+                self._set_current(index, skipped=True)
                 self.ack(msg, R.MAV_RESULT_ACCEPTED)
             else:
                 self.ack(msg, R.MAV_RESULT_DENIED)
@@ -525,13 +543,12 @@ class PlantServer:
         if not arm and self.cfg.exit_on_disarm and self.was_armed:
             self._stop = True
 
-    def _set_current(self, seq, skipped=False):
-        if skipped and seq > self.mission_current:
-            self.skipped.extend(range(self.mission_current, min(seq, len(self.mission))))
-        self.mission_current = seq
+    def _set_current(self, index, skipped=False):
+        if skipped and index > self.mission_current:
+            self.skipped.extend(range(self.mission_current, min(index, len(self.mission))))
+        self.mission_current = index
         self._set_target_inputs()
-        total = len(self.mission)
-        self.conn.mav.mission_current_send(min(seq, max(total - 1, 0)), total, self._mission_state(), 0)
+        self.send_mission_current()
 
     def handle_mission(self, msg):
         R = mavlink
@@ -581,22 +598,20 @@ class PlantServer:
                 self.conn.mav.mission_request_int_send(peer[0], peer[1], len(up["items"]), 0)
             else:
                 self._clear_mission()
-                radius = float(getattr(self.scenario, "target_radius", 3.0))
-                for item in up["items"]:
+                for item in up["items"][1:]:  # seq 0 is home: the vehicle keeps its own, as ArduPilot
                     n, e = link.item_to_local(item, self.cfg.origin)
-                    r = item.param2 if item.param2 > 0 else radius
-                    self._add_item(item.seq, n, e, r, item)
+                    self._add_item(n, e, item.param2 if item.param2 > 0 else self.cfg.wp_radius, item)
                 self.upload = None
                 self.conn.mav.mission_ack_send(peer[0], peer[1], R.MAV_MISSION_ACCEPTED, 0)
                 self._set_current(0)
                 self.status(f"mission received: {len(self.mission)} waypoints")
         elif kind == "MISSION_REQUEST_LIST":
-            self.conn.mav.mission_count_send(peer[0], peer[1], len(self.mission_items), 0)
+            self.conn.mav.mission_count_send(peer[0], peer[1], len(self.mission_items) + 1, 0)  # + home
         elif kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
-            if 0 <= msg.seq < len(self.mission_items):
-                it = self.mission_items[msg.seq]
+            if 0 <= msg.seq <= len(self.mission_items):
+                it = self.mission_items[msg.seq - 1] if msg.seq else self._home_item()
                 self.conn.mav.mission_item_int_send(peer[0], peer[1], it.seq, it.frame, it.command,
-                                                    1 if it.seq == self.mission_current else 0, it.autocontinue,
+                                                    1 if it.seq == self.mission_current + 1 else 0, it.autocontinue,
                                                     it.param1, it.param2, it.param3, it.param4, it.x, it.y, it.z, 0)
             else:
                 self.conn.mav.mission_ack_send(peer[0], peer[1], R.MAV_MISSION_INVALID_SEQUENCE, 0)
@@ -604,8 +619,9 @@ class PlantServer:
             self._clear_mission()
             self.conn.mav.mission_ack_send(peer[0], peer[1], R.MAV_MISSION_ACCEPTED, 0)
         elif kind == "MISSION_SET_CURRENT":
-            if 0 <= msg.seq <= len(self.mission):
-                self._set_current(msg.seq, skipped=True)
+            index = self._index_of_seq(msg.seq)
+            if index is not None:
+                self._set_current(index, skipped=True)
 
     def _clear_mission(self):
         self.mission, self.mission_items = [], []
@@ -644,11 +660,11 @@ class PlantServer:
             self.collision_t = self.t
             self.status(f"COLLISION at north {out['north']:.1f} east {out['east']:.1f}", mavlink.MAV_SEVERITY_EMERGENCY)
         if out["target_reached"] and self.mission and self.mission_current < len(self.mission):
-            seq = self.mission_current
-            self.reached.append(seq)
-            self.conn.mav.mission_item_reached_send(seq)
-            self.status(f"reached waypoint {seq + 1}/{len(self.mission)}")
-            self._set_current(seq + 1)
+            index = self.mission_current
+            self.reached.append(index)
+            self.conn.mav.mission_item_reached_send(index + 1)  # the target's mission seq (home is 0)
+            self.status(f"reached waypoint {index + 1}/{len(self.mission)}")
+            self._set_current(index + 1)
             if self.mission_current >= len(self.mission):
                 self.mission_complete = True
         return out

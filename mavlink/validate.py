@@ -159,8 +159,8 @@ def _mission_item(msg, name, area: OperatingArea | None):
         why = Rule(-limit * scale, limit * scale).problem(v)
         if why:
             return Refusal(name, axis, v, f"{why} ({what})", *_XY_RESULT[axis])
-    if area is None:
-        return None
+    if area is None or msg.seq == 0:
+        return None  # seq 0 is home: stored as sent, never flown (ArduPilot keeps its own home)
     if msg.frame in GLOBAL_FRAMES:
         north, east = area.origin.to_local(msg.x / scale, msg.y / scale)
     else:

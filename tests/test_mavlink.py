@@ -117,34 +117,71 @@ def test_every_command_is_acknowledged_and_arming_works(vehicle):
 
 
 def test_mission_upload_and_download(vehicle):
+    """ArduSub's convention: seq 0 is home (never flown), the targets are seq 1..N."""
     srv, gcs = vehicle
     assert _recv(gcs, "HEARTBEAT") is not None
     origin = LocalOrigin()
+    home = (0.0, 0.0, 0.0)  # what a ground station sends as home is stored, never flown
     pts = [(100.0, 200.0, 4.0), (60.0, 150.0, 3.0)]
-    gcs.mav.mission_count_send(1, 1, len(pts), 0)
-    for seq, (n, e, r) in enumerate(pts):
+    gcs.mav.mission_count_send(1, 1, len(pts) + 1, 0)
+    for seq, (n, e, r) in enumerate([home] + pts):
         req = _recv(gcs, "MISSION_REQUEST_INT", cond=lambda m, s=seq: m.seq == s)
         assert req is not None, seq
-        gcs.mav.send(link.waypoint_item(seq, n, e, r, origin, 1, 1, global_frame=(seq == 0)))
+        gcs.mav.send(link.waypoint_item(seq, n, e, r, origin, 1, 1, global_frame=(seq != 2)))
     ack = _recv(gcs, "MISSION_ACK")
     assert ack.type == mavlink.MAV_MISSION_ACCEPTED
     assert [tuple(round(x, 2) for x in m) for m in srv.mission] == [tuple(p) for p in pts]
-    cur = _recv(gcs, "MISSION_CURRENT", cond=lambda m: m.total == 2)
-    assert cur is not None and cur.seq == 0
-    # download it again
+    cur = _recv(gcs, "MISSION_CURRENT", cond=lambda m: m.total == 2)  # total: home not counted
+    assert cur is not None and cur.seq == 1
+    assert srv.plant.get("target_north") == pytest.approx(100.0, abs=0.05)  # flying to seq 1, not home
+    # download it again: home at seq 0 (the vehicle's own), the targets after it
     gcs.mav.mission_request_list_send(1, 1, 0)
-    assert _recv(gcs, "MISSION_COUNT").count == 2
-    gcs.mav.mission_request_int_send(1, 1, 1, 0)
-    item = _recv(gcs, "MISSION_ITEM_INT", cond=lambda m: m.seq == 1)
+    assert _recv(gcs, "MISSION_COUNT").count == 3
+    gcs.mav.mission_request_int_send(1, 1, 0, 0)
+    item = _recv(gcs, "MISSION_ITEM_INT", cond=lambda m: m.seq == 0)
+    scn = load_scenario("single-target")
+    assert link.item_to_local(item, origin) == pytest.approx((scn.start_north, scn.start_east), abs=0.02)
+    gcs.mav.mission_request_int_send(1, 1, 2, 0)
+    item = _recv(gcs, "MISSION_ITEM_INT", cond=lambda m: m.seq == 2)
     assert link.item_to_local(item, origin) == pytest.approx((60.0, 150.0)) and item.param2 == 3.0
+    # set current: seq 2 is the second target; seq 0 restarts at the first, as ArduPilot
+    assert _command(gcs, mavlink.MAV_CMD_DO_SET_MISSION_CURRENT, 2).result == mavlink.MAV_RESULT_ACCEPTED
+    assert srv.mission_current == 1 and srv.plant.get("target_north") == pytest.approx(60.0, abs=0.05)
+    assert _command(gcs, mavlink.MAV_CMD_DO_SET_MISSION_CURRENT, 0).result == mavlink.MAV_RESULT_ACCEPTED
+    assert srv.mission_current == 0
+    assert _command(gcs, mavlink.MAV_CMD_DO_SET_MISSION_CURRENT, 3).result == mavlink.MAV_RESULT_DENIED
     # unsupported items are refused
-    gcs.mav.mission_count_send(1, 1, 1, 0)
+    gcs.mav.mission_count_send(1, 1, 2, 0)
     assert _recv(gcs, "MISSION_REQUEST_INT") is not None
-    bad = link.waypoint_item(0, 1, 1, 1, origin, 1, 1)
+    gcs.mav.send(link.waypoint_item(0, 1, 1, 1, origin, 1, 1))
+    assert _recv(gcs, "MISSION_REQUEST_INT", cond=lambda m: m.seq == 1) is not None
+    bad = link.waypoint_item(1, 1, 1, 1, origin, 1, 1)
     bad.command = mavlink.MAV_CMD_NAV_LAND
     gcs.mav.send(bad)
     assert _recv(gcs, "MISSION_ACK").type == mavlink.MAV_MISSION_UNSUPPORTED
     assert len(srv.mission) == 2
+
+
+def test_the_preloaded_mission_starts_at_seq_1_and_reports_reached_by_seq(tmp_path):
+    """The scenario's targets are seq 1..N; MISSION_ITEM_REACHED carries the target's seq."""
+    port = link.free_udp_port()
+    gcs = link.connect(f"udpin:127.0.0.1:{port}", 255, 190)
+    srv, th = _server(port)
+    try:
+        cur = _recv(gcs, "MISSION_CURRENT")
+        assert cur.seq == 1 and cur.total == len(load_scenario("single-target").target_points)
+        srv.plant.set_inputs(target_north=srv.truth_n[-1], target_east=srv.truth_e[-1])  # the vehicle is there
+        assert _command(gcs, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == mavlink.MAV_RESULT_ACCEPTED
+        for _ in range(3):
+            gcs.mav.manual_control_send(1, 0, 0, 500, 0, 0)
+            time.sleep(0.05)
+        reached = _recv(gcs, "MISSION_ITEM_REACHED")
+        assert reached is not None and reached.seq == 1 and srv.reached == [0]
+        done = _recv(gcs, "MISSION_CURRENT", cond=lambda m: m.mission_state == mavlink.MISSION_STATE_COMPLETE)
+        assert done.seq == done.total
+    finally:
+        _stop(srv, th)
+        gcs.close()
 
 
 def test_signing_rejects_unsigned_and_wrongly_signed_commands(tmp_path):
@@ -310,9 +347,12 @@ def test_controller_holds_zero_thrust_when_the_vehicle_leaves_its_mode(tmp_path)
 
 
 def _upload_one(gcs, item, timeout=3.0):
-    """MISSION_COUNT 1, then `item` on the vehicle's request; the vehicle's MISSION_ACK."""
-    gcs.mav.mission_count_send(1, 1, 1, 0)
-    assert _recv(gcs, "MISSION_REQUEST_INT", timeout) is not None
+    """A mission of home (seq 0) and `item` as seq 1, sent on the vehicle's requests; its MISSION_ACK."""
+    gcs.mav.mission_count_send(1, 1, 2, 0)
+    assert _recv(gcs, "MISSION_REQUEST_INT", timeout, lambda m: m.seq == 0) is not None
+    gcs.mav.send(link.waypoint_item(0, 10.0, 10.0, 0.0, LocalOrigin(), 1, 1))
+    assert _recv(gcs, "MISSION_REQUEST_INT", timeout, lambda m: m.seq == 1) is not None
+    item.seq = 1
     gcs.mav.send(item)
     return _recv(gcs, "MISSION_ACK", timeout)
 
