@@ -526,12 +526,11 @@ def _valid_frame(data: bytes) -> bool:
 
 def _reset_parser(conn) -> None:
     """After a desync (already recorded as a failure) start the next case from a clean parser."""
-    mav = conn.mav
-    mav.buf = bytearray()
-    mav.buf_index = 0
-    mav.expected_length = 8
-    if getattr(mav, "signing", None) is not None:
-        mav.signing.stream_timestamps = {}
+    from mapless.mavlink import link
+
+    link.reset_parser(conn.mav)
+    if getattr(conn.mav, "signing", None) is not None:
+        conn.mav.signing.stream_timestamps = {}
 
 
 def fuzz(n: int = 100_000, seed: int = 0, serial_fraction: float = 0.1, case_timeout: float = 2.0) -> dict:

@@ -362,9 +362,7 @@ def recv_messages(conn, max_datagrams: int = 256) -> list:
             data = conn.recv()
             if not data:
                 break
-            msgs = conn.mav.parse_buffer(data)
-            if msgs:
-                out.extend(msgs)
+            out.extend(parse_datagram(conn.mav, data))
         return out
     for _ in range(max_datagrams * 16):
         m = conn.recv_msg()
@@ -372,6 +370,38 @@ def recv_messages(conn, max_datagrams: int = 256) -> list:
             break
         out.append(m)
     return out
+
+
+def reset_parser(mav) -> None:
+    """The parser back to 'expecting a start marker', its buffer empty (signing state kept)."""
+    mav.buf = bytearray()
+    mav.buf_index = 0
+    mav.expected_length = mavlink.HEADER_LEN_V1 + 2
+    mav.have_prefix_error = False
+
+
+def parse_datagram(mav, data: bytes) -> list:
+    """The messages in one UDP datagram, parsed on their own.
+
+    A MAVLink frame never spans two datagrams, so the parser starts each datagram afresh: a
+    garbage datagram whose length byte claims more than it holds must not swallow the start of
+    the next, genuine one (pymavlink's parser keeps its buffer across calls, which is right for
+    a serial byte stream only). Bytes left over at the end, an unfinished frame, count as one
+    receive error; the parser then looks again from the byte after that frame's start marker,
+    so a genuine frame inside them is still found. Robust parsing and signing work as before.
+    """
+    reset_parser(mav)
+    msgs = mav.parse_buffer(data) or []
+    while mav.buf_len() > 0:
+        mav.total_receive_errors += 1
+        rest = bytes(mav.buf[mav.buf_index + 1:])
+        reset_parser(mav)
+        if not rest:
+            break
+        mav.total_bytes_received -= len(rest)  # counted once already
+        msgs.extend(mav.parse_buffer(rest) or [])
+    reset_parser(mav)
+    return msgs
 
 
 class Batch:

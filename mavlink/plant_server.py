@@ -175,6 +175,7 @@ class PlantServer:
         self.manual_count = 0
         self.manual_ignored = 0
         self.pilot_failsafe = False
+        self.pilot_failsafes = 0  # how often it tripped
         self.commands = {}
         self.pending_command = False  # lockstep: a MANUAL_CONTROL arrived for this frame
         self._tag_ms = None  # lockstep: the frame time the controller's last command answered
@@ -682,6 +683,7 @@ class PlantServer:
             return
         if now_wall - last > self.cfg.pilot_timeout:
             self.pilot_failsafe = True
+            self.pilot_failsafes += 1
             self.log(f"pilot input failsafe: no MANUAL_CONTROL for {self.cfg.pilot_timeout:g} s, thrust zero")
             link.statustext(self.conn, "Lost manual control", mavlink.MAV_SEVERITY_CRITICAL)
             self.send_heartbeat()
@@ -823,6 +825,7 @@ class PlantServer:
             "manual_control": self.manual_count,
             "receive_errors": self.conn.mav.total_receive_errors,
             "manual_control_ignored": self.manual_ignored,
+            "pilot_failsafes": self.pilot_failsafes,
             "refused": dict(self.refused),
             "handler_errors": self.handler_errors,
             "commands": {str(k): v for k, v in self.commands.items()},

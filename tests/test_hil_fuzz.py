@@ -74,7 +74,10 @@ def test_the_instrument_reports_a_desync_when_sentinels_cannot_resync(monkeypatc
     import mapless.hil.fuzz as fz
 
     monkeypatch.setattr(fz, "SENTINEL_MAX", 2)
-    for transport in ("udp", "serial"):
-        r = fz.fuzz_end("vehicle", 400, seed=5, transport=transport, signed=False, case_timeout=5.0)
-        assert r.desyncs and not r.hangs and not r.crashes, transport
-        assert {kind for _, kind, _ in r.desyncs} & {"length", "garbage", "header_only"}, r.desyncs[:3]
+    r = fz.fuzz_end("vehicle", 400, seed=5, transport="serial", signed=False, case_timeout=5.0)
+    assert r.desyncs and not r.hangs and not r.crashes
+    assert {kind for _, kind, _ in r.desyncs} & {"length", "garbage", "header_only"}, r.desyncs[:3]
+    # UDP: the parser starts every datagram afresh (link.parse_datagram), so the same cases
+    # never swallow the sentinel that follows in the next datagram
+    r = fz.fuzz_end("vehicle", 400, seed=5, transport="udp", signed=False, case_timeout=5.0)
+    assert not r.desyncs and r.ok and r.counted == r.bad
