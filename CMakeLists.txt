@@ -16,10 +16,14 @@ if(NOT FMI2_HEADERS_DIR)
   endif()
 endif()
 
-set(CORE_SOURCES plant/csrc/auv_model.c plant/csrc/auv_access.c)
-set(MODEL_FILES ${CORE_SOURCES} plant/csrc/auv_model.h plant/csrc/auv_variables.h plant/csrc/auv_access.h)
+# The FMU's sources (also shipped in the FMU's sources/ folder, see mapless.plant.fmu) and the
+# batch path's front end.
+set(FMU_SOURCES plant/csrc/auv_model.c plant/csrc/auv_access.c plant/csrc/auv_sha1.c plant/csrc/fmi2_glue.c)
+set(MODEL_FILES ${FMU_SOURCES} plant/csrc/auv_model.h plant/csrc/auv_variables.h plant/csrc/auv_access.h
+    plant/csrc/auv_sha1.h)
 
-# The GUID changes whenever the model's sources do, so a stale modelDescription.xml is refused.
+# The binary's GUID changes whenever the FMU's sources do, so a stale modelDescription.xml is
+# refused; each FMU's own GUID is derived from it and the FMU's start values (fmi2_glue.c).
 set(model_text "")
 foreach(f ${MODEL_FILES})
   file(READ "${CMAKE_CURRENT_SOURCE_DIR}/${f}" content)
@@ -33,10 +37,12 @@ string(SUBSTRING "${h}" 16 4 g4)
 string(SUBSTRING "${h}" 20 12 g5)
 set(AUV_GUID "{${g1}-${g2}-${g3}-${g4}-${g5}}")
 message(STATUS "mapless_auv GUID ${AUV_GUID}")
+# a header rather than a -D flag, so that a source FMU carries it as a file
+file(CONFIGURE OUTPUT "${CMAKE_CURRENT_BINARY_DIR}/generated/auv_guid.h"
+     CONTENT "/* the GUID of this build of the sources (CMakeLists.txt) */\n#define AUV_GUID \"${AUV_GUID}\"\n")
 
-add_library(auvcore MODULE ${CORE_SOURCES} plant/csrc/auv_batch.c plant/csrc/fmi2_glue.c)
-target_include_directories(auvcore PRIVATE plant/csrc "${FMI2_HEADERS_DIR}")
-target_compile_definitions(auvcore PRIVATE AUV_GUID="${AUV_GUID}")
+add_library(auvcore MODULE ${FMU_SOURCES} plant/csrc/auv_batch.c)
+target_include_directories(auvcore PRIVATE plant/csrc "${CMAKE_CURRENT_BINARY_DIR}/generated" "${FMI2_HEADERS_DIR}")
 set_target_properties(auvcore PROPERTIES C_STANDARD 99 C_VISIBILITY_PRESET hidden POSITION_INDEPENDENT_CODE ON)
 if(NOT CMAKE_BUILD_TYPE)
   set(CMAKE_BUILD_TYPE Release)

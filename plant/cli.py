@@ -14,11 +14,17 @@ def _plot(args) -> int:
 
 
 def _fmu(args) -> int:
-    from mapless.plant.fmu import build_fmu
+    import os
+
+    from mapless.errors import UserError
+    from mapless.plant.fmu import available_platforms, build_fmu, parse_platforms
     from mapless.plant.scenario import load_scenario
 
+    if os.path.isdir(args.out):
+        raise UserError(f"--out {args.out}: is a directory; give the path of the .fmu file to write")
+    platforms = parse_platforms(args.platforms) if args.platforms else available_platforms()
     scenario = load_scenario(args.scenario) if args.scenario else None
-    path = build_fmu(args.out, scenario)
+    path = build_fmu(args.out, scenario, platforms=platforms)
     print(path)
     return 0
 
@@ -28,6 +34,9 @@ def register(sub) -> None:
     f.add_argument("--out", required=True, metavar="FILE.fmu")
     f.add_argument("--scenario", metavar="NAME_OR_FILE",
                    help="its world, obstacles and start pose become the parameters' start values")
+    f.add_argument("--platforms", metavar="LIST",
+                   help="comma-separated: linux64, win64 (cross-built with mingw-w64), source (sources/ with "
+                        "buildDescription.xml); default: every one this machine can build")
     f.set_defaults(func=_fmu)
 
     p = sub.add_parser("plot", help="draw a scenario's map to a PNG")

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import ctypes
 import importlib.util
+import math
 import os
 from dataclasses import dataclass
 from functools import lru_cache
@@ -31,6 +32,8 @@ class Variable:
     description: str
     unit: str
     start: float
+    min: float = -math.inf  # FMI min and max (inclusive); infinite when unbounded
+    max: float = math.inf
 
 
 class _CVariable(ctypes.Structure):
@@ -42,6 +45,8 @@ class _CVariable(ctypes.Structure):
         ("description", ctypes.c_char_p),
         ("unit", ctypes.c_char_p),
         ("start", ctypes.c_double),
+        ("min", ctypes.c_double),
+        ("max", ctypes.c_double),
     ]
 
 
@@ -114,6 +119,8 @@ def variables() -> tuple[Variable, ...]:
                 description=c.description.decode(),
                 unit=c.unit.decode(),
                 start=c.start,
+                min=c.min,
+                max=c.max,
             )
         )
     return tuple(rows)

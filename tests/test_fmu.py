@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from mapless.plant.batch import INPUT_NAMES, BatchPlant
-from mapless.plant.fmu import FmuPlant, PlantStepError, build_fmu
-from mapless.plant.native import guid, variables
+from mapless.plant.fmu import FmuPlant, PlantStepError, build_fmu, fmu_guid
+from mapless.plant.native import variables
 
 WORLD = {"walls": True, "world_north": 180.0, "world_east": 360.0,
          "obstacles": "box 90 200 4 40 30; circle 40 150 6; polygon 120 100 130 120 110 125",
@@ -43,11 +43,17 @@ def test_fmpy_simulate_runs_the_fmu(fmu_path):
     assert res["u"][-1] == pytest.approx(2.0, abs=0.1)
 
 
+def z_start_text(fmu_path):
+    with zipfile.ZipFile(fmu_path) as z:
+        return z.read("resources/start_values.txt").decode()
+
+
 def test_model_description_follows_the_variable_table(fmu_path):
     with zipfile.ZipFile(fmu_path) as z:
         root = ET.fromstring(z.read("modelDescription.xml"))
         assert any(n.startswith("binaries/linux64/mapless_auv") for n in z.namelist())
-    assert root.get("guid") == guid()
+    start_text = z_start_text(fmu_path)
+    assert root.get("guid") == fmu_guid(start_text)
     described = {sv.get("name"): sv for sv in root.iter("ScalarVariable")}
     table = variables()
     assert len(described) == len(table)
@@ -174,5 +180,7 @@ def test_scenario_start_values_become_the_fmu_defaults(tmp_path):
     starts = {sv.get("name"): sv[0].get("start") for sv in root.iter("ScalarVariable")}
     assert starts["initial_north"] == "12.5"
     assert starts["obstacles"] == "circle 50 50 3"
-    with FmuPlant(path) as f:  # no parameters given: fmpy applies nothing, the binary's defaults hold
-        pass
+    with FmuPlant(path) as f:  # no parameters given: the FMU's own start values hold
+        assert f.get("initial_north") == 12.5
+        assert f.get("obstacles") == b"circle 50 50 3"
+        assert f.outputs()["north"] == 12.5

@@ -27,7 +27,8 @@ def test_a_plain_c_importer_gets_the_same_trajectory_as_fmpy(fmu_path, tmp_path)
     vr = {sv.get("name"): sv.get("valueReference") for sv in root.iter("ScalarVariable")}
     binary = tmp_path / "fmu" / "binaries" / "linux64" / "mapless_auv.so"
     steps = 120
-    r = subprocess.run([str(exe), str(binary), root.get("guid"), vr["surge_cmd"], vr["yaw_cmd"], vr["north"],
+    resources = (tmp_path / "fmu" / "resources").as_uri()
+    r = subprocess.run([str(exe), str(binary), root.get("guid"), resources, vr["surge_cmd"], vr["yaw_cmd"], vr["north"],
                         vr["east"], vr["psi"], str(steps), "0.5"], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
     theirs = np.array([[float(x) for x in line.split()] for line in r.stdout.splitlines()])

@@ -7,6 +7,7 @@
 #include <string.h>
 
 #include "auv_access.h"
+#include "auv_guid.h"
 #include "auv_model.h"
 
 typedef struct {

@@ -14,6 +14,13 @@
 #define M_PI 3.14159265358979323846
 #endif
 
+/* glibc 2.29 gave log() a new symbol version (the same algorithm without the SVID error
+ * wrapper, which only acts for x <= 0; Box-Muller's argument is in (0, 1)). Binding the
+ * baseline version keeps the FMU loadable on glibc 2.3 and later instead of 2.29. */
+#if defined(__GLIBC__) && defined(__x86_64__) && !defined(AUV_NO_SYMVER)
+__asm__(".symver log,log@GLIBC_2.2.5");
+#endif
+
 static double clampd(double x, double lo, double hi) { return x < lo ? lo : (x > hi ? hi : x); }
 /* sqrt of the sum of squares: libm's hypot guards against overflow we cannot have here, and is
  * several times slower on the hot path (collision and sonar checks run 50 times a second). */
@@ -52,7 +59,7 @@ static double rng_normal(auv_state *s) { /* Box-Muller, keeping the spare */
 void auv_set_defaults(auv_model *m) {
     memset(m, 0, sizeof *m);
     /* start values come from the one variable table */
-#define AUV_START_REAL(vr, name, caus, desc, unit, start, lvalue) lvalue = (start);
+#define AUV_START_REAL(vr, name, caus, desc, unit, start, min, max, lvalue) lvalue = (start);
 #define AUV_START_INT(vr, name, caus, desc, start, lvalue) lvalue = (start);
 #define AUV_START_BOOL(vr, name, caus, desc, start, lvalue) lvalue = (start);
     AUV_VARIABLES(AUV_START_REAL, AUV_START_INT, AUV_START_BOOL, AUV_IGNORE_STRING, AUV_IGNORE_OUTPUT_REAL, AUV_IGNORE_OUTPUT_BOOL)
@@ -572,14 +579,26 @@ void auv_step(auv_model *m, int64_t n) {
     auv_update_outputs(m);
 }
 
+/* An angle in (-pi, pi]; one already there is returned unchanged (fmod is exact), so the
+ * headings of a vehicle that has not turned past south read as before. */
+static double wrap_pi(double a) {
+    if (a > -M_PI && a <= M_PI) return a;
+    double w = fmod(a, 2.0 * M_PI);
+    if (w > M_PI) w -= 2.0 * M_PI;
+    else if (w <= -M_PI) w += 2.0 * M_PI;
+    return w;
+}
+
+/* The state keeps the integrated heading (unwrapped: the dynamics and the motion bound in
+ * auv_step see no jump); the outputs wrap it. */
 void auv_update_outputs(auv_model *m) {
     auv_outputs *o = &m->out;
     const auv_state *s = &m->s;
     double nu[3];
     ground_velocity(m, nu);
-    o->north = s->eta[0]; o->east = s->eta[1]; o->psi = s->eta[2];
+    o->north = s->eta[0]; o->east = s->eta[1]; o->psi = wrap_pi(s->eta[2]);
     o->u = nu[0]; o->v = nu[1]; o->r = nu[2];
-    o->ins_north = s->ins[0]; o->ins_east = s->ins[1]; o->ins_psi = s->ins[2];
+    o->ins_north = s->ins[0]; o->ins_east = s->ins[1]; o->ins_psi = wrap_pi(s->ins[2]);
     o->ins_u = s->ins[3]; o->ins_v = s->ins[4]; o->ins_r = s->ins[5];
     for (int i = 0; i < AUV_N_SONARS; i++) o->sonar_range[i] = s->sonar[i];
     o->collided = s->collided; o->target_reached = s->target_reached;

@@ -54,8 +54,8 @@ typedef struct {
     double sonar_bearing_deg[AUV_N_SONARS], sonar_width_deg[AUV_N_SONARS];
     /* inertial navigation measurement noise (one standard deviation) */
     double ins_period, ins_pos_std, ins_psi_std, ins_vel_std, ins_r_std;
-    /* integration */
-    double internal_step;
+    /* integration; the longest communication step the FMU takes in one call */
+    double internal_step, max_communication_step;
     /* initial state */
     double initial_north, initial_east, initial_psi, initial_u;
     /* world */
