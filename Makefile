@@ -3,7 +3,7 @@
 VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
-SOURCES := pyproject.toml CMakeLists.txt $(wildcard plant/csrc/*.c plant/csrc/*.h)
+SOURCES := pyproject.toml CMakeLists.txt $(wildcard plant/csrc/*.c plant/csrc/*.h plant/envsrc/*.c plant/envsrc/*.h)
 
 .PHONY: install demo test bench clean
 

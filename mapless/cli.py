@@ -19,6 +19,7 @@ COMMAND_MODULES = (
     "mapless.worlds_cli",
     "mapless.bench",
     "mapless.demo",
+    "mapless.cosim.cli",
 )
 
 
