@@ -2,7 +2,9 @@
 
 Tick k is due at t0 + k * period (never "now + period", so no drift accumulates). Between
 deadlines the loop calls `pump(timeout)` (receive messages, check the link) with short
-timeouts. A tick whose work ends after the next deadline is an overrun; the missed deadlines
+timeouts. A deadline that falls while the controller waits on the vehicle (a command's
+acknowledgement, the mission download, the disarm) is a held tick: zero thrust on time
+(Controller._hold_stream), recorded with held=True. A tick whose work ends after the next deadline is an overrun; the missed deadlines
 are skipped, not run in a burst.
 """
 from __future__ import annotations
@@ -24,6 +26,7 @@ class TickRecord:
     inference_s: float
     send_s: float
     work_s: float
+    held: bool = False  # sent by _hold_stream during an exchange with the vehicle: zero thrust, no policy
 
 
 @dataclass
@@ -43,9 +46,11 @@ class LoopStats:
         n = len(recs)
 
         def pct(name, q, scale=1000.0):
-            if not n:
+            # held ticks count for the deadlines (lateness) only: they run no filter or policy
+            vals = np.array([getattr(r, name) for r in recs if name == "lateness_s" or not r.held], dtype=float)
+            if not np.any(np.isfinite(vals)):
                 return None
-            return float(np.percentile([getattr(r, name) for r in recs], q) * scale)
+            return float(np.nanpercentile(vals, q) * scale)  # a held tick has no sensor age
 
         if elapsed is None and n > 1:
             elapsed = recs[-1].t - recs[0].t + self.period
@@ -56,6 +61,7 @@ class LoopStats:
             "loop_rate_hz": rate,
             "overruns": self.overruns,
             "skipped_deadlines": self.skipped,
+            "held_ticks": sum(1 for r in recs if r.held),
             "jitter_p50_ms": pct("lateness_s", 50),
             "jitter_p99_ms": pct("lateness_s", 99),
             "jitter_max_ms": pct("lateness_s", 100),

@@ -169,6 +169,7 @@ class Controller:
         self.commanded_current = None
         self._mission_rx = None  # collects mission-protocol replies while downloading
         self._filter_s = 0.0  # filter time spent on INS samples since the last tick
+        self._loop = None  # the fixed-rate loop (real time), once it runs: _hold_stream keeps its deadlines
         self.stop_signals = StopSignals(deferred=True)  # SIGTERM / SIGINT: raised at the next pump
         self.stopped_by = None  # the signal's name, when one stopped the run
 
@@ -425,6 +426,7 @@ class Controller:
             end = time.monotonic() + timeout
             while time.monotonic() < end:
                 self.pump(0.02)
+                self._hold_stream()
                 if cmd in self._pending_acks:
                     return self._pending_acks.pop(cmd)
         return None
@@ -454,6 +456,7 @@ class Controller:
             end = time.monotonic() + t
             while time.monotonic() < end:
                 self.pump(0.02)
+                self._hold_stream()
                 for i, m in enumerate(self._mission_rx):
                     if pred(m):
                         del self._mission_rx[: i + 1]
@@ -521,6 +524,21 @@ class Controller:
             self.conn.mav.manual_control_send(self.cfg.target_system, x, 0, 500, r, 0)
         self.last_cmd = (x, r)
         self.last_cmd_wall = time.monotonic()
+
+    def _hold_stream(self) -> None:
+        """Inside an exchange that waits for the vehicle (a command's acknowledgement, the mission
+        download, the disarm at the end), the loop's deadlines still get their MANUAL_CONTROL,
+        with zero thrust: no control slot goes empty on the wire, and the autopilot's pilot-input
+        failsafe never sees a gap that the exchange made."""
+        loop = self._loop
+        if loop is None or loop.t0 is None or self.conn is None or loop.clock() < loop.deadline():
+            return
+        t0 = time.perf_counter()
+        self._send_manual(0.0, 0.0)
+        send_s = time.perf_counter() - t0
+        self.loop_stats.add(TickRecord(loop.k, self.now(), loop.clock() - loop.deadline(), float("nan"), 0.0, 0.0,
+                                       send_s, send_s, held=True))
+        loop.end_tick()
 
     def _failsafe_events(self, events) -> None:
         from mapless.mavlink.link import mavlink
@@ -725,6 +743,7 @@ class Controller:
         period = 1.0 / cfg.rate
         loop = FixedRateLoop(cfg.rate)
         loop.stats = self.loop_stats
+        self._loop = loop
         last_state = self.mission.state
         flying_since = None
         k = 0
@@ -814,10 +833,10 @@ class Controller:
         """Per-tick timing: tick, clock, lateness (jitter), sensor age, filter, inference, send, work."""
         Path(path).parent.mkdir(parents=True, exist_ok=True)
         with open(path, "w") as f:
-            f.write("k,t_s,lateness_ms,sensor_age_ms,filter_ms,inference_ms,send_ms,work_ms\n")
+            f.write("k,t_s,lateness_ms,sensor_age_ms,filter_ms,inference_ms,send_ms,work_ms,held\n")
             for r in self.loop_stats.records:
                 f.write(f"{r.k},{r.t:.3f},{r.lateness_s * 1e3:.4f},{r.sensor_age_s * 1e3:.2f},{r.filter_s * 1e3:.4f},"
-                        f"{r.inference_s * 1e3:.4f},{r.send_s * 1e3:.4f},{r.work_s * 1e3:.4f}\n")
+                        f"{r.inference_s * 1e3:.4f},{r.send_s * 1e3:.4f},{r.work_s * 1e3:.4f},{int(r.held)}\n")
 
     def close(self) -> None:
         for c in (self.conn, self.gcs):

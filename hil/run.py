@@ -421,6 +421,7 @@ def run_hil(cfg: HilConfig) -> dict:
         "ticks": c.get("ticks"),
         "overruns": c.get("overruns"),
         "skipped_deadlines": c.get("skipped_deadlines"),
+        "held_ticks": c.get("held_ticks"),  # zero thrust on time while the controller waited on the vehicle
         "missed_ticks": wire_summary.get("wire_missed_ticks"),
         "jitter_p50_ms": c.get("jitter_p50_ms"),
         "jitter_p99_ms": c.get("jitter_p99_ms"),

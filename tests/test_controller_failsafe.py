@@ -47,16 +47,20 @@ class ScriptedVehicle:
             for i in range(1, 11):
                 self.conn.mav.distance_sensor_send(ms, 10, 2000, 1500, 1, i, 100, 255, 0.3, 0.3, [1, 0, 0, 0], 0)
             for m in link.recv_messages(self.conn):
-                kind = m.get_type()
-                if kind == "COMMAND_LONG":
-                    if m.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
-                        self.armed = m.param1 > 0.5
-                    self.conn.mav.command_ack_send(m.command, mavlink.MAV_RESULT_ACCEPTED, 0, 0, 255, 191)
-                elif kind == "MANUAL_CONTROL":
-                    self.manual.append((time.monotonic(), self.phase, m.x, m.r))
-                elif kind == "STATUSTEXT":
-                    self.texts.append(m.text)
+                self.handle(m)
             time.sleep(0.1)
+
+    def handle(self, m):
+        kind = m.get_type()
+        if kind == "COMMAND_LONG":
+            if m.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
+                self.armed = m.param1 > 0.5
+            self.conn.mav.command_ack_send(m.command, mavlink.MAV_RESULT_ACCEPTED, 0, 0, m.get_srcSystem(),
+                                           m.get_srcComponent())
+        elif kind == "MANUAL_CONTROL":
+            self.manual.append((time.monotonic(), self.phase, m.x, m.r))
+        elif kind == "STATUSTEXT":
+            self.texts.append(m.text)
 
 
 def test_nan_out_of_range_and_stale_data_zero_the_thrust_and_recover(tmp_path):
@@ -150,3 +154,84 @@ def test_recurrent_state_resets_at_mission_start_and_after_a_failsafe(tmp_path):
         j -= 1
     assert i - j >= 3  # zeros during the failsafe, then 0 (the first tick after it, from a zero state), 100, ...
     assert max(xs[:i]) >= 400  # it had counted up before the failsafe
+
+
+class SlowVehicle(ScriptedVehicle):
+    """Lets the controller's first mission download time out (it retries once its loop runs),
+    and goes silent at the disarm without acknowledging it (as a vehicle that exits, or whose
+    COMMAND_ACK is lost, does): the two exchanges that used to leave control slots empty."""
+
+    def __init__(self, port):
+        super().__init__(port)
+        self.lists = 0
+        self.gone = False
+
+    def run(self):
+        while not self.stop.is_set():
+            super_run_once(self)
+            time.sleep(0.1)
+
+    def handle(self, m):
+        kind = m.get_type()
+        if kind == "MISSION_REQUEST_LIST":
+            self.lists += 1
+            if self.lists > 3:  # the first download (three tries) gets nothing
+                self.conn.mav.mission_count_send(m.get_srcSystem(), m.get_srcComponent(), 2, 0)
+        elif kind == "MISSION_REQUEST_INT":
+            self.conn.mav.send(link.waypoint_item(m.seq, 90.0, 100.0 + 200.0 * m.seq, 3.0, link.LocalOrigin(),
+                                                  m.get_srcSystem(), m.get_srcComponent(), global_frame=False))
+        elif kind == "COMMAND_LONG" and m.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM and m.param1 < 0.5:
+            if not self.gone:
+                self.gone, self.gone_at = True, time.monotonic()
+        else:
+            super().handle(m)
+
+
+def super_run_once(v):
+    """One 10 Hz step of ScriptedVehicle.run: telemetry out, messages in."""
+    ms = int((time.monotonic() - v.t0) * 1000)
+    v.k = getattr(v, "k", 0) + 1
+    if v.gone:  # silent, still listening
+        for m in link.recv_messages(v.conn):
+            v.handle(m)
+        return
+    if v.k % 10 == 1:
+        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if v.armed else 0)
+        v.conn.mav.heartbeat_send(mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, base, 19, 4)
+    v.conn.mav.attitude_send(ms, 0, 0, 1.5, 0, 0, 0.0)
+    v.conn.mav.local_position_ned_send(ms, 90.0, 100.0, 2.0, 0.0, 1.0, 0.0)
+    for i in range(1, 11):
+        v.conn.mav.distance_sensor_send(ms, 10, 2000, 1500, 1, i, 100, 255, 0.3, 0.3, [1, 0, 0, 0], 0)
+    for m in link.recv_messages(v.conn):
+        v.handle(m)
+
+
+def test_no_control_slot_goes_empty_while_the_controller_waits_on_the_vehicle(tmp_path):
+    """Issue 24, defect 8: a mission download retried after the loop started, and a disarm that is
+    never acknowledged, each held up the MANUAL_CONTROL stream (12 and 1 empty slots on the wire).
+    The deadlines that fall in such a wait now get zero thrust on time (held ticks)."""
+    policy = save(steer_model(surge=0.7), tmp_path / "steer.onnx")
+    port = link.free_udp_port()
+    cfg = ControllerConfig(connect=f"udpin:127.0.0.1:{port}", policy=policy, rate=2.0, max_time=3.0, quiet=True,
+                           request_streams=False, json_out=str(tmp_path / "c.json"), route=False)
+    ctrl = Controller(cfg)
+    vehicle = SlowVehicle(port)
+    vt = threading.Thread(target=vehicle.run, daemon=True)
+    vt.start()
+    result = {}
+    ct = threading.Thread(target=lambda: result.update(ctrl.run()), daemon=True)
+    ct.start()
+    ct.join(timeout=60)
+    vehicle.stop.set()
+    vt.join(timeout=5)
+    assert not ct.is_alive()
+    assert vehicle.lists > 3 and vehicle.gone  # the download was retried, the disarm went unanswered
+    texts = [e["text"] for e in result["events"]]
+    assert "disarm not acknowledged" in texts, texts
+    times = [t for (t, _, _, _) in vehicle.manual]
+    gaps = [b - a for a, b in zip(times, times[1:])]
+    # received in 0.1 s polls: a slot kept shows as a gap of 0.4 to 0.6 s; an empty one as 1 s or more
+    assert len(times) >= 8 and max(gaps) < 0.8, [round(g, 2) for g in gaps]
+    assert result["held_ticks"] >= 3, result["held_ticks"]  # the download's retry and the disarm's wait
+    held = [x for (t, _, x, _) in vehicle.manual if t > vehicle.gone_at]
+    assert len(held) >= 2 and all(x == 0 for x in held)  # zero thrust on time while waiting for the disarm

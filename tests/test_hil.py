@@ -162,6 +162,19 @@ def test_loop_holds_2hz_over_60_s(env):
 
 
 # -- impaired links ----------------------------------------------------------------------------------
+def test_no_control_slot_goes_empty_with_10_percent_loss(env):
+    """Issue 24, defect 8: with loss, a mission download retried after the loop started and a
+    disarm whose COMMAND_ACK was lost held up the MANUAL_CONTROL stream (empty slots on the wire
+    that were no overrun). The controller now sends zero thrust at those deadlines (held ticks)."""
+    s = _run(env, "slots-loss-10", [[90.0, 300.0]], impair="loss=0.1", duration=8.0)
+    _no_crash(s)
+    assert s["wire_ticks"] >= 16 and s["held_ticks"] is not None
+    # a slot can only go empty where the controller overran and counted the deadlines it skipped
+    assert s["missed_ticks"] <= s["skipped_deadlines"], (s["missed_ticks"], s["skipped_deadlines"], s["held_ticks"])
+    if s["_load"] < 0.5:
+        assert s["missed_ticks"] == 0
+
+
 def test_mission_completes_with_10_percent_loss(env):
     s = _run(env, "loss-10", [[90.0, 125.0]], impair="loss=0.1")
     _no_crash(s)
