@@ -154,6 +154,12 @@ def test_tide_follows_the_ellipse(tmp_path):
         math.degrees(math.atan2(-0.05 - 0.05 * math.sqrt(3), 0.15)) + 360.0, abs=1e-12)
 
 
+def test_tide_fmu_passes_fmpy_validation(system):
+    from fmpy.validation import validate_fmu
+
+    assert validate_fmu(str(system / FMU_NAME)) == []
+
+
 def test_cli_builds_and_runs(tmp_path, capsys):
     out = tmp_path / "sys"
     assert main(["cosim", "build", "--scenario", "multi-target", "--out", str(out), "--run", "5"]) == 0
@@ -169,6 +175,8 @@ def test_cli_builds_and_runs(tmp_path, capsys):
     (["build", "--scenario", "multi-target", "--surge", "1.5"], "--surge 1.5"),
     (["build", "--scenario", "multi-target", "--tide-semi-minor", "0.5"], "--tide-semi-minor"),
     (["build", "--scenario", "multi-target", "--tide-period", "nan"], "--tide-period"),
+    (["build", "--scenario", "multi-target", "--run", "-5"], "--run -5"),
+    (["build", "--scenario", "nowhere", "--run", "5"], "nowhere"),
     (["run", "{tmp}", "-d", "1"], "no OspSystemStructure.xml"),
 ])
 def test_bad_input_is_one_line(tmp_path, capsys, argv, names):

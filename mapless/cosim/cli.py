@@ -10,8 +10,11 @@ import math
 
 def _build(args) -> int:
     from mapless.cosim.system import Commands, Tide, build_system
+    from mapless.errors import UserError
     from mapless.plant.scenario import load_scenario
 
+    if args.run is not None and not (math.isfinite(args.run) and args.run > 0):
+        raise UserError(f"--run {args.run}: must be a positive number of seconds")
     tide = Tide(semi_major=args.tide_semi_major, semi_minor=args.tide_semi_minor,
                 inclination_deg=args.tide_inclination_deg, phase_deg=args.tide_phase_deg, period=args.tide_period)
     folder = build_system(args.out, load_scenario(args.scenario), step=args.step, tide=tide,
@@ -59,19 +62,21 @@ def register(sub) -> None:
     b.add_argument("--out", required=True, metavar="DIR", help="the system folder (created; files in it are replaced)")
     b.add_argument("--scenario", required=True, metavar="NAME_OR_FILE",
                    help="the AUV FMU's world, obstacles and start pose; its current is the tide's mean flow")
-    b.add_argument("--step", type=float, default=0.5, metavar="S",
-                   help="the co-simulation's base step, a multiple of the AUV's 0.02 s internal step (default 0.5)")
+    b.add_argument("--step", type=float, metavar="S",
+                   help="the co-simulation's base step, a multiple of the AUV's 0.02 s internal step "
+                        "(default: the AUV FMU's DefaultExperiment step, the 0.5 s control period)")
     b.add_argument("--surge", type=float, default=0.5, help="constant surge command in [-0.2, 1] (default 0.5)")
     b.add_argument("--yaw", type=float, default=0.0, help="constant yaw command in [-1, 1] (default 0)")
-    b.add_argument("--tide-semi-major", type=float, default=0.25, metavar="M/S",
-                   help="largest tidal speed, the ellipse's semi-major axis (default 0.25)")
-    b.add_argument("--tide-semi-minor", type=float, default=0.0, metavar="M/S",
-                   help="semi-minor axis, + counter-clockwise; 0 is a reversing tide (default 0)")
-    b.add_argument("--tide-inclination-deg", type=float, default=0.0, metavar="DEG",
-                   help="direction of the flood (major axis), clockwise from north (default 0)")
-    b.add_argument("--tide-phase-deg", type=float, default=0.0, metavar="DEG", help="phase lag at t = 0 (default 0)")
-    b.add_argument("--tide-period", type=float, default=44714.164, metavar="S",
-                   help="tidal period (default M2, 44714.164 s = 12.42 h)")
+    # the tide's defaults are the FMU's own start values (plant/envsrc/tidal_current.h, docs/cosim.md)
+    b.add_argument("--tide-semi-major", type=float, metavar="M/S",
+                   help="largest tidal speed, the ellipse's semi-major axis (FMU default 0.25)")
+    b.add_argument("--tide-semi-minor", type=float, metavar="M/S",
+                   help="semi-minor axis, + counter-clockwise; 0, the FMU default, is a reversing tide")
+    b.add_argument("--tide-inclination-deg", type=float, metavar="DEG",
+                   help="direction of the flood (major axis), clockwise from north (FMU default 0)")
+    b.add_argument("--tide-phase-deg", type=float, metavar="DEG", help="phase lag at t = 0 (FMU default 0)")
+    b.add_argument("--tide-period", type=float, metavar="S",
+                   help="tidal period (FMU default M2, 44714.164 s = 12.42 h)")
     b.add_argument("--run", type=float, metavar="SECONDS", help="then run the folder this long (as `mapless cosim run`)")
     b.set_defaults(func=_build)
 

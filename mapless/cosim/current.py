@@ -3,7 +3,7 @@ tidal-current ellipse, docs/cosim.md Eq. (C1)-(C3)) is plain C in plant/envsrc, 
 package's CMake build beside the AUV core. The model description is generated from the C
 variable table, as the AUV's is.
 
-    build_current_fmu("TidalCurrent.fmu", {"semi_major": 0.3, "inclination_deg": 45.0})
+    build_current_fmu("TidalCurrent.fmu")   # parameters: the system structure's initial values
 """
 from __future__ import annotations
 
@@ -15,7 +15,6 @@ import tempfile
 import zipfile
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import Mapping
 from xml.sax.saxutils import quoteattr
 
 from mapless import __version__
@@ -87,15 +86,10 @@ def parameter_names() -> tuple[str, ...]:
     return tuple(v.name for v in variables() if v.causality == "parameter")
 
 
-def model_description(start_values: Mapping[str, float] | None = None) -> str:
-    """modelDescription.xml of the tidal-current FMU, with optional start-value overrides."""
-    start_values = dict(start_values or {})
+def model_description() -> str:
+    """modelDescription.xml of the tidal-current FMU: the C table's variables and defaults (a system
+    structure sets the parameters it wants as initial values)."""
     rows = variables()
-    params = {v.name for v in rows if v.causality == "parameter"}
-    for name in start_values:
-        if name not in params:
-            raise UserError(f"tidal-current start value for '{name}': not a parameter "
-                            f"(parameters: {', '.join(sorted(params))})")
     units = sorted({v.unit for v in rows if v.unit})
     lines = [
         '<?xml version="1.0" encoding="UTF-8"?>',
@@ -125,7 +119,7 @@ def model_description(start_values: Mapping[str, float] | None = None) -> str:
         real = [f"unit={quoteattr(v.unit)}"] if v.unit else []
         if v.causality == "parameter":
             attrs += ['causality="parameter"', 'variability="fixed"', 'initial="exact"']
-            real.append(f'start="{float(start_values.get(v.name, v.start))!r}"')
+            real.append(f'start="{float(v.start)!r}"')
         else:
             attrs += ['causality="output"', 'variability="continuous"']
             outputs.append(index)
@@ -138,9 +132,9 @@ def model_description(start_values: Mapping[str, float] | None = None) -> str:
     return "\n".join(lines)
 
 
-def build_current_fmu(out_path: str, start_values: Mapping[str, float] | None = None) -> str:
-    """Write the tidal-current FMU (linux64 binary and, as documentation, its C sources)."""
-    xml = model_description(start_values)
+def build_current_fmu(out_path: str) -> str:
+    """Write the tidal-current FMU (its linux64 binary, docs/cosim.md as documentation)."""
+    xml = model_description()
     out_path = os.path.abspath(out_path)
     folder = os.path.dirname(out_path)
     os.makedirs(folder, exist_ok=True)

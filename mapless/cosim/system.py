@@ -40,32 +40,35 @@ LOGGED = {
 # libcosim writes reals with this many fixed decimals: 17 significant digits, so bit for bit, for
 # every value of magnitude 1e-3 or more; smaller ones to 5e-21 (its default is 6 significant digits)
 CSV_DECIMALS = 20
-M2_PERIOD = 44714.164  # s, 12.4206012 h, the principal lunar semi-diurnal tide
 
 
 @dataclass(frozen=True)
 class Tide:
-    """Parameters of the tidal-current FMU (plant/envsrc/tidal_current.h, docs/cosim.md Eq. C1-C3).
-    The mean flow is the scenario's current."""
+    """Parameters of the tidal-current FMU (plant/envsrc/tidal_current.h, docs/cosim.md Eq. C1-C3);
+    None takes the FMU's own start value. The mean flow is the scenario's current."""
 
-    semi_major: float = 0.25
-    semi_minor: float = 0.0
-    inclination_deg: float = 0.0
-    phase_deg: float = 0.0
-    period: float = M2_PERIOD
+    semi_major: float | None = None
+    semi_minor: float | None = None
+    inclination_deg: float | None = None
+    phase_deg: float | None = None
+    period: float | None = None
 
     def parameters(self, scenario) -> dict[str, float]:
-        return {"mean_north": float(scenario.current_north), "mean_east": float(scenario.current_east),
-                "semi_major": self.semi_major, "semi_minor": self.semi_minor,
-                "inclination_deg": self.inclination_deg, "phase_deg": self.phase_deg, "period": self.period}
+        """Every parameter of the FMU, written out so that an OSP user sees and edits them all."""
+        from mapless.cosim.current import variables
+
+        values = {v.name: v.start for v in variables() if v.causality == "parameter"}
+        values.update(mean_north=float(scenario.current_north), mean_east=float(scenario.current_east))
+        values.update({name: float(value) for name, value in vars(self).items() if value is not None})
+        return values
 
 
 @dataclass(frozen=True)
 class Commands:
     """The AUV's inputs that no FMU drives here: constant commands and the scenario's first target."""
 
-    surge: float = 0.5
-    yaw: float = 0.0
+    surge: float
+    yaw: float
 
     def inputs(self, scenario) -> dict[str, float]:
         values = {"surge_cmd": self.surge, "yaw_cmd": self.yaw}
@@ -155,11 +158,14 @@ def log_config() -> str:
     return "\n".join(lines)
 
 
-def build_system(out_dir: str | os.PathLike, scenario, step: float = 0.5, tide: Tide = Tide(),
-                 commands: Commands = Commands()) -> Path:
-    """Write the system folder; returns it. Refuses bad steps, commands and tide parameters."""
+def build_system(out_dir: str | os.PathLike, scenario, commands: Commands, tide: Tide = Tide(),
+                 step: float | None = None) -> Path:
+    """Write the system folder; returns it. Refuses bad steps, commands and tide parameters.
+    The step defaults to the AUV FMU's DefaultExperiment step (the policy's control period)."""
     from mapless.cosim.current import FMU_NAME, build_current_fmu
-    from mapless.plant.fmu import build_fmu
+    from mapless.plant.fmu import DEFAULT_STEP, build_fmu
+
+    step = DEFAULT_STEP if step is None else step
 
     check_step(step)
     check_commands(commands)

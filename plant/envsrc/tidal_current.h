@@ -24,7 +24,7 @@
     OUT(103, "current_direction_deg", "direction the current flows towards, clockwise from north, [0, 360)", "deg", m->out.current_direction_deg) \
     PARAM(200, "mean_north", "mean (residual) current, north component, Eq. (C2)", "m/s", 0.0, m->p.mean_north) \
     PARAM(201, "mean_east", "mean (residual) current, east component, Eq. (C2)", "m/s", 0.0, m->p.mean_east) \
-    PARAM(202, "semi_major", "tidal ellipse semi-major axis: the largest tidal speed, Eq. (C1)", "m/s", 0.3, m->p.semi_major) \
+    PARAM(202, "semi_major", "tidal ellipse semi-major axis: the largest tidal speed, Eq. (C1)", "m/s", 0.25, m->p.semi_major) \
     PARAM(203, "semi_minor", "tidal ellipse semi-minor axis, positive when the current turns counter-clockwise, |semi_minor| <= semi_major (0: a rectilinear, reversing tide), Eq. (C1)", "m/s", 0.0, m->p.semi_minor) \
     PARAM(204, "inclination_deg", "direction of the major axis (flood), clockwise from north, Eq. (C2)", "deg", 0.0, m->p.inclination_deg) \
     PARAM(205, "phase_deg", "phase lag g of the tidal stream at time 0, Eq. (C1)", "deg", 0.0, m->p.phase_deg) \
