@@ -2,6 +2,9 @@
 against fmpy driving the same two FMUs with the same fixed-step (Jacobi) master, libcosim's CSV
 output, the tidal-current source's equations, and refusals of bad input."""
 import math
+import platform
+import re
+import subprocess
 
 import numpy as np
 import pytest
@@ -158,6 +161,15 @@ def test_tide_fmu_passes_fmpy_validation(system):
     from fmpy.validation import validate_fmu
 
     assert validate_fmu(str(system / FMU_NAME)) == []
+
+
+@pytest.mark.skipif(platform.system() != "Linux", reason="the tide FMU carries a linux64 binary only")
+def test_the_tide_binary_needs_no_glibc_newer_than_manylinux2014():
+    from mapless.cosim.current import library_path
+
+    dump = subprocess.run(["objdump", "-T", library_path()], capture_output=True, text=True, check=True).stdout
+    versions = {tuple(int(p) for p in v.split(".")) for v in re.findall(r"GLIBC_([0-9.]+)", dump)}
+    assert max(versions) <= (2, 17), sorted(versions)  # hypot@GLIBC_2.35 made it 2.35
 
 
 def test_cli_builds_and_runs(tmp_path, capsys):

@@ -51,8 +51,9 @@ void tide_evaluate(tide_model *m, double t) {
     double inc = p->inclination_deg * PI / 180.0, ci = cos(inc), si = sin(inc);
     m->out.current_north = p->mean_north + a * ci + b * si;
     m->out.current_east = p->mean_east + a * si - b * ci;
-    /* (C3) speed and the direction it flows towards (the oceanographic convention) */
-    m->out.current_speed = hypot(m->out.current_north, m->out.current_east);
+    /* (C3) speed and the direction it flows towards (the oceanographic convention); sqrt, not
+     * hypot, which glibc versions at 2.35: the FMU loads on systems back to manylinux2014's 2.17 */
+    m->out.current_speed = sqrt(m->out.current_north * m->out.current_north + m->out.current_east * m->out.current_east);
     double dir = atan2(m->out.current_east, m->out.current_north) * 180.0 / PI;
     m->out.current_direction_deg = dir < 0 ? dir + 360.0 : dir;
 }
