@@ -52,6 +52,10 @@ if(CMAKE_C_COMPILER_ID MATCHES "GNU|Clang")
   target_compile_options(auvcore PRIVATE -O2 -Wall -Wextra -Wno-unused-parameter)
 endif()
 target_link_libraries(auvcore PRIVATE m)
+if(CMAKE_SYSTEM_NAME STREQUAL "Linux" AND CMAKE_SYSTEM_PROCESSOR MATCHES "x86_64|AMD64")
+  # log@GLIBC_2.2.5 rather than 2.29 (auv_model.c): the FMU loads on older Linux systems
+  target_compile_definitions(auvcore PRIVATE AUV_GLIBC_BASELINE_LOG)
+endif()
 
 # fmi2* symbols are exported by the standard's FMI2_Export in fmi2Functions.h; the batch API by
 # AUV_EXPORT. The library is named like a Python extension so that importlib finds its path

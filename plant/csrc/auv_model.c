@@ -15,9 +15,10 @@
 #endif
 
 /* glibc 2.29 gave log() a new symbol version (the same algorithm without the SVID error
- * wrapper, which only acts for x <= 0; Box-Muller's argument is in (0, 1)). Binding the
- * baseline version keeps the FMU loadable on glibc 2.3 and later instead of 2.29. */
-#if defined(__GLIBC__) && defined(__x86_64__) && !defined(AUV_NO_SYMVER)
+ * wrapper, which only acts for x <= 0; Box-Muller's argument is in (0, 1)). The package's build
+ * (CMakeLists.txt, which links libm) binds the baseline version, so the shipped binary loads on
+ * glibc before 2.29; a build from the FMU's sources elsewhere uses its own glibc's. */
+#if defined(AUV_GLIBC_BASELINE_LOG) && defined(__GLIBC__) && defined(__x86_64__)
 __asm__(".symver log,log@GLIBC_2.2.5");
 #endif
 
