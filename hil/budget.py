@@ -9,7 +9,8 @@ worst case. A serial byte is 10 bits on the wire (8N1), so 57600 baud carries 57
 The schedule is the plant-server's in real time (mavlink/plant_server.py, `--telemetry-period`
 0.1 s): every plant step ATTITUDE, LOCAL_POSITION_NED and SYSTEM_TIME (the end of a frame);
 every 0.5 s (2 Hz, the control period) ten DISTANCE_SENSOR and GLOBAL_POSITION_INT; once a
-second HEARTBEAT, SYS_STATUS, MISSION_CURRENT, GPS_GLOBAL_ORIGIN; HOME_POSITION every 10 s.
+second HEARTBEAT, SYS_STATUS, MISSION_CURRENT, GPS_GLOBAL_ORIGIN, GPS_RAW_INT, BATTERY_STATUS,
+VFR_HUD; HOME_POSITION every 10 s.
 The controller sends MANUAL_CONTROL every tick (2 Hz) and HEARTBEAT once a second.
 
     mapless hil --budget [--baud 57600] [--signing] [--telemetry-period 0.1]
@@ -72,6 +73,9 @@ def vehicle_streams(telemetry_period: float = 0.1) -> list[Stream]:
         Stream("SYS_STATUS", 1, 1.0, "1 Hz"),
         Stream("MISSION_CURRENT", 1, 1.0, "1 Hz"),
         Stream("GPS_GLOBAL_ORIGIN", 1, 1.0, "1 Hz"),
+        Stream("GPS_RAW_INT", 1, 1.0, "1 Hz"),
+        Stream("BATTERY_STATUS", 1, 1.0, "1 Hz"),
+        Stream("VFR_HUD", 1, 1.0, "1 Hz"),
         Stream("HOME_POSITION", 1, 0.1, "every 10 s"),
     ]
 

@@ -35,22 +35,49 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
 
-from mapless.controller.contract import ACTION_HIGH, ACTION_LOW, N_SONARS
+from mapless.controller.contract import N_SONARS
 from mapless.errors import UserError
 from mapless.mavlink import link, validate
+from mapless.mavlink.guided import GUIDED_TIMEOUT_S, SURGE_LIMITS, YAW_LIMITS, Setpoint, SpeedHeadingController
 from mapless.mavlink.link import LocalOrigin, mavlink
 
 logger = logging.getLogger(__name__)
 
 MANUAL = link.ARDUSUB_MODES["MANUAL"]
-# the planar plant flies these alike (no depth, roll or pitch to hold)
-ACCEPTED_MODES = (link.ARDUSUB_MODES["MANUAL"], link.ARDUSUB_MODES["STABILIZE"], link.ARDUSUB_MODES["ALT_HOLD"])
+GUIDED = link.ARDUSUB_MODES["GUIDED"]
+AUTO = link.ARDUSUB_MODES["AUTO"]
+# the planar plant flies these alike from MANUAL_CONTROL (no depth, roll or pitch to hold)
+PILOT_MODES = (link.ARDUSUB_MODES["MANUAL"], link.ARDUSUB_MODES["STABILIZE"], link.ARDUSUB_MODES["ALT_HOLD"])
+ACCEPTED_MODES = PILOT_MODES + (GUIDED, AUTO)  # GUIDED, AUTO: the vehicle's own controller (mavlink/guided.py)
 PILOT_INPUT_DISABLED, PILOT_INPUT_WARN, PILOT_INPUT_DISARM = 0, 1, 2  # FS_PILOT_INPUT's values
-SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-           | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink.MAV_SYS_STATUS_SENSOR_LASER_POSITION
-           | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS)
+S = mavlink
+# SYS_STATUS: present and enabled; healthy unless said otherwise in send_slow (ArduSub's
+# MAVLINK_SENSOR_PRESENT_DEFAULT and GCS_Sub::update_vehicle_sensor_status_flags, with the INS
+# position as the GPS: a DVL-aided fix, as ArduSub with GPS_TYPE 14 reports one)
+SENSORS = (S.MAV_SYS_STATUS_SENSOR_3D_GYRO | S.MAV_SYS_STATUS_SENSOR_3D_ACCEL | S.MAV_SYS_STATUS_SENSOR_3D_MAG
+           | S.MAV_SYS_STATUS_SENSOR_GPS | S.MAV_SYS_STATUS_SENSOR_LASER_POSITION
+           | S.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL | S.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+           | S.MAV_SYS_STATUS_SENSOR_YAW_POSITION | S.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | S.MAV_SYS_STATUS_AHRS
+           | S.MAV_SYS_STATUS_SENSOR_BATTERY | S.MAV_SYS_STATUS_SENSOR_RC_RECEIVER | S.MAV_SYS_STATUS_PREARM_CHECK)
+POSITION_CONTROL = S.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL | S.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+CAPABILITIES = (S.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | S.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+                | S.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | S.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                | S.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT | S.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+                | S.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT)
+BATTERY_V = 16.0  # the plant models no battery: a full 4S pack, so battery failsafes stay quiet
+
+
+def _version_word() -> int:
+    """mapless's version in AUTOPILOT_VERSION's flight_sw_version layout (major, minor, patch, type)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        parts = [int(x) for x in version("mapless").split(".")[:3] if x.isdigit()]
+    except PackageNotFoundError:
+        parts = []
+    major, minor, patch = (parts + [0, 0, 0])[:3]
+    return (major << 24) | (minor << 16) | (patch << 8) | S.FIRMWARE_VERSION_TYPE_OFFICIAL
 
 
 @dataclass
@@ -145,7 +172,9 @@ class PlantServer:
         self.param_specs = PARAMS
         self._handlers = {"MANUAL_CONTROL": self.handle_manual, "NAMED_VALUE_INT": self.handle_named_value,
                           "COMMAND_LONG": self.handle_command, "COMMAND_INT": self.handle_command,
-                          "SET_MODE": self.handle_set_mode}
+                          "SET_MODE": self.handle_set_mode,
+                          "SET_POSITION_TARGET_LOCAL_NED": self.handle_setpoint,
+                          "SET_POSITION_TARGET_GLOBAL_INT": self.handle_setpoint}
         for kind in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"):
             self._handlers[kind] = self.handle_param
         for kind in ("MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_REQUEST_LIST",
@@ -176,6 +205,10 @@ class PlantServer:
         self.manual_ignored = 0
         self.pilot_failsafe = False
         self.pilot_failsafes = 0  # how often it tripped
+        self.guided = SpeedHeadingController()
+        self.setpoint: Setpoint | None = None  # GUIDED: the last SET_POSITION_TARGET_*
+        self.paused = False  # DO_PAUSE_CONTINUE 0: hold (thrust zero) until continued
+        self.setpoints = 0
         self.commands = {}
         self.pending_command = False  # lockstep: a MANUAL_CONTROL arrived for this frame
         self._tag_ms = None  # lockstep: the frame time the controller's last command answered
@@ -197,6 +230,8 @@ class PlantServer:
         out = self.plant.outputs()
         self.truth_n = [out["north"]]
         self.truth_e = [out["east"]]
+        self._last_out = out
+        self.surge_applied = 0.0  # the surge command the thrusters got last (VFR_HUD throttle)
         self.distance = 0.0
         self.collided = False
         self.collision_t = None
@@ -252,6 +287,8 @@ class PlantServer:
             return mavlink.MISSION_STATE_NO_MISSION
         if self.mission_current >= len(self.mission):
             return mavlink.MISSION_STATE_COMPLETE
+        if self.paused:
+            return mavlink.MISSION_STATE_PAUSED
         return mavlink.MISSION_STATE_ACTIVE if self.armed else mavlink.MISSION_STATE_NOT_STARTED
 
     # -- output ---------------------------------------------------------------------------
@@ -267,25 +304,65 @@ class PlantServer:
         return int(round(self.t * 1000.0))
 
     def send_heartbeat(self):
+        """system_status as ArduSub's vehicle_system_status(): CRITICAL while a failsafe holds
+        (here the pilot-input failsafe, or a collision), else ACTIVE armed, STANDBY disarmed."""
         base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
         if self.armed:
             base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        if self.mode in (GUIDED, AUTO):
+            base |= mavlink.MAV_MODE_FLAG_GUIDED_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
+        if self.mode == AUTO:
+            base |= mavlink.MAV_MODE_FLAG_AUTO_ENABLED
         state = mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY
-        if self.collided:
+        if self.collided or (self.armed and self.pilot_failsafe):
             state = mavlink.MAV_STATE_CRITICAL
         self.conn.mav.heartbeat_send(mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, base,
                                      self.mode, state)
 
     def send_slow(self):
-        """Once a second: SYS_STATUS, GPS_GLOBAL_ORIGIN (MISSION_CURRENT goes with the sonar frames)."""
-        health = SENSORS if not self.collided else SENSORS & ~mavlink.MAV_SYS_STATUS_SENSOR_LASER_POSITION
-        health |= mavlink.MAV_SYS_STATUS_GEOFENCE  # no fence: healthy, as ArduPilot reports it
+        """Once a second: SYS_STATUS, GPS_GLOBAL_ORIGIN, GPS_RAW_INT, BATTERY_STATUS, VFR_HUD
+        (MISSION_CURRENT goes with the sonar frames)."""
+        R = mavlink
+        health = SENSORS
+        if self.collided:
+            health &= ~R.MAV_SYS_STATUS_SENSOR_LASER_POSITION
+        if self.pilot_failsafe:
+            health &= ~R.MAV_SYS_STATUS_SENSOR_RC_RECEIVER  # the pilot's input is lost
+        if not self._armable():
+            health &= ~R.MAV_SYS_STATUS_PREARM_CHECK
+        enabled = SENSORS | (POSITION_CONTROL if self.mode in (GUIDED, AUTO) else 0)
+        health |= R.MAV_SYS_STATUS_GEOFENCE | (enabled & POSITION_CONTROL)  # no fence: healthy, as ArduPilot
         rejected = self.signing.rejected if self.signing else 0
-        self.conn.mav.sys_status_send(SENSORS, SENSORS, health, 100, 16000, -1, -1, 0, 0,
-                                      min(rejected, 65535), 0, 0, 0, 0)
+        self.conn.mav.sys_status_send(SENSORS | POSITION_CONTROL, enabled, health, 100, int(BATTERY_V * 1000), -1, 100,
+                                      0, 0, min(rejected, 65535), 0, 0, 0, 0)
         o = self.cfg.origin
         self.conn.mav.gps_global_origin_send(int(round(o.lat * 1e7)), int(round(o.lon * 1e7)),
                                              int(round(o.alt * 1000)), int(self.t_unix0 * 1e6))
+        out = self._last_out
+        if out is None:
+            return
+        lat, lon = o.to_global(out["ins_north"], out["ins_east"])
+        vn, ve = self._velocity_ne(out)
+        speed = math.hypot(vn, ve)
+        cog = int(round(math.degrees(math.atan2(ve, vn)) % 360.0 * 100)) % 36000 if speed > 0.05 else 65535
+        self.conn.mav.gps_raw_int_send(int((self.t_unix0 + self.t) * 1e6), R.GPS_FIX_TYPE_3D_FIX,
+                                       int(round(lat * 1e7)), int(round(lon * 1e7)),
+                                       int(round((o.alt - self.cfg.depth) * 1000)), 100, 100, int(round(speed * 100)),
+                                       cog, 12)
+        self.conn.mav.battery_status_send(0, R.MAV_BATTERY_FUNCTION_ALL, R.MAV_BATTERY_TYPE_LIPO, 32767,
+                                          [int(BATTERY_V * 250)] * 4 + [65535] * 6, -1, -1, -1, 100)
+        throttle = int(round(100 * (self.surge_applied if self.armed else 0.0)))
+        self.conn.mav.vfr_hud_send(float(out["ins_u"]), float(speed), int(round(math.degrees(out["ins_psi"]) % 360)) % 360,
+                                   throttle, float(o.alt - self.cfg.depth), 0.0)
+
+    def _armable(self) -> bool:
+        """ArduSub's pre-arm checks as far as they mean something here: a mode it can arm in."""
+        return self.mode in ACCEPTED_MODES and not self.collided
+
+    def send_autopilot_version(self):
+        v = _version_word()
+        self.conn.mav.autopilot_version_send(CAPABILITIES, v, 0, 0, 0, bytes(8), bytes(8), bytes(8), 0, 0,
+                                             self.cfg.sysid, bytes(18))
 
     def send_home(self):
         o = self.cfg.origin
@@ -295,12 +372,16 @@ class PlantServer:
                                          n, e, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0,
                                          int((self.t_unix0 + self.t) * 1e6))
 
+    @staticmethod
+    def _velocity_ne(out) -> tuple[float, float]:
+        c, s = math.cos(out["ins_psi"]), math.sin(out["ins_psi"])
+        u, v = out["ins_u"], out["ins_v"]
+        return u * c - v * s, u * s + v * c
+
     def send_nav(self, out):
         ms = self._ms()
         psi = _norm_angle(out["ins_psi"])
-        c, s = math.cos(out["ins_psi"]), math.sin(out["ins_psi"])
-        u, v = out["ins_u"], out["ins_v"]
-        vn, ve = u * c - v * s, u * s + v * c
+        vn, ve = self._velocity_ne(out)
         self.conn.mav.attitude_send(ms, 0.0, 0.0, psi, 0.0, 0.0, out["ins_r"])
         self.conn.mav.local_position_ned_send(ms, out["ins_north"], out["ins_east"], self.cfg.depth, vn, ve, 0.0)
 
@@ -319,9 +400,7 @@ class PlantServer:
         self.send_mission_current()  # with every sonar frame: a lost MISSION_ITEM_REACHED is made good
         o = self.cfg.origin
         lat, lon = o.to_global(out["ins_north"], out["ins_east"])
-        c, s = math.cos(out["ins_psi"]), math.sin(out["ins_psi"])
-        u, v = out["ins_u"], out["ins_v"]
-        vn, ve = u * c - v * s, u * s + v * c
+        vn, ve = self._velocity_ne(out)
         hdg = int(round(math.degrees(out["ins_psi"]) % 360.0 * 100)) % 36000
         self.conn.mav.global_position_int_send(ms, int(round(lat * 1e7)), int(round(lon * 1e7)),
                                                int(round((o.alt - self.cfg.depth) * 1000)),
@@ -333,7 +412,7 @@ class PlantServer:
         (MAVLink's MISSION_CURRENT; ArduPilot's send_mission_current)."""
         total = len(self.mission)
         seq = min(self.mission_current + 1, total) if total else 0
-        self.conn.mav.mission_current_send(seq, total, self._mission_state(), 0)
+        self.conn.mav.mission_current_send(seq, total, self._mission_state(), 1 if self.mode == AUTO else 2)
 
     def send_frame_end(self):
         self.conn.mav.system_time_send(int((self.t_unix0 + self.t) * 1e6), self._ms())
@@ -420,8 +499,8 @@ class PlantServer:
         x = 0 if msg.x == validate.AXIS_UNUSED else msg.x
         r = 0 if msg.r == validate.AXIS_UNUSED else msg.r
         if self.armed:
-            self.surge = float(np.clip(x / 1000.0, ACTION_LOW[0], ACTION_HIGH[0]))
-            self.yaw = float(np.clip(r / 1000.0, ACTION_LOW[1], ACTION_HIGH[1]))
+            self.surge = min(max(x / 1000.0, SURGE_LIMITS[0]), SURGE_LIMITS[1])  # see guided.SURGE_LIMITS
+            self.yaw = min(max(r / 1000.0, YAW_LIMITS[0]), YAW_LIMITS[1])
         else:
             self.surge = self.yaw = 0.0
         # lockstep: the command counts for this frame only when the controller tagged it with
@@ -444,6 +523,52 @@ class PlantServer:
                                        msg.get_srcSystem(), msg.get_srcComponent())
         if ok:
             self.send_heartbeat()
+
+    def handle_setpoint(self, msg):
+        """SET_POSITION_TARGET_LOCAL_NED / _GLOBAL_INT in GUIDED, as ArduSub takes them (ignored in
+        other modes). Position (x, y not masked) -> go there at WPNAV_SPEED; else velocity
+        (vx not masked) -> surge speed: body frames (BODY_NED, BODY_OFFSET_NED, BODY_FRD) give it
+        directly, local NED the speed along the vehicle's heading, turning it toward the
+        velocity; yaw rate, or else yaw, steers. Lockstep: a setpoint counts as the frame's command."""
+        if self.mode != GUIDED:
+            return
+        tm = msg.type_mask
+        speed = self.cfg.guided_speed
+        sp = None
+        if not tm & 3:
+            if msg.get_type() == "SET_POSITION_TARGET_GLOBAL_INT":
+                point = self.cfg.origin.to_local(msg.lat_int / 1e7, msg.lon_int / 1e7)
+            elif msg.coordinate_frame in (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_OFFSET_NED):
+                point = (msg.x, msg.y)
+                if msg.coordinate_frame == mavlink.MAV_FRAME_LOCAL_OFFSET_NED:
+                    point = (self._last_out["ins_north"] + msg.x, self._last_out["ins_east"] + msg.y)
+            else:
+                return  # a body-frame position: not taken
+            sp = Setpoint(point=point, speed=speed, expires=False)
+        elif not tm & 8:
+            vy = 0.0 if tm & 16 else msg.vy
+            body = msg.coordinate_frame in (mavlink.MAV_FRAME_BODY_NED, mavlink.MAV_FRAME_BODY_OFFSET_NED,
+                                            mavlink.MAV_FRAME_BODY_FRD)
+            heading = None
+            if body:
+                u = msg.vx
+            else:
+                psi = self._last_out["ins_psi"]
+                u = msg.vx * math.cos(psi) + vy * math.sin(psi)
+                if math.hypot(msg.vx, vy) > 0.05:
+                    heading = math.atan2(vy, msg.vx)
+            sp = Setpoint(u=max(-speed, min(speed, u)), r=0.0, heading=heading)
+        else:
+            sp = Setpoint()  # yaw only: hold still, turn as told
+        if not tm & 2048:
+            sp.r, sp.heading = msg.yaw_rate, None
+        elif not tm & 1024 and sp.point is None:
+            sp.heading = msg.yaw
+        sp.t = self.t
+        self.setpoint = sp
+        self.setpoints += 1
+        if self._tag_ms is None or self._tag_ms == self._ms():
+            self.pending_command = True
 
     # -- parameters (ArduSub's names and @Range, for those that have a meaning here) ----------
     def params(self) -> dict:
@@ -517,14 +642,38 @@ class PlantServer:
             mid = int(msg.param1)
             senders = {R.MAVLINK_MSG_ID_HOME_POSITION: self.send_home, R.MAVLINK_MSG_ID_HEARTBEAT: self.send_heartbeat,
                        R.MAVLINK_MSG_ID_SYS_STATUS: self.send_slow, R.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: self.send_slow,
-                       R.MAVLINK_MSG_ID_MISSION_CURRENT: self.send_mission_current}
+                       R.MAVLINK_MSG_ID_GPS_RAW_INT: self.send_slow, R.MAVLINK_MSG_ID_BATTERY_STATUS: self.send_slow,
+                       R.MAVLINK_MSG_ID_VFR_HUD: self.send_slow, R.MAVLINK_MSG_ID_MISSION_CURRENT: self.send_mission_current,
+                       R.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self.send_autopilot_version}
             if mid in senders:
                 self.ack(msg, R.MAV_RESULT_ACCEPTED)
                 senders[mid]()
             else:
                 self.ack(msg, R.MAV_RESULT_UNSUPPORTED)
-        elif cmd in (R.MAV_CMD_SET_MESSAGE_INTERVAL, R.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
-            self.ack(msg, R.MAV_RESULT_ACCEPTED if cmd == R.MAV_CMD_SET_MESSAGE_INTERVAL else R.MAV_RESULT_UNSUPPORTED)
+        elif cmd == R.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            self.ack(msg, R.MAV_RESULT_ACCEPTED)
+            self.send_autopilot_version()
+        elif cmd == R.MAV_CMD_SET_MESSAGE_INTERVAL:
+            self.ack(msg, R.MAV_RESULT_ACCEPTED)
+        elif cmd == R.MAV_CMD_MISSION_START:
+            first = int(msg.param1)
+            if not self.mission or first > len(self.mission):
+                self.ack(msg, R.MAV_RESULT_DENIED)
+                return
+            self.mode = AUTO
+            self.paused = False
+            self._set_current(max(first, 1) - 1 if first else 0, skipped=True)
+            self.ack(msg, R.MAV_RESULT_ACCEPTED)
+            self.send_heartbeat()
+            self.status(f"mission started at waypoint {self.mission_current + 1}")
+        elif cmd == R.MAV_CMD_DO_PAUSE_CONTINUE:
+            if not self.mission:
+                self.ack(msg, R.MAV_RESULT_DENIED)
+                return
+            self.paused = msg.param1 == 0
+            self.ack(msg, R.MAV_RESULT_ACCEPTED)
+            self.send_mission_current()
+            self.status("mission paused: holding" if self.paused else "mission continued")
         else:
             self.ack(msg, R.MAV_RESULT_UNSUPPORTED)
 
@@ -643,16 +792,49 @@ class PlantServer:
                 self.conn.mav.mission_request_int_send(up["peer"][0], up["peer"][1], len(up["items"]), 0)
 
     # -- plant ------------------------------------------------------------------------------
+    def _thrust(self, out, h: float) -> tuple[float, float]:
+        """(surge_cmd, yaw_cmd) for the next h seconds: zero when disarmed, in the pilot-input
+        failsafe or paused; the pilot's MANUAL_CONTROL in MANUAL/STABILIZE/ALT_HOLD; the
+        vehicle's own controller in GUIDED (the last setpoint, stop after ArduSub's 3 s without
+        a velocity setpoint) and AUTO (to the current target at WPNAV_SPEED, in a straight line)."""
+        if not self.armed or self.pilot_failsafe or self.paused:
+            self.guided.reset()
+            return 0.0, 0.0
+        if self.mode in PILOT_MODES:
+            return self.surge, self.yaw
+        sp = None
+        if self.mode == GUIDED:
+            sp = self.setpoint
+            if sp is not None and sp.expires and self.t - sp.t > GUIDED_TIMEOUT_S:
+                self.setpoint = sp = None
+                self.status("GUIDED: no setpoint for 3 s, stopping", mavlink.MAV_SEVERITY_WARNING)
+        elif self.mode == AUTO and self.mission_current < len(self.mission):
+            n, e, _ = self.mission[self.mission_current]
+            sp = Setpoint(point=(n, e), speed=self.cfg.guided_speed, expires=False)
+        return self.guided.command(sp or Setpoint(), out, h)
+
     def advance(self, h: float):
-        """Step the FMU by h with the current command; check reach and collision."""
+        """Step the FMU by h with the current command; check reach and collision. The vehicle's
+        own controller (GUIDED, AUTO) runs at 10 Hz inside the step, as an autopilot's inner loop."""
         if self.armed and self._armed_wall is None:
             self._armed_wall = time.monotonic()  # the flight starts: the realtime factor counts from here
-        surge, yaw = (self.surge, self.yaw) if self.armed and not self.pilot_failsafe else (0.0, 0.0)
-        self.plant.set_inputs(surge_cmd=surge, yaw_cmd=yaw)
-        self.plant.step(h)
-        self.t = round(self.t + h, 9)
+        own = self.mode in (GUIDED, AUTO)
+        n_sub = max(1, int(round(h / 0.1))) if own else 1
+        sub = round(h / n_sub, 9)
+        out = self._last_out
+        for _ in range(n_sub):
+            surge, yaw = self._thrust(out, sub)
+            self.surge_applied = surge
+            self.plant.set_inputs(surge_cmd=surge, yaw_cmd=yaw)
+            self.plant.step(sub)
+            self.t = round(self.t + sub, 9)
+            out = self.plant.outputs()
+            self._last_out = out
+            self._after_step(out)
         self.steps += 1
-        out = self.plant.outputs()
+        return out
+
+    def _after_step(self, out):
         self.distance += math.hypot(out["north"] - self.truth_n[-1], out["east"] - self.truth_e[-1])
         self.truth_n.append(out["north"])
         self.truth_e.append(out["east"])
@@ -668,7 +850,6 @@ class PlantServer:
             self._set_current(index + 1)
             if self.mission_current >= len(self.mission):
                 self.mission_complete = True
-        return out
 
     def check_pilot_timeout(self, now_wall):
         """ArduSub's pilot-input failsafe (failsafe_pilot_input_check): no MANUAL_CONTROL for

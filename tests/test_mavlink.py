@@ -84,7 +84,7 @@ def test_every_command_is_acknowledged_and_arming_works(vehicle):
     assert _recv(gcs, "HEARTBEAT") is not None
     ack = _command(gcs, 31337)  # not a command the vehicle knows
     assert ack is not None and ack.result == mavlink.MAV_RESULT_UNSUPPORTED
-    ack = _command(gcs, mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 3)  # AUTO: no
+    ack = _command(gcs, mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 9)  # SURFACE: no
     assert ack.result == mavlink.MAV_RESULT_UNSUPPORTED
     ack = _command(gcs, mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 19)
     assert ack.result == mavlink.MAV_RESULT_ACCEPTED
@@ -467,3 +467,34 @@ def test_the_field_rules_table():
     assert validate.check(sp, area) is None  # x masked out: never read
     sp.vx = float("inf")
     assert validate.check(sp, area).field == "vx"
+
+
+def test_guided_velocity_setpoints_as_ardusub_takes_them(vehicle):
+    """GUIDED: SET_POSITION_TARGET_LOCAL_NED with the velocity mask (vx, yaw rate) is flown by the
+    vehicle's own speed and yaw-rate controller; 3 s without one, it stops (ArduSub)."""
+    srv, gcs = vehicle
+    C = mavlink
+    assert _recv(gcs, "HEARTBEAT") is not None
+    assert _command(gcs, C.MAV_CMD_DO_SET_MODE, C.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4).result == C.MAV_RESULT_ACCEPTED
+    hb = _recv(gcs, "HEARTBEAT", cond=lambda m: m.custom_mode == 4)
+    assert hb.base_mode & C.MAV_MODE_FLAG_GUIDED_ENABLED
+    assert _command(gcs, C.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == C.MAV_RESULT_ACCEPTED
+    mask = 0b0000_0101_1100_0111  # use vx, vy, vz and the yaw rate; ignore position, acceleration, yaw
+
+    def frame_after(send):
+        before = srv.frames
+        send()
+        end = time.monotonic() + 2
+        while srv.frames == before and time.monotonic() < end:
+            time.sleep(0.005)
+
+    for _ in range(40):  # lockstep: one 0.5 s step per setpoint
+        frame_after(lambda: gcs.mav.set_position_target_local_ned_send(0, 1, 1, C.MAV_FRAME_BODY_NED, mask, 0, 0, 0,
+                                                                        0.8, 0, 0, 0, 0, 0, 0, 0.05))
+    out = srv._last_out
+    assert out["ins_u"] == pytest.approx(0.8, abs=0.05) and out["ins_r"] == pytest.approx(0.05, abs=0.01)
+    assert srv.setpoints == 40
+    for _ in range(12):  # 6 s of MANUAL_CONTROL only (the pilot-input failsafe stays fed)
+        frame_after(lambda: gcs.mav.manual_control_send(1, 0, 0, 500, 0, 0))
+    assert srv.setpoint is None and srv._last_out["ins_u"] < 0.5  # stopped after 3 s
+    assert _recv(gcs, "STATUSTEXT", cond=lambda m: "no setpoint for 3 s" in m.text) is not None
