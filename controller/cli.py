@@ -11,8 +11,9 @@ def add_controller_arguments(p) -> None:
     p.add_argument("--baud", type=int, help="serial baud rate (or write it in the URL: /dev/ttyAMA0:921600)")
     p.add_argument("--policy", metavar="FILE.onnx", help="ONNX policy (default: the shipped controller/policies/default.onnx)")
     p.add_argument("--mission", metavar="FILE",
-                   help="targets: a JSON file {\"targets\": [[north, east], ...], \"radius\": 3} or a scenario "
-                        "(name or .toml); default: download the vehicle's mission")
+                   help="targets: a JSON file {\"targets\": [[north, east], ...], \"radius\": 3}, a QGroundControl "
+                        ".plan, a QGC WPL 110 .waypoints file or a scenario (name or .toml); default: download "
+                        "the vehicle's mission")
     p.add_argument("--rate", type=float, default=2.0, metavar="HZ", help="control rate (default 2 Hz, the policy's 0.5 s)")
     p.add_argument("--sysid", type=int, default=255, help="our system id (ArduSub's SYSID_MYGCS, default 255)")
     p.add_argument("--compid", type=int, default=191, help="our component id (default 191, onboard computer)")
@@ -35,8 +36,19 @@ def add_controller_arguments(p) -> None:
                    help="SITL only: tick on the simulated vehicle's frames instead of the clock")
     p.add_argument("--heartbeat-wait", type=float, default=30.0, metavar="S")
     p.add_argument("--no-collision-abort", action="store_true", help="keep flying when the vehicle reports a collision")
-    p.add_argument("--mode", default="MANUAL", choices=["MANUAL", "ALT_HOLD", "STABILIZE"],
-                   help="ArduSub mode to fly in (default MANUAL; ALT_HOLD: the autopilot holds depth, z = 500)")
+    p.add_argument("--mode", default=None, choices=["MANUAL", "ALT_HOLD", "STABILIZE"],
+                   help="ArduSub mode to fly in with --command manual (default MANUAL; ALT_HOLD: the autopilot "
+                        "holds depth, z = 500)")
+    p.add_argument("--command", dest="command_kind", default="manual", choices=["manual", "guided"],
+                   help="how the vehicle is driven: manual = MANUAL_CONTROL (default); guided = the autopilot in "
+                        "GUIDED, the policy's action as body-frame velocity and yaw-rate setpoints at 4 Hz "
+                        "(an autopilot with a position estimate, e.g. a DVL)")
+    p.add_argument("--start", default="mission", choices=["mission", "command"],
+                   help="mission: fly the mission as soon as there is one (default); command: hold, disarmed, "
+                        "until a ground station sends AUTO, MISSION_START or a GUIDED target")
+    p.add_argument("--override-timeout", type=float, default=3.0, metavar="S",
+                   help="a pilot override (RC_CHANNELS_OVERRIDE) hands back after this long without pilot input "
+                        "(default 3, ArduPilot's RC_OVERRIDE_TIME)")
     p.add_argument("--sonar-id-base", type=int, default=1, metavar="N",
                    help="DISTANCE_SENSOR id of sonar 1 (default 1, the plant-server; ArduSub's rangefinder instances: 0)")
     p.add_argument("--no-stream-requests", action="store_true",
@@ -60,6 +72,9 @@ def config_from_args(args):
         raise UserError(f"--rate {args.rate}: must be positive")
     from mapless.controller.routing import parse_settings
 
+    if args.command_kind == "guided" and args.mode:
+        raise UserError(f"--mode {args.mode}: not with --command guided (the autopilot flies in GUIDED)")
+    mode = "GUIDED" if args.command_kind == "guided" else (args.mode or "MANUAL")
     if args.route_set and args.no_route:
         raise UserError(f"--route-set {args.route_set[0]}: not with --no-route")
     try:
@@ -84,7 +99,8 @@ def config_from_args(args):
         max_time=args.max_time, heartbeat_wait=args.heartbeat_wait, max_steps_per_target=args.max_steps_per_target,
         abort_on_collision=not args.no_collision_abort, json_out=args.json_out, quiet=args.quiet,
         sonar_id_base=args.sonar_id_base, request_streams=not args.no_stream_requests, timing_csv=args.timing_csv,
-        mode=args.mode, route=not args.no_route, route_set=route_set)
+        mode=mode, command=args.command_kind, start=args.start, override_timeout=args.override_timeout,
+        route=not args.no_route, route_set=route_set)
 
 
 def _run(args) -> int:

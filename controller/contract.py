@@ -110,3 +110,46 @@ ONNX_METADATA = {
     "mapless.action_high": ",".join(repr(float(x)) for x in ACTION_HIGH),
     "mapless.control_period_s": repr(CONTROL_PERIOD_S),
 }
+
+
+# -- GUIDED: the action as velocity and yaw-rate setpoints ----------------------------------------
+# An autopilot in GUIDED (ArduSub; PX4 offboard) takes velocity setpoints, not forces. The action
+# stands for the steady state the plant reaches with it held (Eq. (2) with nu_dot = 0, v = 0):
+#   surge alone: tau_u = 2 F s_eff = -(X_u + X_|u|u |u|) u,    Eq. (8)-(9)
+#   yaw alone:   tau_r = 2 F d y_eff = -(N_r + N_|r|r |r|) r,
+# where s_eff, y_eff are the command after the propeller allocation of plant/csrc/auv_model.c
+# (T_port = F (s + y), T_starboard = F (s - y), each within +-F). Per unit of command, the linear
+# and quadratic damping are, from the C core's parameters (plant/csrc/auv_variables.h: thrust_max
+# F = 98.0665 N, prop_offset d = 0.2 m, X_u = -9.8 kg/s, X_|u|u = -44.1 kg/m, N_r = -40 kg.m2/s,
+# N_|r|r = -980 kg.m2): these constants are computed from those values here, once, since the
+# onboard controller does not load the plant; tests/test_controller_guided.py checks them against
+# the C core's table and the plant's simulated steady state.
+_F, _D = 98.0665, 0.2
+STEADY_SURGE_DAMPING = (9.8 / (2 * _F), 44.1 / (2 * _F))  # s_eff = a1 u + a2 u |u|   (1/(m/s), 1/(m/s)^2)
+STEADY_YAW_DAMPING = (40.0 / (2 * _F * _D), 980.0 / (2 * _F * _D))  # y_eff = b1 r + b2 r |r|  (1/(rad/s), ...)
+
+
+def _steady(command: float, damping: tuple[float, float]) -> float:
+    """The root x of a1 x + a2 x|x| = command (the damping's steady state)."""
+    a1, a2 = damping
+    c = abs(command)
+    return float(np.copysign((-a1 + np.sqrt(a1 * a1 + 4.0 * a2 * c)) / (2.0 * a2), command))
+
+
+def action_to_velocity(surge_cmd: float, yaw_cmd: float) -> tuple[float, float]:
+    """The action as (surge speed m/s, yaw rate rad/s): the steady state the plant reaches under it
+    (see above; the full forward command is 2.0 m/s, the full yaw command 0.18 rad/s)."""
+    s, y = np.clip([surge_cmd, yaw_cmd], ACTION_LOW, ACTION_HIGH)
+    port, starboard = np.clip(s + y, -1.0, 1.0), np.clip(s - y, -1.0, 1.0)  # the allocation's saturation
+    return _steady(0.5 * (port + starboard), STEADY_SURGE_DAMPING), _steady(0.5 * (port - starboard), STEADY_YAW_DAMPING)
+
+
+def velocity_to_action(surge_speed: float, yaw_rate: float) -> tuple[float, float]:
+    """The inverse of action_to_velocity, within the action's ranges: the command that holds the
+    plant at this surge speed and yaw rate (a velocity controller's feed-forward)."""
+    a1, a2 = STEADY_SURGE_DAMPING
+    b1, b2 = STEADY_YAW_DAMPING
+    s = a1 * surge_speed + a2 * surge_speed * abs(surge_speed)
+    y = b1 * yaw_rate + b2 * yaw_rate * abs(yaw_rate)
+    s, y = np.clip([s, y], ACTION_LOW, ACTION_HIGH)
+    return float(s), float(y)

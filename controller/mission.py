@@ -116,6 +116,14 @@ class Mission:
             self.state = "active"
         return None
 
+    def restart(self, index: int = 0) -> None:
+        """Fly again from target `index` (AUTO after the mission ended, MISSION_START)."""
+        self.index = max(0, min(index, self.total - 1))
+        self.state = "active" if self.targets else "idle"
+        self.reached, self.skipped = [], []
+        self.steps_on_target = 0
+        self.abort_reason = ""
+
     def seq_of(self, index: int) -> int:
         """The mission seq of target `index` (the index itself where no seqs are given; past the
         last target: one past the last seq, the "complete" seq)."""

@@ -76,7 +76,7 @@ def _scenario(path) -> Mission:
     if not scn.target_points:
         raise UserError(f"mission {path}: the scenario has no fixed targets (they are drawn per episode)")
     return Mission(list(scn.target_points), scn.target_radius, scn.max_steps_per_target, source=scn.source,
-                   fence=scenario_fence(scn))
+                   fence=scenario_fence(scn), seqs=list(range(1, len(scn.target_points) + 1)))
 
 
 def _number(x) -> bool:
@@ -113,7 +113,8 @@ def _project_json(p: Path, data: dict) -> Mission:
         outside = [i for i, (n, e) in enumerate(targets) if not (fence[0] < n < fence[1] and fence[2] < e < fence[3])]
         if outside:
             raise UserError(f"mission {p}: targets[{outside[0]}] = {list(targets[outside[0]])} lies outside the fence {list(fence)}")
-    return Mission(targets, float(radius), max_steps, source=str(p), fence=fence)
+    return Mission(targets, float(radius), max_steps, source=str(p), fence=fence,
+                   seqs=list(range(1, len(targets) + 1)))  # as if uploaded: home is seq 0
 
 
 def _radius(values, where: str) -> float | None:

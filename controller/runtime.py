@@ -73,6 +73,9 @@ class ControllerConfig:
     status_period: float = 1.0  # wall seconds between status messages to the ground station
     route: bool = True  # fly through the route planner (controller/routing.py): a way out of dead ends
     route_set: dict = field(default_factory=dict)  # ... with these of its parameters changed (RouteConfig)
+    command: str = "manual"  # "manual": MANUAL_CONTROL; "guided": velocity setpoints in GUIDED (controller/guided.py)
+    start: str = "mission"  # "mission": fly a mission as soon as there is one; "command": wait for AUTO, MISSION_START or a GUIDED target
+    override_timeout: float = 3.0  # s without pilot input before a pilot override hands back (ArduPilot's RC_OVERRIDE_TIME)
 
 
 def _rss_mb() -> float | None:
@@ -106,6 +109,7 @@ class VehicleState:
         self.sonar_ms = np.full(N_SONARS, -1, dtype=np.int64)
         self.sonar_rx = np.full(N_SONARS, np.nan)
         self.origin = None  # (lat, lon, alt)
+        self.home = None  # mission.Home from HOME_POSITION: places geographic targets
         self.frame_ms = None  # last SYSTEM_TIME (end of a telemetry frame)
         self.frame_unix = None
         self.frame_new = False
@@ -126,6 +130,11 @@ class Controller:
         if cfg.mode not in ARDUSUB_MODES:
             raise UserError(f"--mode {cfg.mode}: not an ArduSub mode ({', '.join(ARDUSUB_MODES)})")
         self._mode_number = ARDUSUB_MODES[cfg.mode]
+        if cfg.command not in ("manual", "guided") or (cfg.command == "guided") != (cfg.mode == "GUIDED"):
+            raise UserError(f"--command {cfg.command} with mode {cfg.mode}: velocity setpoints (guided) go with "
+                            "mode GUIDED, MANUAL_CONTROL (manual) with MANUAL, STABILIZE or ALT_HOLD")
+        if cfg.start not in ("mission", "command"):
+            raise UserError(f"--start {cfg.start}: expected mission or command")
         self._period_note = None
         try:
             trained = float(self.policy.metadata.get("mapless.control_period_s", "nan"))
@@ -172,6 +181,12 @@ class Controller:
         self._loop = None  # the fixed-rate loop (real time), once it runs: _hold_stream keeps its deadlines
         self.stop_signals = StopSignals(deferred=True)  # SIGTERM / SIGINT: raised at the next pump
         self.stopped_by = None  # the signal's name, when one stopped the run
+        self.setpoints = None  # GUIDED velocity setpoints (controller/guided.py), with --command guided
+        self.need_mode = False  # a ground station asked for AUTO / GUIDED: the vehicle back into our mode
+        from mapless.controller.ground_station import GroundStation
+
+        self.station = GroundStation(self, cfg.start, cfg.override_timeout)  # GUIDED, AUTO, pause, the pilot
+        self.station.hold_initial()
 
     # -- logging ----------------------------------------------------------------------------
     def now(self) -> float:
@@ -225,6 +240,10 @@ class Controller:
 
         mav.send = send
         self.batch = link.Batch(self.conn)  # the tag and MANUAL_CONTROL in one datagram
+        if self.cfg.command == "guided":
+            from mapless.controller.guided import VelocitySetpoints
+
+            self.setpoints = VelocitySetpoints(self.conn, self.cfg.target_system, self.cfg.target_component)
 
     def pump(self, timeout: float = 0.0) -> int:
         from mapless.mavlink import link
@@ -246,6 +265,10 @@ class Controller:
             # does: mission upload, commands, parameter requests), except the pilot input, which is ours
             for msg in link.recv_messages(self.gcs):
                 kind = msg.get_type()
+                if kind != "BAD_DATA" and self.station.handle(msg):  # GUIDED, AUTO, pause, the pilot's input
+                    if self.tlog is not None:
+                        self.tlog.write(msg.get_msgbuf())
+                    continue
                 if kind in ("BAD_DATA", "MANUAL_CONTROL", "RC_CHANNELS_OVERRIDE"):
                     continue
                 if getattr(msg, "target_system", None) == self.cfg.sysid and kind != "HEARTBEAT":
@@ -271,6 +294,10 @@ class Controller:
         if self.gcs is not None and wall >= self._next_status:
             self._next_status = wall + self.cfg.status_period
             self._send_status()
+        self.station.periodic(wall)
+        if self.setpoints is not None and self.armed_by_us and self.setpoints.resend_due(wall):
+            # 4 Hz between the 2 Hz decisions: ArduSub's 3 s GUIDED timeout, PX4's 2 Hz offboard rule
+            self.setpoints.resend(int(self.clock_since_start() * 1000), wall)
         # link loss between ticks: engage at once, not at the next tick
         if self.t_start is not None and self.v.rx_wall is not None and "link" not in self.failsafe.active:
             if wall - self.v.rx_wall > self.cfg.link_timeout:
@@ -291,6 +318,7 @@ class Controller:
             "reached": float(len(self.mission.reached)),
             "dist_m": float(self._target_distance()),
             "failsafe": float(len(self.failsafe.active)),
+            "task": float(self.station.mode_number),  # ArduSub's numbers: 3 AUTO, 4 GUIDED, 19 the pilot's / holding
             # 0: flying at the target, 1: at a route's subgoal, 2: the tracker flies the route; -1: no planner
             "route": (2.0 if self.router.tracking else float(self.router.using_route)) if self.router is not None else -1.0,
         }
@@ -352,6 +380,10 @@ class Controller:
             v.frame_ms = msg.time_boot_ms
             v.frame_unix = msg.time_unix_usec / 1e6
             v.frame_new = True
+        elif kind == "HOME_POSITION":
+            from mapless.controller.mission import Home
+
+            v.home = Home.from_message(msg) or v.home
         elif kind == "GPS_GLOBAL_ORIGIN":
             v.origin = (msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1000.0)
         elif kind == "MISSION_CURRENT":
@@ -361,19 +393,21 @@ class Controller:
                            or (v.mission_state == 5 and msg.mission_state in (2, 3)))  # complete -> new
                 if changed:
                     self.need_download = True
-            if self.mission.state == "idle" and msg.total > 0 and not self.mission_from_file:
+            if (self.mission.state == "idle" and msg.total > 0 and not self.mission_from_file
+                    and self.station.auto_mission is None):
                 self.need_download = True
             v.mission_total, v.mission_seq, v.mission_state = msg.total, msg.seq, msg.mission_state
             # the vehicle moved past our target (it saw the arrival; its MISSION_ITEM_REACHED may be lost)
             if self.mission.active and self.mission.source == "vehicle" and msg.total == self.mission.total:
-                passed = msg.total if msg.mission_state == 5 else msg.seq  # 5: MISSION_STATE_COMPLETE
-                while self.mission.active and passed > self.mission.index:
+                passed = self.mission.total if msg.mission_state == 5 else self.mission.index_of(msg.seq)  # 5: COMPLETE
+                while self.mission.active and passed is not None and passed > self.mission.index:
                     text = self.mission.mark_reached(self.mission.index, by="vehicle")
                     if text:
                         self.log(text, status=True)
         elif kind == "MISSION_ITEM_REACHED":
             v.reached.append(msg.seq)
-            text = self.mission.mark_reached(msg.seq, by="vehicle")
+            index = self.mission.index_of(msg.seq) if self.mission.source != "guided" else None
+            text = self.mission.mark_reached(index, by="vehicle") if index is not None else ""
             if text:
                 self.log(text, status=True)
         elif kind == "STATUSTEXT":
@@ -447,7 +481,7 @@ class Controller:
 
     def download_mission(self, timeout: float = 1.0) -> Mission | None:
         """The vehicle's mission (MISSION_REQUEST_LIST ... MISSION_ACK); None if it fails."""
-        from mapless.mavlink.link import LocalOrigin, item_to_local, mavlink
+        from mapless.mavlink.link import mavlink
 
         ts, tc = self.cfg.target_system, self.cfg.target_component
         self._mission_rx = []
@@ -487,41 +521,30 @@ class Controller:
             self.conn.mav.mission_ack_send(ts, tc, mavlink.MAV_MISSION_ACCEPTED, mavlink.MAV_MISSION_TYPE_MISSION)
         finally:
             self._mission_rx = None
-        if any(it.frame in (0, 3, 5, 6, 10, 11) for it in items) and self.v.origin is None:
-            end = time.monotonic() + 3.0
-            self.command(mavlink.MAV_CMD_REQUEST_MESSAGE, (mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN, 0, 0, 0, 0, 0, 0),
-                         timeout=0.5, tries=1)
-            while self.v.origin is None and time.monotonic() < end:
-                self.pump(0.05)
-            if self.v.origin is None:
-                self.log("mission in a global frame but the vehicle sent no GPS_GLOBAL_ORIGIN: ignored", status=True)
-                return None
-        origin = LocalOrigin(*self.v.origin) if self.v.origin else LocalOrigin()
-        targets, radius = [], None
-        for it in items:
-            if it.command != mavlink.MAV_CMD_NAV_WAYPOINT:
-                continue
-            ne = item_to_local(it, origin)
-            if ne is None:
-                continue
-            targets.append(ne)
-            if radius is None and it.param2 > 0:
-                radius = float(it.param2)
-        m = Mission(targets, radius or 3.0, self.cfg.max_steps_per_target, source="vehicle")
-        if m.total == 0:
-            m.state = "idle"
+        from mapless.controller.mission_files import mission_from_items
+
+        try:  # seq 0 is the home (ArduPilot, QGC, MAVProxy), not a target; global items wait for HOME_POSITION
+            m = mission_from_items(items, "vehicle")
+        except UserError as exc:
+            self.log(f"the vehicle's mission is refused: {exc}", status=True, severity=mavlink.MAV_SEVERITY_WARNING)
+            return Mission()
+        m.max_steps_per_target = self.cfg.max_steps_per_target
+        if m.needs_home:
+            self.station.place(m)  # at the vehicle's HOME_POSITION now, or asked for and placed before flying
         return m
 
     # -- the loop ---------------------------------------------------------------------------
-    def _send_manual(self, surge: float, yaw: float) -> None:
-        from mapless.mavlink.link import mavlink
-
+    def _send_manual(self, surge: float, yaw: float, z: int = 500) -> None:
+        """The command: MANUAL_CONTROL, or with --command guided the GUIDED velocity setpoint."""
         x = int(max(-1000, min(1000, round(surge * 1000.0))))
         r = int(max(-1000, min(1000, round(yaw * 1000.0))))
         with self.batch:
             if self.cfg.lockstep and self.v.frame_ms is not None:
                 self.conn.mav.named_value_int_send(self.v.frame_ms & 0xFFFFFFFF, b"lockstep", int(self.v.frame_ms))
-            self.conn.mav.manual_control_send(self.cfg.target_system, x, 0, 500, r, 0)
+            if self.setpoints is not None:
+                self.setpoints.send(surge, yaw, int(self.clock_since_start() * 1000), time.monotonic())
+            else:
+                self.conn.mav.manual_control_send(self.cfg.target_system, x, 0, int(max(0, min(1000, z))), r, 0)
         self.last_cmd = (x, r)
         self.last_cmd_wall = time.monotonic()
 
@@ -579,7 +602,7 @@ class Controller:
 
         if self.mission.active and self.armed_by_us and not v.armed and v.heartbeat_wall is not None:
             self.log(self.mission.abort("the vehicle is disarmed"), status=True)
-        if self.mission.active and est is not None and not reasons:
+        if self.mission.active and est is not None and not reasons and self.station.flying:
             for text in self.mission.step(est[0], est[1]):
                 self.log(text, status=True)
                 if self.mission.active:
@@ -589,7 +612,7 @@ class Controller:
 
         surge = yaw = 0.0
         infer_s = 0.0
-        target = self.mission.current()
+        target = self.mission.current() if self.station.flying else None  # paused, or the pilot's: no policy
         if target is not None and est is not None and not reasons:
             if self.policy.recurrent and self.failsafe.engaged:
                 self.policy.reset_state()  # the first tick after a failsafe: from a zero state
@@ -623,8 +646,9 @@ class Controller:
             self._forget()  # after a failsafe: the estimate may have jumped
         if reasons:
             surge = yaw = 0.0
+        surge, yaw, z = self.station.command(surge, yaw)  # the pilot's while overriding, zero while paused
         t_s0 = time.perf_counter()
-        self._send_manual(surge, yaw)
+        self._send_manual(surge, yaw, z)
         send_s = time.perf_counter() - t_s0
         self._failsafe_events(events)
         work = time.perf_counter() - t_work0
@@ -647,9 +671,12 @@ class Controller:
         """Tell the vehicle which target we fly to now (it then watches for that one)."""
         from mapless.mavlink.link import mavlink
 
-        if self.v.mission_seq is not None and self.mission.source == "vehicle":
+        # `seq` is the target's index; past the last target there is no seq to send: the vehicle's
+        # own reach detection ends its mission
+        if self.v.mission_seq is not None and self.mission.source == "vehicle" and 0 <= seq < self.mission.total:
             self.conn.mav.command_long_send(self.cfg.target_system, self.cfg.target_component,
-                                            mavlink.MAV_CMD_DO_SET_MISSION_CURRENT, 0, seq, 0, 0, 0, 0, 0, 0)
+                                            mavlink.MAV_CMD_DO_SET_MISSION_CURRENT, 0, self.mission.seq_of(seq),
+                                            0, 0, 0, 0, 0, 0)
 
     def _prepare(self) -> bool:
         """Mission and arming; True when armed with an active mission."""
@@ -660,13 +687,15 @@ class Controller:
             m = self.download_mission()
             if m is not None:
                 self.need_download = False
-                if m.total:
+                if m.total and self.station.mission_arrived(m):  # flown now, else kept for AUTO (ground_station.py)
                     m.max_steps_per_target = m.max_steps_per_target or self.cfg.max_steps_per_target
                     self.mission = m
                     self._forget()  # a new mission
                     self.log(f"mission from the vehicle: {m.total} targets", status=True)
-                elif self.mission.state == "idle":
+                elif not m.total and self.mission.state == "idle":
                     self.log("the vehicle has no mission: waiting for one (upload it from the ground station)")
+        if self.mission.needs_home and not self.mission.done and not self.station.place(self.mission):
+            return False  # geographic targets wait for the vehicle's HOME_POSITION
         if not self.mission.active:
             return False
         if self.cfg.request_streams and not getattr(self, "_streams_requested", False):
@@ -675,7 +704,9 @@ class Controller:
                             (mavlink.MAVLINK_MSG_ID_DISTANCE_SENSOR, 4), (mavlink.MAVLINK_MSG_ID_SYSTEM_TIME, 2),
                             (mavlink.MAVLINK_MSG_ID_MISSION_CURRENT, 1)):
                 self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, (mid, 1e6 / hz, 0, 0, 0, 0, 0), timeout=0.3, tries=1)
-        if not self.armed_by_us or not self.v.armed:
+        if self.need_mode and self.v.mode == self._mode_number:
+            self.need_mode = False  # a ground station's AUTO / GUIDED found the vehicle in our mode
+        if not self.armed_by_us or not self.v.armed or self.need_mode:
             if time.monotonic() - self._last_arm_try < 5.0:
                 return False  # refused a moment ago: try again in a while, the loop keeps ticking
             self._last_arm_try = time.monotonic()
@@ -689,6 +720,7 @@ class Controller:
                 self.log(f"arm: {'no answer' if res is None else f'refused ({res})'}", status=True)
                 return False
             self.armed_by_us = True
+            self.need_mode = False
             self.v.armed = True
             self._forget()
             self.log(f"armed; flying {self.mission.total} targets from {self.mission.source or 'file'}", status=True)
@@ -790,12 +822,13 @@ class Controller:
                                  f"mission aborted ({self.mission.abort_reason}): thrust zero")
                     self.log(done_text, status=True)
                 last_state = self.mission.state
-            if self.mission.done and cfg.exit_when_done:
+            if self.mission.done and cfg.exit_when_done and self.mission.source != "guided":
                 return
             if cfg.max_time is not None and flying_since is not None and self.now() - flying_since >= cfg.max_time:
                 self.log(f"max time {cfg.max_time:.0f} s reached: stopping")
                 return
             if (not ready and self.mission.state == "idle" and not self.need_download and not self.mission_from_file
+                    and self.station.auto_mission is None
                     and time.monotonic() - self._last_download_try > 5.0):
                 self.need_download = True  # poll the vehicle for a new mission
 
@@ -817,6 +850,9 @@ class Controller:
                        "unsticks": self.router.unsticks, "tracks": self.router.tracks,
                        "tracked_ticks": self.router.tracked_ticks}
                       if self.router is not None else None),
+            "command": self.cfg.command,
+            "setpoints_sent": self.setpoints.sent if self.setpoints is not None else None,
+            "ground_station": self.station.summary(),
             "failsafe_engaged": self.failsafe.engaged_count,
             "failsafe_history": [{"t": t, "kind": k, "text": x} for t, k, x in self.failsafe.history],
             "events": self.events,
