@@ -4,7 +4,9 @@ output, the tidal-current source's equations, and refusals of bad input."""
 import math
 import platform
 import re
+import shutil
 import subprocess
+import zipfile
 
 import numpy as np
 import pytest
@@ -13,7 +15,7 @@ from mapless.cli import main
 from mapless.cosim.current import FMU_NAME
 from mapless.cosim.run import run_system
 from mapless.cosim.system import AUV, AUV_FMU, CONNECTIONS, LOGGED, TIDE, Commands, Tide, build_system
-from mapless.plant.fmu import FmuPlant
+from mapless.plant.fmu import WIN64_CC, FmuPlant
 from mapless.plant.scenario import load_scenario
 
 STEP = 0.5
@@ -172,6 +174,26 @@ def test_the_tide_binary_needs_no_glibc_newer_than_manylinux2014():
     assert max(versions) <= (2, 17), sorted(versions)  # hypot@GLIBC_2.35 made it 2.35
 
 
+@pytest.mark.skipif(shutil.which(WIN64_CC) is None, reason=f"needs the mingw-w64 cross compiler {WIN64_CC} "
+                    "(Debian: apt-get install gcc-mingw-w64-x86-64; .ci/run installs it where it can)")
+def test_the_win64_tide_exports_what_the_linux64_one_does(tmp_path):
+    """The win64 DLL (for OSP's cosim on Windows): the same 34 fmi2 functions as the linux64
+    binary that libcosim and fmpy run above, and nothing beyond Windows' own C runtime."""
+    from mapless.cosim.current import MODEL_IDENTIFIER, build_current_fmu, library_path
+
+    path = build_current_fmu(str(tmp_path / FMU_NAME), ("win64",))
+    member = f"binaries/win64/{MODEL_IDENTIFIER}.dll"
+    with zipfile.ZipFile(path) as z:
+        assert [n for n in z.namelist() if n.startswith("binaries/")] == [member]
+        z.extract(member, tmp_path)
+    dump = subprocess.run(["x86_64-w64-mingw32-objdump", "-p", str(tmp_path / member)],
+                          capture_output=True, text=True, check=True).stdout
+    exported = set(re.findall(r"\]\s+(fmi2\w+)\s*$", dump, flags=re.M))
+    linux = subprocess.run(["objdump", "-T", library_path()], capture_output=True, text=True, check=True).stdout
+    assert len(exported) == 34 and exported == set(re.findall(r"\s(fmi2\w+)\s*$", linux, flags=re.M))
+    assert {d.lower() for d in re.findall(r"DLL Name: (\S+)", dump)} <= {"kernel32.dll", "msvcrt.dll"}
+
+
 def test_cli_builds_and_runs(tmp_path, capsys):
     out = tmp_path / "sys"
     assert main(["cosim", "build", "--scenario", "multi-target", "--out", str(out), "--run", "5"]) == 0
@@ -188,6 +210,7 @@ def test_cli_builds_and_runs(tmp_path, capsys):
     (["build", "--scenario", "multi-target", "--tide-semi-minor", "0.5"], "--tide-semi-minor"),
     (["build", "--scenario", "multi-target", "--tide-period", "nan"], "--tide-period"),
     (["build", "--scenario", "multi-target", "--run", "-5"], "--run -5"),
+    (["build", "--scenario", "multi-target", "--platforms", "source"], "--platforms source"),
     (["build", "--scenario", "nowhere", "--run", "5"], "nowhere"),
     (["run", "{tmp}", "-d", "1"], "no OspSystemStructure.xml"),
 ])

@@ -11,14 +11,16 @@ import math
 def _build(args) -> int:
     from mapless.cosim.system import Commands, Tide, build_system
     from mapless.errors import UserError
+    from mapless.plant.fmu import parse_platforms
     from mapless.plant.scenario import load_scenario
 
     if args.run is not None and not (math.isfinite(args.run) and args.run > 0):
         raise UserError(f"--run {args.run}: must be a positive number of seconds")
     tide = Tide(semi_major=args.tide_semi_major, semi_minor=args.tide_semi_minor,
                 inclination_deg=args.tide_inclination_deg, phase_deg=args.tide_phase_deg, period=args.tide_period)
+    platforms = parse_platforms(args.platforms) if args.platforms else ("linux64",)
     folder = build_system(args.out, load_scenario(args.scenario), step=args.step, tide=tide,
-                          commands=Commands(surge=args.surge, yaw=args.yaw))
+                          commands=Commands(surge=args.surge, yaw=args.yaw), platforms=platforms)
     print(folder)
     if args.run is not None:
         return _report(folder, args.run, None)
@@ -77,6 +79,9 @@ def register(sub) -> None:
     b.add_argument("--tide-phase-deg", type=float, metavar="DEG", help="phase lag at t = 0 (FMU default 0)")
     b.add_argument("--tide-period", type=float, metavar="S",
                    help="tidal period (FMU default M2, 44714.164 s = 12.42 h)")
+    b.add_argument("--platforms", metavar="LIST",
+                   help="the FMUs' binaries, as for `mapless fmu`: linux64 (default), win64 (mingw-w64), and "
+                        "source for the AUV FMU; a folder with win64 runs in OSP's cosim on Windows")
     b.add_argument("--run", type=float, metavar="SECONDS", help="then run the folder this long (as `mapless cosim run`)")
     b.set_defaults(func=_build)
 

@@ -1,20 +1,24 @@
 """The tidal-current source: an FMI 2.0 co-simulation FMU whose model (a mean flow plus one
 tidal-current ellipse, docs/cosim.md Eq. (C1)-(C3)) is plain C in plant/envsrc, built by the
-package's CMake build beside the AUV core. The model description is generated from the C
-variable table, as the AUV's is.
+package's CMake build beside the AUV core (linux64) and, on request, cross-built for win64 with
+mingw-w64. The model description is generated from the C variable table, as the AUV's is.
 
     build_current_fmu("TidalCurrent.fmu")   # parameters: the system structure's initial values
 """
 from __future__ import annotations
 
 import ctypes
+import hashlib
 import importlib.util
 import os
 import shutil
+import subprocess
 import tempfile
 import zipfile
 from dataclasses import dataclass
 from functools import lru_cache
+from pathlib import Path
+from typing import Iterable
 from xml.sax.saxutils import quoteattr
 
 from mapless import __version__
@@ -23,6 +27,11 @@ from mapless.errors import UserError
 MODEL_IDENTIFIER = "mapless_tidal_current"
 MODEL_NAME = "mapless tidal current (mean flow + one tidal ellipse)"
 FMU_NAME = "TidalCurrent.fmu"
+ENVSRC = Path(__file__).resolve().parents[2] / "plant" / "envsrc"
+# in the order CMakeLists.txt hashes them into the GUID (TIDE_FILES), and the ones compiled
+TIDE_FILES = ("tidal_current.c", "tidal_current.h", "tidal_fmi2.c")
+TIDE_SOURCES = ("tidal_current.c", "tidal_fmi2.c")
+PLATFORMS = ("linux64", "win64")
 
 
 class _CVariable(ctypes.Structure):
@@ -132,8 +141,46 @@ def model_description() -> str:
     return "\n".join(lines)
 
 
-def build_current_fmu(out_path: str) -> str:
-    """Write the tidal-current FMU (its linux64 binary, docs/cosim.md as documentation)."""
+def sources_guid() -> str:
+    """The GUID CMakeLists.txt gives a build of the sources now in plant/envsrc (MD5 of TIDE_FILES)."""
+    h = hashlib.md5(b"".join((ENVSRC / f).read_bytes() for f in TIDE_FILES)).hexdigest()
+    return "{" + f"{h[:8]}-{h[8:12]}-{h[12:16]}-{h[16:20]}-{h[20:]}" + "}"
+
+
+def build_win64(out: Path) -> Path:
+    """Cross-compile plant/envsrc into the win64 DLL with mingw-w64, with the flags and compiler
+    the AUV FMU's win64 build uses (mapless.plant.fmu), and the GUID of the linux64 build."""
+    import fmpy
+
+    from mapless.plant.fmu import WIN64_CC, WIN64_CFLAGS
+
+    built = guid()
+    if not (ENVSRC / TIDE_FILES[0]).exists():
+        raise UserError(f"{ENVSRC}: the tidal-current sources are not in this install: win64 needs a source checkout")
+    if sources_guid() != built:
+        raise UserError(f"{ENVSRC}: the C sources changed since the tidal-current library was built "
+                        f"(GUID {sources_guid()} against {built}): rebuild it (make install) first")
+    if shutil.which(WIN64_CC) is None:
+        raise UserError(f"--platforms win64: the cross compiler {WIN64_CC} is not on PATH "
+                        "(Debian/Ubuntu: apt-get install gcc-mingw-w64-x86-64)")
+    headers = os.path.join(os.path.dirname(fmpy.__file__), "c-code")
+    cmd = [WIN64_CC, *WIN64_CFLAGS, f'-DTIDE_GUID="{built}"', "-I", str(ENVSRC), "-I", headers,
+           *[str(ENVSRC / f) for f in TIDE_SOURCES], "-o", str(out), "-lm"]
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    if r.returncode != 0:
+        last = r.stderr.strip().splitlines()[-1] if r.stderr.strip() else f"exit {r.returncode}"
+        raise UserError(f"{WIN64_CC} failed to build the tidal-current win64 binary: {last}")
+    return out
+
+
+def build_current_fmu(out_path: str, platforms: Iterable[str] = ("linux64",)) -> str:
+    """Write the tidal-current FMU with the binaries of `platforms` (linux64, win64) and
+    docs/cosim.md as its documentation."""
+    platforms = tuple(platforms)
+    unknown = [p for p in platforms if p not in PLATFORMS]
+    if unknown or not platforms:
+        raise UserError(f"tidal-current FMU: platforms {', '.join(unknown) or '(none)'}: it is built for "
+                        f"{' and '.join(PLATFORMS)}")
     xml = model_description()
     out_path = os.path.abspath(out_path)
     folder = os.path.dirname(out_path)
@@ -141,11 +188,15 @@ def build_current_fmu(out_path: str) -> str:
     fd, tmp_name = tempfile.mkstemp(dir=folder, suffix=".fmu.tmp")
     os.close(fd)
     try:
-        with zipfile.ZipFile(tmp_name, "w", zipfile.ZIP_DEFLATED) as z:
+        with tempfile.TemporaryDirectory() as work, zipfile.ZipFile(tmp_name, "w", zipfile.ZIP_DEFLATED) as z:
             z.writestr("modelDescription.xml", xml)
-            z.write(library_path(), f"binaries/linux64/{MODEL_IDENTIFIER}.so")
-            doc = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "docs", "cosim.md")
-            if os.path.exists(doc):
+            if "linux64" in platforms:
+                z.write(library_path(), f"binaries/linux64/{MODEL_IDENTIFIER}.so")
+            if "win64" in platforms:
+                dll = build_win64(Path(work) / f"{MODEL_IDENTIFIER}.dll")
+                z.write(dll, f"binaries/win64/{MODEL_IDENTIFIER}.dll")
+            doc = ENVSRC.parents[1] / "docs" / "cosim.md"
+            if doc.exists():
                 z.write(doc, "documentation/cosim.md")
         os.chmod(tmp_name, 0o644)
         shutil.move(tmp_name, out_path)

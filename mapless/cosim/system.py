@@ -159,13 +159,18 @@ def log_config() -> str:
 
 
 def build_system(out_dir: str | os.PathLike, scenario, commands: Commands, tide: Tide = Tide(),
-                 step: float | None = None) -> Path:
+                 step: float | None = None, platforms: tuple[str, ...] = ("linux64",)) -> Path:
     """Write the system folder; returns it. Refuses bad steps, commands and tide parameters.
-    The step defaults to the AUV FMU's DefaultExperiment step (the policy's control period)."""
-    from mapless.cosim.current import FMU_NAME, build_current_fmu
+    The step defaults to the AUV FMU's DefaultExperiment step (the policy's control period).
+    `platforms` are the AUV FMU's (mapless.plant.fmu); the tide FMU gets the binary ones."""
+    from mapless.cosim.current import FMU_NAME, PLATFORMS, build_current_fmu
     from mapless.plant.fmu import DEFAULT_STEP, build_fmu
 
     step = DEFAULT_STEP if step is None else step
+    tide_platforms = tuple(p for p in platforms if p in PLATFORMS)
+    if not tide_platforms:
+        raise UserError(f"--platforms {','.join(platforms)}: the tidal-current FMU needs a binary too "
+                        f"({' or '.join(PLATFORMS)}); it has no source build")
 
     check_step(step)
     check_commands(commands)
@@ -173,9 +178,10 @@ def build_system(out_dir: str | os.PathLike, scenario, commands: Commands, tide:
     if out.exists() and not out.is_dir():
         raise UserError(f"--out {out}: exists and is not a folder")
     out.mkdir(parents=True, exist_ok=True)
-    build_fmu(str(out / AUV_FMU), scenario)
-    tide_fmu = build_current_fmu(str(out / FMU_NAME))
-    check_tide(tide_fmu, tide.parameters(scenario))
+    build_fmu(str(out / AUV_FMU), scenario, platforms=platforms)
+    tide_fmu = build_current_fmu(str(out / FMU_NAME), tide_platforms)
+    if "linux64" in tide_platforms:  # a binary this machine loads
+        check_tide(tide_fmu, tide.parameters(scenario))
     (out / STRUCTURE_FILE).write_text(system_structure(scenario, step, tide, commands, FMU_NAME))
     (out / LOG_CONFIG_FILE).write_text(log_config())
     return out
