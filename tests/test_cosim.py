@@ -7,6 +7,7 @@ import re
 import shutil
 import subprocess
 import zipfile
+import xml.etree.ElementTree as ET
 
 import numpy as np
 import pytest
@@ -14,7 +15,8 @@ import pytest
 from mapless.cli import main
 from mapless.cosim.current import FMU_NAME
 from mapless.cosim.run import run_system
-from mapless.cosim.system import AUV, AUV_FMU, CONNECTIONS, LOGGED, TIDE, Commands, Tide, build_system
+from mapless.cosim.system import (AUV, AUV_FMU, CONNECTIONS, LOGGED, OSP_NAMESPACE, TIDE, Commands, Tide,
+                                  build_system)
 from mapless.plant.fmu import WIN64_CC, FmuPlant
 from mapless.plant.scenario import load_scenario
 
@@ -64,9 +66,26 @@ def fmpy_jacobi(system, scenario, steps):
     return as_arrays(rows_auv), as_arrays(rows_tide)
 
 
-def test_the_folder_is_what_cosim_run_reads(system):
+def test_the_folder_is_what_cosim_run_reads(system, scenario):
     names = sorted(p.name for p in system.iterdir())
     assert names == sorted(["OspSystemStructure.xml", "LogConfig.xml", AUV_FMU, FMU_NAME])
+    ns = {"osp": OSP_NAMESPACE}
+    root = ET.parse(system / "OspSystemStructure.xml").getroot()
+    initial = {(sim.get("name"), v.get("variable")): float(v.find("osp:Real", ns).get("value"))
+               for sim in root.iterfind("osp:Simulators/osp:Simulator", ns)
+               for v in sim.iterfind("osp:InitialValues/osp:InitialValue", ns)}
+    target_n, target_e = scenario.target_points[0]
+    assert initial == {
+        (AUV, "surge_cmd"): 0.6, (AUV, "yaw_cmd"): 0.05, (AUV, "target_north"): target_n,
+        (AUV, "target_east"): target_e, (AUV, "target_radius"): scenario.target_radius,
+        (TIDE, "mean_north"): scenario.current_north, (TIDE, "mean_east"): scenario.current_east,
+        (TIDE, "semi_major"): 0.3, (TIDE, "semi_minor"): 0.1, (TIDE, "inclination_deg"): 30.0,
+        (TIDE, "phase_deg"): 20.0, (TIDE, "period"): 240.0}
+    connections = [tuple((v.get("simulator"), v.get("name")) for v in c.iterfind("osp:Variable", ns))
+                   for c in root.iterfind("osp:Connections/osp:VariableConnection", ns)]
+    assert connections == [((TIDE, "current_north"), (AUV, "current_north")),
+                           ((TIDE, "current_east"), (AUV, "current_east"))]
+    assert float(root.find("osp:BaseStepSize", ns).text) == STEP
 
 
 def test_libcosim_matches_fmpy_bit_for_bit(system, scenario, cosim):
