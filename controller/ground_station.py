@@ -265,11 +265,14 @@ class GroundStation:
                                             M.MAV_CMD_REQUEST_MESSAGE, 0, M.MAVLINK_MSG_ID_HOME_POSITION,
                                             0, 0, 0, 0, 0, 0)
             return False
+        name = "the vehicle's mission" if m.source == "vehicle" else f"mission {m.source}"
         problem = m.localise(ctrl.v.home)
         if problem:
-            ctrl.log(m.abort(f"mission {m.source}: {problem}"), status=True, severity=M.MAV_SEVERITY_CRITICAL)
+            text = m.abort(f"{name}: {problem}")
+            if text:
+                ctrl.log(text, status=True, severity=M.MAV_SEVERITY_CRITICAL)
             return False
-        ctrl.log(f"mission {m.source}: {m.total} waypoints placed at the vehicle's home "
+        ctrl.log(f"{name}: {m.total} waypoints placed at the vehicle's home "
                  f"({ctrl.v.home.lat:.7f}, {ctrl.v.home.lon:.7f})")
         return True
 

@@ -172,3 +172,31 @@ def test_home_from_home_position():
     msg.x = float("nan")
     assert Home.from_message(msg) is None
     assert Mission([(1.0, 2.0)]).seq_of(0) == 0  # no seqs: the index is the seq
+
+
+def test_controller_flies_a_qgc_plan_placed_at_the_vehicles_home(tmp_path):
+    """`mapless controller --mission survey.plan` against a plant-server: the plan's latitudes and
+    longitudes are placed through the vehicle's HOME_POSITION and flown."""
+    import os
+
+    import numpy as np
+
+    sys.path.insert(0, os.path.dirname(__file__))
+    from gcs_session import Session, geo, open_water
+    from test_controller_support import save, steer_model
+
+    pts = [(95.0, 125.0), (105.0, 145.0)]
+    plan = tmp_path / "survey.plan"
+    plan.write_text(json.dumps(_plan([_simple(i, *geo(n, e)) for i, (n, e) in enumerate(pts)],
+                                     home=(47.0, 8.0, 0.0))))  # a planned home elsewhere: the vehicle's is used
+    steer = save(steer_model(), tmp_path / "steer.onnx")
+    scn = open_water(tmp_path, [[90.0, 300.0]])
+    with Session(tmp_path, scn, steer, controller_extra=["--mission", str(plan)], server_extra=["--no-mission"]) as s:
+        s.ctrl.wait(120)
+        summary = s.controller_summary()
+        p = s.plant_result()
+    assert summary["mission_state"] == "complete" and summary["targets_reached_estimate"] == 2, summary["events"][-5:]
+    assert any("2 waypoints placed at the vehicle's home" in e["text"] for e in summary["events"])
+    n, e = np.asarray(p["trajectory"]["north"]), np.asarray(p["trajectory"]["east"])
+    for tn, te in pts:
+        assert np.min(np.hypot(n - tn, e - te)) < 3.5
