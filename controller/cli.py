@@ -4,21 +4,26 @@ Never imports torch: the vehicle install is `pip install mapless` (no [train] ex
 """
 from __future__ import annotations
 
+from mapless.cli_types import int_in, mavlink_id, positive_float, positive_int
+
+# DISTANCE_SENSOR.id is a uint8 and the ten sonars take ten consecutive ids from the base
+_sonar_id_base = int_in(0, 255 - 9, what="a DISTANCE_SENSOR id")
+
 
 def add_controller_arguments(p) -> None:
     p.add_argument("--connect", required=True, metavar="URL",
                    help="the autopilot: udpin:0.0.0.0:14551, udpout:HOST:PORT, tcp:HOST:PORT, /dev/ttyACM0:115200")
-    p.add_argument("--baud", type=int, help="serial baud rate (or write it in the URL: /dev/ttyAMA0:921600)")
+    p.add_argument("--baud", type=positive_int, help="serial baud rate (or write it in the URL: /dev/ttyAMA0:921600)")
     p.add_argument("--policy", metavar="FILE.onnx", help="ONNX policy (default: the shipped controller/policies/default.onnx)")
     p.add_argument("--mission", metavar="FILE",
                    help="targets: a JSON file {\"targets\": [[north, east], ...], \"radius\": 3}, a QGroundControl "
                         ".plan, a QGC WPL 110 .waypoints file or a scenario (name or .toml); default: download "
                         "the vehicle's mission")
-    p.add_argument("--rate", type=float, default=2.0, metavar="HZ", help="control rate (default 2 Hz, the policy's 0.5 s)")
-    p.add_argument("--sysid", type=int, default=255, help="our system id (ArduSub's SYSID_MYGCS, default 255)")
-    p.add_argument("--compid", type=int, default=191, help="our component id (default 191, onboard computer)")
-    p.add_argument("--target-system", type=int, default=1)
-    p.add_argument("--target-component", type=int, default=1)
+    p.add_argument("--rate", type=positive_float, default=2.0, metavar="HZ", help="control rate (default 2 Hz, the policy's 0.5 s)")
+    p.add_argument("--sysid", type=mavlink_id, default=255, help="our system id (ArduSub's SYSID_MYGCS, default 255)")
+    p.add_argument("--compid", type=mavlink_id, default=191, help="our component id (default 191, onboard computer)")
+    p.add_argument("--target-system", type=mavlink_id, default=1)
+    p.add_argument("--target-component", type=mavlink_id, default=1)
     p.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing: 64 hex digits or a passphrase")
     p.add_argument("--gcs", metavar="URL", help="forward telemetry and our status to a ground station, "
                    "e.g. udpout:127.0.0.1:14550")
@@ -27,14 +32,14 @@ def add_controller_arguments(p) -> None:
     p.add_argument("--json", dest="json_out", metavar="OUT.json", help="write the run's summary")
     p.add_argument("--timing-csv", metavar="FILE.csv", help="per-tick timing (jitter, sensor age, filter, "
                    "inference, send) of the run")
-    p.add_argument("--sensor-timeout", type=float, default=1.5, metavar="S")
-    p.add_argument("--link-timeout", type=float, default=1.0, metavar="S")
-    p.add_argument("--max-steps-per-target", type=int, metavar="N", help="abort when a target takes more ticks")
-    p.add_argument("--max-time", type=float, metavar="S", help="stop after flying this long")
+    p.add_argument("--sensor-timeout", type=positive_float, default=1.5, metavar="S")
+    p.add_argument("--link-timeout", type=positive_float, default=1.0, metavar="S")
+    p.add_argument("--max-steps-per-target", type=positive_int, metavar="N", help="abort when a target takes more ticks")
+    p.add_argument("--max-time", type=positive_float, metavar="S", help="stop after flying this long")
     p.add_argument("--exit-when-done", action="store_true", help="exit (disarmed) when the mission is complete or aborted")
     p.add_argument("--lockstep", action="store_true",
                    help="SITL only: tick on the simulated vehicle's frames instead of the clock")
-    p.add_argument("--heartbeat-wait", type=float, default=30.0, metavar="S")
+    p.add_argument("--heartbeat-wait", type=positive_float, default=30.0, metavar="S")
     p.add_argument("--no-collision-abort", action="store_true", help="keep flying when the vehicle reports a collision")
     p.add_argument("--mode", default=None, choices=["MANUAL", "ALT_HOLD", "STABILIZE"],
                    help="ArduSub mode to fly in with --command manual (default MANUAL; ALT_HOLD: the autopilot "
@@ -49,7 +54,7 @@ def add_controller_arguments(p) -> None:
     p.add_argument("--override-timeout", type=float, default=3.0, metavar="S",
                    help="a pilot override (RC_CHANNELS_OVERRIDE) hands back after this long without pilot input "
                         "(default 3, ArduPilot's RC_OVERRIDE_TIME)")
-    p.add_argument("--sonar-id-base", type=int, default=1, metavar="N",
+    p.add_argument("--sonar-id-base", type=_sonar_id_base, default=1, metavar="N",
                    help="DISTANCE_SENSOR id of sonar 1 (default 1, the plant-server; ArduSub's rangefinder instances: 0)")
     p.add_argument("--no-stream-requests", action="store_true",
                    help="do not ask the autopilot for ATTITUDE/LOCAL_POSITION_NED/DISTANCE_SENSOR rates")
@@ -68,8 +73,6 @@ def config_from_args(args):
     from mapless.controller.runtime import ControllerConfig
     from mapless.errors import UserError
 
-    if not args.rate > 0:
-        raise UserError(f"--rate {args.rate}: must be positive")
     from mapless.controller.routing import parse_settings
 
     if args.command_kind == "guided" and args.mode:
@@ -115,15 +118,31 @@ def _run(args) -> int:
     return 0 if summary["mission_state"] in ("complete", "idle") or args.max_time else 1
 
 
+def _reading(surge: float, yaw: float) -> str:
+    """An action in words: surge in [-0.2, 1] (-0.2 is full astern), yaw in [-1, 1] (+ to starboard)."""
+    thrust = ("full ahead" if surge >= 0.95 else "ahead" if surge > 0.05 else "full astern" if surge <= -0.19
+              else "astern" if surge < -0.05 else "no thrust")
+    turn = "straight" if abs(yaw) < 0.1 else ("hard " if abs(yaw) >= 0.9 else "") + ("to starboard" if yaw > 0 else "to port")
+    return f"{thrust}, {turn}"
+
+
 def _check(args) -> int:
-    from mapless.controller.policy import load_policy, probe_observations
+    from mapless.controller.contract import ACTION_HIGH, ACTION_LOW
+    from mapless.controller.policy import load_policy, probe_observations, probe_situations
 
     policy = load_policy(args.policy)
-    import numpy as np
-
-    a = policy.act_batch(probe_observations(8))
-    print(f"ok: {policy.describe()}; probe actions surge {np.min(a[:, 0]):.2f}..{np.max(a[:, 0]):.2f}, "
-          f"yaw {np.min(a[:, 1]):.2f}..{np.max(a[:, 1]):.2f}")
+    batch = "batch fixed at 1 (run one observation at a time, as onboard)" if policy.batch_one else "any batch size"
+    print(f"ok: {policy.describe()}")
+    print(f"actions inside the contract's ranges on {len(probe_observations())} probe observations; {batch}")
+    speed = 0.5
+    situations = probe_situations(speed)
+    actions = policy.act_batch([obs for _, obs in situations])
+    width = max(len(name) for name, _ in situations)
+    (s_lo, y_lo), (s_hi, y_hi) = ACTION_LOW, ACTION_HIGH
+    print(f"its action, moving ahead at {speed:g} m/s (surge {s_lo:g}..{s_hi:g}, yaw {y_lo:g}..{y_hi:g}, "
+          "+ to starboard):")
+    for (name, _), (surge, yaw) in zip(situations, actions):
+        print(f"  {name:<{width}}  surge {surge:+.2f}  yaw {yaw:+.2f}  {_reading(float(surge), float(yaw))}")
     return 0
 
 
@@ -179,7 +198,7 @@ def register(sub) -> None:
     h = sub.add_parser("controller-health", help="check a running controller through its --gcs telemetry")
     h.add_argument("--listen", default="udpin:127.0.0.1:14550", metavar="URL",
                    help="where the controller's --gcs sends (default udpin:127.0.0.1:14550)")
-    h.add_argument("--rate", type=float, default=2.0, help="the loop rate expected (Hz)")
-    h.add_argument("--sysid", type=int, default=255, help="the controller's system id")
-    h.add_argument("--timeout", type=float, default=5.0, metavar="S")
+    h.add_argument("--rate", type=positive_float, default=2.0, help="the loop rate expected (Hz)")
+    h.add_argument("--sysid", type=mavlink_id, default=255, help="the controller's system id")
+    h.add_argument("--timeout", type=positive_float, default=5.0, metavar="S")
     h.set_defaults(func=_health)

@@ -10,6 +10,7 @@ onnxruntime only: the onboard runtime needs neither torch nor the onnx package.
 """
 from __future__ import annotations
 
+import math
 import os
 import time
 from pathlib import Path
@@ -17,7 +18,8 @@ from pathlib import Path
 import numpy as np
 
 from mapless.controller.contract import (ACTION_DIM, ACTION_HIGH, ACTION_LOW, N_SONARS, OBS_DIM, ONNX_INPUT_NAME,
-                                         ONNX_METADATA, ONNX_OUTPUT_NAME, SONAR_RANGE_M)
+                                         ONNX_METADATA, ONNX_OUTPUT_NAME, SONAR_BEARING_DEG, SONAR_CONE_DEG,
+                                         SONAR_RANGE_M)
 from mapless.errors import UserError
 
 DEFAULT_POLICY = Path(__file__).resolve().parent / "policies" / "default.onnx"
@@ -48,6 +50,42 @@ def probe_observations(n: int = 64, seed: int = 0) -> np.ndarray:
     return obs
 
 
+def _wall_ranges(distance_m: float, bearing_deg: float) -> np.ndarray:
+    """The ten ranges to a straight wall `distance_m` away, square to `bearing_deg` from the bow:
+    a cone of half-width w at bearing b first meets it at the offset max(0, |b - bearing| - w),
+    range distance / cos(offset), no return (the full range) once that reaches 90 deg."""
+    half = SONAR_CONE_DEG / 2
+    ranges = np.full(N_SONARS, SONAR_RANGE_M)
+    for i, b in enumerate(SONAR_BEARING_DEG):
+        off = math.radians(max(0.0, abs(b - bearing_deg) - half))
+        if off < math.pi / 2:
+            ranges[i] = min(SONAR_RANGE_M, distance_m / math.cos(off))
+    return ranges
+
+
+def probe_situations(speed: float = 0.5) -> list[tuple[str, np.ndarray]]:
+    """Named observations that say what a policy does (`mapless check-policy` prints its action
+    in each): the target ahead, astern, to port, to starboard and close, a wall ahead and beside;
+    the vehicle moving ahead at `speed` m/s, no sway or yaw rate."""
+    clear = np.full(N_SONARS, SONAR_RANGE_M)
+    cases = [
+        ("open water, target 50 m ahead", clear, 50.0, 0.0),
+        ("open water, target 50 m astern", clear, -50.0, 0.0),
+        ("open water, target 50 m to port", clear, 0.0, -50.0),
+        ("open water, target 50 m to starboard", clear, 0.0, 50.0),
+        ("open water, target 5 m ahead", clear, 5.0, 0.0),
+        ("wall 4 m ahead, target 50 m beyond it", _wall_ranges(4.0, 0.0), 50.0, 0.0),
+        ("wall 3 m to port, target 50 m ahead", _wall_ranges(3.0, -90.0), 50.0, 0.0),
+        ("wall 3 m to starboard, target 50 m ahead", _wall_ranges(3.0, 90.0), 50.0, 0.0),
+    ]
+    out = []
+    for name, sonar, x, y in cases:
+        obs = np.zeros(OBS_DIM, dtype=np.float32)
+        obs[:N_SONARS], obs[10], obs[11], obs[12] = sonar, x, y, speed
+        out.append((name, obs))
+    return out
+
+
 class Policy:
     """A checked ONNX policy: act(obs (15,)) -> action (2,) float32, clipped by the graph.
 
@@ -58,10 +96,11 @@ class Policy:
     controller does so at mission start and when a failsafe engages or clears).
     """
 
-    def __init__(self, path, session, metadata: dict, state_pairs=()):
+    def __init__(self, path, session, metadata: dict, state_pairs=(), batch_one: bool = False):
         self.path = str(path)
         self.session = session
         self.metadata = metadata
+        self.batch_one = batch_one  # the graph's batch is fixed at 1: one observation per run, as onboard
         self._buf = np.zeros((1, OBS_DIM), dtype=np.float32)
         self.last_inference_s = 0.0
         self.state_pairs = list(state_pairs)  # (input name, output name, shape)
@@ -88,7 +127,7 @@ class Policy:
 
     def act_batch(self, obs) -> np.ndarray:
         obs = np.asarray(obs, dtype=np.float32)
-        if self.state_pairs:  # one vehicle at a time, the state carried along
+        if self.state_pairs or self.batch_one:  # one vehicle at a time (a recurrent state carried along)
             self.reset_state()
             out = np.stack([self.act(o) for o in obs])
             self.reset_state()
@@ -101,6 +140,12 @@ class Policy:
         if self.recurrent:
             info = (info + ", " if info else "") + "recurrent: " + ", ".join(f"{i}{list(sh)}" for i, _, sh in self.state_pairs)
         return f"{self.path} (contract {self.metadata.get('mapless.contract')}{', ' + info if info else ''})"
+
+
+def _runtime_message(exc: Exception) -> str:
+    """onnxruntime's message on one line, whole (its details follow on later lines)."""
+    text = " ".join(str(exc).split())
+    return (text[:600] + " ...") if len(text) > 600 else (text or type(exc).__name__)
 
 
 def _state_pairs(name: str, extra_in, extra_out) -> list:
@@ -142,8 +187,7 @@ def load_policy(path=None, intra_threads: int = 1) -> Policy:
     try:
         session = ort.InferenceSession(name, sess_options=opts, providers=["CPUExecutionProvider"])
     except Exception as exc:  # onnxruntime raises its own exception types
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise PolicyError(f"policy {name}: not a valid ONNX model ({first[:300]})") from None
+        raise PolicyError(f"policy {name}: not a valid ONNX model ({_runtime_message(exc)})") from None
 
     inputs, outputs = session.get_inputs(), session.get_outputs()
     if not any(i.name == ONNX_INPUT_NAME for i in inputs):
@@ -159,7 +203,8 @@ def load_policy(path=None, intra_threads: int = 1) -> Policy:
     for what, arg, want in (("input", inp, OBS_DIM), ("output", out, ACTION_DIM)):
         shape = list(arg.shape)
         if len(shape) != 2 or not _dim_ok(shape[0], 1) or shape[1] != want:
-            raise PolicyError(f"policy {name}: {what} '{arg.name}' has shape {shape}, expected [batch, {want}]")
+            raise PolicyError(f"policy {name}: {what} '{arg.name}' has shape {shape}, expected [batch, {want}] "
+                              "(batch symbolic, or 1 as onboard)")
         if arg.type != "tensor(float)":
             raise PolicyError(f"policy {name}: {what} '{arg.name}' is {arg.type}, expected tensor(float) (float32)")
 
@@ -167,18 +212,19 @@ def load_policy(path=None, intra_threads: int = 1) -> Policy:
     missing = [k for k in ONNX_METADATA if k not in metadata]
     if missing:
         raise PolicyError(f"policy {name}: metadata key(s) {', '.join(missing)} missing: not a mapless policy "
-                          "(export it with `mapless train export`)")
+                          "(export it with `mapless export RUN --out FILE.onnx`)")
     wrong = [k for k, v in ONNX_METADATA.items() if k not in ("mapless.control_period_s",) and metadata[k] != v]
     if wrong:
         k = wrong[0]
         raise PolicyError(f"policy {name}: metadata {k} = '{metadata[k]}', this controller expects '{ONNX_METADATA[k]}'")
 
-    policy = Policy(path, session, metadata, pairs)
+    batch_one = isinstance(inp.shape[0], int) or isinstance(out.shape[0], int)  # fixed at 1 by the check above
+    policy = Policy(path, session, metadata, pairs, batch_one=batch_one)
     try:
         probe = probe_observations()
         actions = np.asarray(policy.act_batch(probe))
     except Exception as exc:
-        raise PolicyError(f"policy {name}: inference failed on a probe batch ({str(exc).splitlines()[0][:300]})") from None
+        raise PolicyError(f"policy {name}: inference failed on the probe observations ({_runtime_message(exc)})") from None
     if actions.shape != (len(probe), ACTION_DIM):
         raise PolicyError(f"policy {name}: a batch of {len(probe)} observations gave actions of shape "
                           f"{list(actions.shape)}, expected [{len(probe)}, {ACTION_DIM}]")

@@ -8,30 +8,32 @@
 """
 from __future__ import annotations
 
+from mapless.cli_types import positive_float, positive_int, seed
+
 
 def add_arguments(p) -> None:
     p.add_argument("--scenario", default="single-target", metavar="NAME_OR_FILE",
                    help="a scenario with fixed targets (default single-target)")
     p.add_argument("--link", choices=("serial", "udp"), default="serial",
                    help="serial: a pseudo-terminal pair at --baud (as a UART); udp: datagrams on loopback")
-    p.add_argument("--baud", type=int, default=57600, help="serial baud rate (default 57600: 5760 bytes/s)")
+    p.add_argument("--baud", type=positive_int, default=57600, help="serial baud rate (default 57600: 5760 bytes/s)")
     p.add_argument("--impair", metavar="SPEC", default="",
                    help="loss=P,delay=S,jitter=S,reorder=P,corrupt=P_PER_BYTE,outage=START:DURATION,seed=N; "
                         "down.KEY or up.KEY for one direction")
-    p.add_argument("--seed", type=int, default=0, help="the impairments' seed (default 0)")
-    p.add_argument("--duration", type=float, metavar="S", help="fly this many seconds (default: until the mission ends)")
+    p.add_argument("--seed", type=seed, default=0, help="the impairments' seed (default 0)")
+    p.add_argument("--duration", type=positive_float, metavar="S", help="fly this many seconds (default: until the mission ends)")
     p.add_argument("--policy", metavar="FILE.onnx", help="default: the shipped controller/policies/default.onnx")
-    p.add_argument("--rate", type=float, default=2.0, metavar="HZ", help="control rate (default 2)")
-    p.add_argument("--telemetry-period", type=float, default=0.1, metavar="S", help="the plant's real-time step")
+    p.add_argument("--rate", type=positive_float, default=2.0, metavar="HZ", help="control rate (default 2)")
+    p.add_argument("--telemetry-period", type=positive_float, default=0.1, metavar="S", help="the plant's real-time step")
     p.add_argument("--signing-key", metavar="FILE", help="sign the link on both ends")
     p.add_argument("--out", default="out/hil", help="directory for timing.csv, latency.png, logs (default out/hil)")
     p.add_argument("--json", dest="json_out", metavar="OUT.json")
-    p.add_argument("--timeout", type=float, metavar="S", help="wall-clock limit of the whole run")
+    p.add_argument("--timeout", type=positive_float, metavar="S", help="wall-clock limit of the whole run")
     p.add_argument("--no-plot", action="store_true")
     p.add_argument("--quiet", action="store_true")
     p.add_argument("--budget", action="store_true", help="show the telemetry budget at --baud and exit")
     p.add_argument("--signing", action="store_true", help="--budget: with MAVLink 2 signatures (13 bytes a frame)")
-    p.add_argument("--fuzz", type=int, metavar="N", help="fuzz both ends' parsers with N frames and exit")
+    p.add_argument("--fuzz", type=positive_int, metavar="N", help="fuzz both ends' parsers with N frames and exit")
 
 
 def _main(args) -> int:
@@ -40,13 +42,9 @@ def _main(args) -> int:
 
     from mapless.errors import UserError
 
-    if args.baud is not None and args.baud <= 0:
-        raise UserError(f"--baud {args.baud}: must be a positive number of baud")
     if args.budget:
         from mapless.hil.budget import budget, format_budget
 
-        if not args.telemetry_period > 0:
-            raise UserError(f"--telemetry-period {args.telemetry_period}: must be positive")
         b = budget(args.baud, signed=args.signing, telemetry_period=args.telemetry_period, control_rate=args.rate)
         print(format_budget(b))
         if args.json_out:
@@ -56,8 +54,6 @@ def _main(args) -> int:
     if args.fuzz is not None:
         from mapless.hil.fuzz import format_fuzz, fuzz, signing_lockout_check
 
-        if args.fuzz <= 0:
-            raise UserError(f"--fuzz {args.fuzz}: must be a positive number of frames")
         r = fuzz(args.fuzz, seed=args.seed)
         r["signing_lockout"] = signing_lockout_check()
         print(format_fuzz(r))
@@ -71,8 +67,6 @@ def _main(args) -> int:
     from mapless.hil.impair import LinkImpairment
     from mapless.hil.run import HilConfig, run_hil
 
-    if not args.rate > 0:
-        raise UserError(f"--rate {args.rate}: must be positive")
     impair = LinkImpairment.parse(args.impair, seed=args.seed)
     if args.policy and not Path(args.policy).exists():
         raise UserError(f"--policy {args.policy}: no such file")

@@ -6,6 +6,7 @@ import argparse
 import importlib
 import sys
 
+from mapless.cli_types import OneLineParser
 from mapless.errors import UserError
 
 # Modules that define register(subparsers); each adds its subcommands.
@@ -24,7 +25,7 @@ COMMAND_MODULES = (
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="mapless", description="Mapless motion planning for an underactuated AUV.")
+    parser = OneLineParser(prog="mapless", description="Mapless motion planning for an underactuated AUV.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMAND_MODULES:
         try:

@@ -11,6 +11,7 @@ import re
 import sys
 from pathlib import Path
 
+from mapless.cli_types import seed
 from mapless.errors import UserError
 
 
@@ -46,7 +47,7 @@ def register(sub) -> None:
     p.add_argument("--episodes-per-family", metavar="N", default=None,
                    help="--suite: episodes per world family and controller, spread over its worlds (default 200)")
     p.add_argument("--no-default-policy", action="store_true", help="--suite: leave the shipped policy out")
-    p.add_argument("--seed", type=int, default=0, help="seed of the episodes' jitter, targets and sensor noise (default 0)")
+    p.add_argument("--seed", type=seed, default=0, help="seed of the episodes' jitter, targets and sensor noise (default 0)")
     p.add_argument("--current", metavar="NORTH,EAST", help="constant current in m/s, e.g. -0.25,0 (default: the scenario's)")
     p.add_argument("--json", metavar="OUT.json", help="write the summary and every episode as JSON")
     p.add_argument("--workers", type=_positive_int, default=None, help="worker processes (default: all cores)")
@@ -70,7 +71,7 @@ def register(sub) -> None:
     )
     r.add_argument("--out", required=True, help="output directory, e.g. report/")
     r.add_argument("--episodes", type=_positive_int, default=1000, help="episodes per table cell (default 1000, the paper's)")
-    r.add_argument("--seed", type=int, default=0, help="seed (default 0)")
+    r.add_argument("--seed", type=seed, default=0, help="seed (default 0)")
     r.add_argument("--policies", metavar="DIR", help="directory with model1.onnx .. model4.onnx and their training CSVs "
                    "(default: controller/policies/curricula, the shipped ones; the shipped default policy is always added)")
     r.add_argument("--planner", default="vfh", help="reactive baseline(s), comma-separated (default vfh; e.g. vfh,apf)")

@@ -1,6 +1,12 @@
 """`mapless plant-server` (the FMU plant as a MAVLink vehicle) and `mapless sitl`."""
 from __future__ import annotations
 
+from mapless.cli_types import (accept_negative_pairs, current_pair, float_in, mavlink_id, nonnegative_float,
+                                positive_float, seed)
+
+# ArduSub's FS_PILOT_TIMEOUT range (s)
+_pilot_timeout = float_in(0.1, 3.0, unit="s")
+
 
 def _plant_server(args) -> int:
     from mapless.mavlink import link
@@ -9,8 +15,7 @@ def _plant_server(args) -> int:
 
     scenario = load_scenario(args.scenario)
     if args.current:
-        n, e = (float(x) for x in args.current.split(","))
-        scenario = scenario.with_current(n, e)
+        scenario = scenario.with_current(*args.current)
     noise = {}
     for name in ("ins_pos_std", "ins_psi_std", "ins_vel_std", "ins_r_std"):
         val = getattr(args, name)
@@ -56,24 +61,26 @@ def register(sub) -> None:
     p.add_argument("--connect", default="udpout:127.0.0.1:14551", metavar="URL",
                    help="where the controller is (default udpout:127.0.0.1:14551)")
     p.add_argument("--realtime", action="store_true", help="run on the clock (default: lockstep with the controller)")
-    p.add_argument("--step", type=float, default=0.5, help="lockstep: simulated seconds per command (default 0.5)")
-    p.add_argument("--telemetry-period", type=float, default=0.1, help="real time: plant step (default 0.1 s)")
-    p.add_argument("--sysid", type=int, default=1)
-    p.add_argument("--gcs-sysid", type=int, default=255, help="SYSID_MYGCS: MANUAL_CONTROL only from it")
+    p.add_argument("--step", type=positive_float, default=0.5, help="lockstep: simulated seconds per command (default 0.5)")
+    p.add_argument("--telemetry-period", type=positive_float, default=0.1, help="real time: plant step (default 0.1 s)")
+    p.add_argument("--sysid", type=mavlink_id, default=1)
+    p.add_argument("--gcs-sysid", type=mavlink_id, default=255, help="SYSID_MYGCS: MANUAL_CONTROL only from it")
     p.add_argument("--origin", metavar="LAT,LON[,ALT]", help="geographic position of north=0, east=0")
     p.add_argument("--signing-key", metavar="FILE")
-    p.add_argument("--pilot-timeout", type=float, default=1.5, help="s without MANUAL_CONTROL -> thrust zero")
+    p.add_argument("--pilot-timeout", type=_pilot_timeout, default=1.5,
+                   help="s without MANUAL_CONTROL -> thrust zero (0.1 to 3, as ArduSub's FS_PILOT_TIMEOUT)")
     p.add_argument("--no-mission", action="store_true", help="start without the scenario's targets as the mission")
-    p.add_argument("--current", metavar="N,E", help="water current (m/s), overrides the scenario's")
+    p.add_argument("--current", type=current_pair, metavar="N,E", help="water current (m/s), overrides the scenario's")
     for name, unit in (("ins_pos_std", "m"), ("ins_psi_std", "rad"), ("ins_vel_std", "m/s"), ("ins_r_std", "rad/s")):
-        p.add_argument("--" + name.replace("_", "-"), dest=name, type=float, metavar=unit.upper())
-    p.add_argument("--seed", type=int)
+        p.add_argument("--" + name.replace("_", "-"), dest=name, type=nonnegative_float, metavar=unit.upper())
+    p.add_argument("--seed", type=seed)
     p.add_argument("--result-json", metavar="FILE", help="ground truth of the run (trajectory, reached, collided)")
     p.add_argument("--exit-on-disarm", action="store_true")
-    p.add_argument("--max-time", type=float, metavar="S", help="simulated seconds, then exit")
-    p.add_argument("--idle-timeout", type=float, metavar="S", help="exit after S wall seconds without a message")
+    p.add_argument("--max-time", type=positive_float, metavar="S", help="simulated seconds, then exit")
+    p.add_argument("--idle-timeout", type=positive_float, metavar="S", help="exit after S wall seconds without a message")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_plant_server)
+    accept_negative_pairs(p)
 
     s = sub.add_parser("sitl", help="fly a scenario: plant-server and controller over UDP loopback")
     s.add_argument("--scenario", default="multi-target")

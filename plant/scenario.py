@@ -4,7 +4,9 @@ A scenario is one TOML file: the world (extent, walls, obstacles), the start pos
 in the order they must be reached, the water current and the episode limits. The loader
 checks every key and refuses anything it does not understand with one line naming the file,
 the dotted key (``targets.points[2]``, ``obstacles[3].size``; indices count from 0) and what
-is wrong. Geometry (inside an obstacle, clearances, free-space sampling) is asked of the
+is wrong; an obstacle wholly outside the world is refused, and so is a file whose fixed target
+no collision-free path reaches (sealed off by obstacles, _FreeCells). Geometry (inside an
+obstacle, clearances, free-space sampling, reachability) is asked of the
 plant's C core itself, through a one-vehicle :class:`~mapless.plant.batch.BatchPlant`, so the
 loader, the training environment and the FMU agree to the last bit.
 
@@ -312,7 +314,11 @@ def _load_file(path: Path, display: str) -> Scenario:
         raise ScenarioError(f"{display}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
     except OSError as exc:
         raise ScenarioError(f"{display}: cannot read the file: {exc.strerror or exc}") from None
-    return parse_scenario(data, display, path=path.resolve())
+    scn = parse_scenario(data, display, path=path.resolve())
+    if scn.target_points:
+        # a file's own fault; a generated world gets the stricter verdict of check_feasible instead
+        _check_reachable(scn, _Reader(display))
+    return scn
 
 
 def parse_scenario(data: dict, source: str, path: Path | None = None) -> Scenario:
@@ -375,6 +381,10 @@ def parse_scenario(data: dict, source: str, path: Path | None = None) -> Scenari
     max_steps = r.integer(episode, "episode", "max_steps_per_target", default=DEFAULT_MAX_STEPS, minimum=1)
 
     obstacles = tuple(r.obstacles(data.get("obstacles", [])))
+    for i, o in enumerate(obstacles):
+        if not _overlaps_world(o, wn, we):
+            key = f"obstacles[{i}].points" if o.kind == "polygon" else f"obstacles[{i}].center"
+            r.fail(key, f"the {o.kind} lies entirely outside the world (north 0 to {wn:g}, east 0 to {we:g})")
 
     scn = Scenario(
         name=name,
@@ -426,6 +436,130 @@ def _check_positions(scn: Scenario, r: "_Reader") -> None:
             what = _what_touches(scn, p, p, 0.0)
             where = "lies on the wall" if what == "the wall" else f"lies inside {what}"
             r.fail(f"targets.points[{k}]", f"the target {_show_point(p)} {where}")
+
+
+# --------------------------------------------------------------- sealed-off targets ---
+SEAL_CELL_M = 0.5  # grid cell of the reachability test; must stay below shell_radius * sqrt(2)
+
+
+class _FreeCells:
+    """An 8-connected grid over the water, whose free cells over-approximate where the vehicle's
+    centre can be: a collision-free pose keeps its centre more than shell_radius (r) from
+    everything, clearance is 1-Lipschitz and a cell's points lie within h / sqrt(2) of its
+    centre, so every cell a collision-free path crosses has centre clearance > r - h / sqrt(2).
+    No free path on this grid therefore proves that no collision-free path exists."""
+
+    def __init__(self, scn: Scenario, h: float = SEAL_CELL_M):
+        self.plant, self.h = _plant_for(scn), h
+        self.need = vehicle_dimensions()["shell_radius"] - h / math.sqrt(2)
+        lo_n, lo_e, hi_n, hi_e = 0.0, 0.0, scn.world_north, scn.world_east
+        if not scn.walls:  # open water all round: the grid runs a margin past the world and the obstacles
+            for o in scn.obstacles:
+                pts = o.vertices() or [(o.center[0] + dn, o.center[1] + de) for dn, de in
+                                       ((-o.radius, -o.radius), (o.radius, o.radius))]
+                lo_n, hi_n = min(lo_n, *(q[0] for q in pts)), max(hi_n, *(q[0] for q in pts))
+                lo_e, hi_e = min(lo_e, *(q[1] for q in pts)), max(hi_e, *(q[1] for q in pts))
+            lo_n, lo_e, hi_n, hi_e = lo_n - 2 * h, lo_e - 2 * h, hi_n + 2 * h, hi_e + 2 * h
+        self.origin = (lo_n, lo_e)
+        self.rows, self.cols = math.ceil((hi_n - lo_n) / h), math.ceil((hi_e - lo_e) / h)
+        self.walls, self.extent = scn.walls, (scn.world_north, scn.world_east)
+        self._free: dict[tuple[int, int], bool] = {}
+
+    def cell(self, p: Point) -> tuple[int, int]:
+        return (min(self.rows - 1, max(0, int((p[0] - self.origin[0]) // self.h))),
+                min(self.cols - 1, max(0, int((p[1] - self.origin[1]) // self.h))))
+
+    def centre(self, c: tuple[int, int]) -> Point:
+        return (self.origin[0] + (c[0] + 0.5) * self.h, self.origin[1] + (c[1] + 0.5) * self.h)
+
+    def free(self, c: tuple[int, int]) -> bool:
+        if c not in self._free:
+            n, e = self.centre(c)
+            inside = 0.0 <= n <= self.extent[0] and 0.0 <= e <= self.extent[1]
+            # a centre past the walls lies within h / 2 of them: no cell of a collision-free path
+            self._free[c] = (inside or not self.walls) and self.plant.point_clearance(0, (n, e)) > self.need
+        return self._free[c]
+
+    def near(self, p: Point, radius: float) -> set[tuple[int, int]]:
+        """The free cells whose centre lies within `radius` of p."""
+        span = int(radius // self.h) + 1
+        r0, c0 = self.cell(p)
+        out = set()
+        for i in range(max(0, r0 - span), min(self.rows, r0 + span + 1)):
+            for j in range(max(0, c0 - span), min(self.cols, c0 + span + 1)):
+                q = self.centre((i, j))
+                if math.hypot(q[0] - p[0], q[1] - p[1]) <= radius and self.free((i, j)):
+                    out.add((i, j))
+        return out
+
+    def connected(self, a: set, b: set) -> bool:
+        """Whether a free path joins a cell of `a` to a cell of `b`: two best-first searches, one
+        from each side, a step each in turn, so a sealed pocket is exhausted in about its own
+        area whichever side it is on."""
+        import heapq
+
+        if not a or not b:
+            return False
+        seen = [set(a), set(b)]
+        if seen[0] & seen[1]:
+            return True
+        aim = [self.centre(next(iter(b))), self.centre(next(iter(a)))]
+        heaps = [[(0.0, c) for c in a], [(0.0, c) for c in b]]
+        for h in heaps:
+            heapq.heapify(h)
+        while heaps[0] and heaps[1]:
+            for side in (0, 1):
+                _, (i, j) = heapq.heappop(heaps[side])
+                for di in (-1, 0, 1):
+                    for dj in (-1, 0, 1):
+                        c = (i + di, j + dj)
+                        if c in seen[side] or not (0 <= c[0] < self.rows and 0 <= c[1] < self.cols) or not self.free(c):
+                            continue
+                        if c in seen[1 - side]:
+                            return True
+                        seen[side].add(c)
+                        q, t = self.centre(c), aim[side]
+                        heapq.heappush(heaps[side], (math.hypot(q[0] - t[0], q[1] - t[1]), c))
+                if not heaps[side]:
+                    return False
+        return False
+
+
+def _check_reachable(scn: Scenario, r: "_Reader") -> None:
+    """Every fixed target must be reachable from the start (from the first target when the start
+    is drawn per episode) without the safety shell touching anything: a target sealed inside a
+    ring of obstacles is an error in the file."""
+    k = _sealed_target(scn)
+    if k is not None:
+        what = "the start" if scn.start_north is not None else "targets.points[0]"
+        r.fail(f"targets.points[{k}]", f"the target {_show_point(scn.target_points[k])} is sealed off: no way from "
+               f"{what} reaches it without the safety shell (radius {vehicle_dimensions()['shell_radius']:g} m) "
+               "touching an obstacle or the wall")
+
+
+@lru_cache(maxsize=64)
+def _sealed_target(scn: Scenario) -> int | None:
+    """Index of the first fixed target that no collision-free path reaches, None if all are reached."""
+    grid = _FreeCells(scn)
+    shell = vehicle_dimensions()["shell_radius"]
+    reach = scn.target_radius + vehicle_dimensions()["length"] / 2 + grid.h / math.sqrt(2)  # the hull touches the circle
+    if scn.start_north is not None:  # its cell is free: the start's shell is clear (checked above)
+        home = (scn.start_north, scn.start_east)
+        origin, first = {grid.cell(home)}, 0
+    else:
+        home = scn.target_points[0]
+        origin, first = grid.near(home, reach), 1
+    # points known to be in the origin's water: a straight line from one with clearance > shell
+    # crosses only free cells, so it settles a target without a search
+    known = [home] if scn.start_north is not None or grid.plant.point_clearance(0, home) > shell else []
+    for k in range(first, len(scn.target_points)):
+        p = scn.target_points[k]
+        if not any(grid.plant.segment_clearance(0, q, p) > shell for q in known):
+            if not grid.connected(origin, grid.near(p, reach)):
+                return k
+        if grid.plant.point_clearance(0, p) > shell:
+            known.append(p)
+    return None
 
 
 # ------------------------------------------------------------------------------ checks ---
@@ -607,6 +741,29 @@ class _Reader:
 
 
 # ---------------------------------------------------------------------- polygon checks ---
+def _inside_polygon(p: Point, pts: Sequence[Point]) -> bool:
+    """Even-odd rule (a ray towards +east)."""
+    inside = False
+    for (n1, e1), (n2, e2) in zip(pts, pts[1:] + pts[:1]):
+        if (n1 > p[0]) != (n2 > p[0]) and p[1] < e1 + (p[0] - n1) * (e2 - e1) / (n2 - n1):
+            inside = not inside
+    return inside
+
+
+def _overlaps_world(o: Obstacle, world_north: float, world_east: float) -> bool:
+    """Whether any of the obstacle lies in the world [0, north] x [0, east] (touching counts)."""
+    if o.kind == "circle":
+        n = min(max(o.center[0], 0.0), world_north)
+        e = min(max(o.center[1], 0.0), world_east)
+        return math.hypot(o.center[0] - n, o.center[1] - e) <= o.radius
+    pts = tuple(o.vertices())
+    rect = ((0.0, 0.0), (0.0, world_east), (world_north, world_east), (world_north, 0.0))
+    if any(0.0 <= n <= world_north and 0.0 <= e <= world_east for n, e in pts) or _inside_polygon(rect[0], pts):
+        return True
+    edges = list(zip(pts, pts[1:] + pts[:1]))
+    return any(_segments_touch(a, b, c, d) for a, b in edges for c, d in zip(rect, rect[1:] + rect[:1]))
+
+
 def _orient(a: Point, b: Point, c: Point) -> float:
     return (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
 

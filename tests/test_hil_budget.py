@@ -1,6 +1,8 @@
 """The telemetry budget: sizes from pymavlink, and the plant's telemetry fits 57600 baud."""
 import os
 
+import pytest
+
 os.environ.setdefault("MAVLINK20", "1")
 
 from mapless.hil.budget import budget, format_budget, frame_size  # noqa: E402
@@ -58,6 +60,10 @@ def test_cli_budget_and_refusals(capsys, tmp_path):
     capsys.readouterr()
     assert main(["hil", "--impair", "loss=2"]) == 2
     assert "probability" in capsys.readouterr().err
-    assert main(["hil", "--baud", "0", "--budget"]) == 2
+    with pytest.raises(SystemExit) as stop:  # refused while parsing (mapless/cli_types.py)
+        main(["hil", "--baud", "0", "--budget"])
+    assert stop.value.code == 2 and "--baud" in capsys.readouterr().err
     assert main(["hil", "--policy", str(tmp_path / "missing.onnx")]) == 2
-    assert main(["hil", "--fuzz", "0"]) == 2
+    with pytest.raises(SystemExit) as stop:
+        main(["hil", "--fuzz", "0"])
+    assert stop.value.code == 2 and "--fuzz" in capsys.readouterr().err

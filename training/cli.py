@@ -1,9 +1,9 @@
 """`mapless train` and `mapless export`. PyTorch is imported inside the handlers only."""
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
+from mapless.cli_types import float_in, positive_float, positive_int, seed
 from mapless.errors import UserError
 
 CURRICULA = ("model1", "model2", "model3", "model4")
@@ -15,15 +15,15 @@ def register(sub) -> None:
                        "TensorBoard events and checkpoints under --out.")
     p.add_argument("--curriculum", choices=CURRICULA, default="model3", help="reward curriculum of Table 1 (default model3)")
     p.add_argument("--scenario", default="training", help="bundled scenario name or .toml file (default training)")
-    p.add_argument("--steps", type=_positive_int, default=None, help="environment steps in total (default 1e7)")
-    p.add_argument("--seed", type=int, default=1, help="random seed (default 1): the same seed gives the same run")
+    p.add_argument("--steps", type=positive_int, default=None, help="environment steps in total (default 1e7)")
+    p.add_argument("--seed", type=seed, default=1, help="random seed (default 1): the same seed gives the same run")
     p.add_argument("--out", required=True, help="run directory, e.g. runs/NAME")
     p.add_argument("--resume", metavar="CHECKPOINT", help="continue from a checkpoint (its config; --steps may extend it)")
     p.add_argument("--random-current", type=float, default=0.0, metavar="V",
                    help="draw a current per episode: any direction, speed uniform in [0, V] m/s (default 0: the scenario's)")
     p.add_argument("--worlds", default="", metavar="MIXTURE",
                    help="mix generated worlds into training, e.g. 'bars:2,rocks,mixed' (mapless.worlds families)")
-    p.add_argument("--world-pool", type=_positive_int, default=48, metavar="K", help="how many generated worlds (default 48)")
+    p.add_argument("--world-pool", type=positive_int, default=48, metavar="K", help="how many generated worlds (default 48)")
     p.add_argument("--near-wall-targets", type=float, default=0.0, metavar="P",
                    help="share of random targets drawn within 5 m of the scenario's minimum clearance from a wall "
                         "or obstacle (default 0: uniform)")
@@ -36,17 +36,17 @@ def register(sub) -> None:
                    help="with --route: change one of the planner's parameters (repeatable; see docs/routing.md)")
     p.add_argument("--init-from", metavar="CHECKPOINT",
                    help="warm start a new run from a checkpoint's networks, normalisation and curriculum state")
-    p.add_argument("--envs", type=_positive_int, default=None, help="vehicles stepped together (default 128)")
-    p.add_argument("--rollout", type=_positive_int, default=None, help="steps per vehicle per update (default 64)")
-    p.add_argument("--epochs", type=_positive_int, default=None, help="PPO epochs per update (default 6)")
-    p.add_argument("--minibatches", type=_positive_int, default=None, help="minibatches per epoch (default 32)")
-    p.add_argument("--lr", type=float, default=None, help="learning rate (default 3e-4; the paper's is 1e-5)")
-    p.add_argument("--gamma", type=float, default=None, help="discount (default 0.99)")
-    p.add_argument("--threads", type=_positive_int, default=None, help="torch threads (default 1: on a shared 2-core machine 2 threads collapse under load)")
-    p.add_argument("--checkpoint-every", type=_positive_int, default=None, help="updates between checkpoints (default 50)")
+    p.add_argument("--envs", type=positive_int, default=None, help="vehicles stepped together (default 128)")
+    p.add_argument("--rollout", type=positive_int, default=None, help="steps per vehicle per update (default 64)")
+    p.add_argument("--epochs", type=positive_int, default=None, help="PPO epochs per update (default 6)")
+    p.add_argument("--minibatches", type=positive_int, default=None, help="minibatches per epoch (default 32)")
+    p.add_argument("--lr", type=positive_float, default=None, help="learning rate (default 3e-4; the paper's is 1e-5)")
+    p.add_argument("--gamma", type=float_in(0.0, 1.0, low_open=True), default=None, help="discount (default 0.99)")
+    p.add_argument("--threads", type=positive_int, default=None, help="torch threads (default 1: on a shared 2-core machine 2 threads collapse under load)")
+    p.add_argument("--checkpoint-every", type=positive_int, default=None, help="updates between checkpoints (default 50)")
     p.add_argument("--recurrent", choices=("gru",), default=None,
                    help="a policy with memory: encoder -> GRU -> actor and critic heads (default: the paper's MLPs)")
-    p.add_argument("--gru-hidden", type=_positive_int, default=None, metavar="N", help="GRU hidden state size (default 256)")
+    p.add_argument("--gru-hidden", type=positive_int, default=None, metavar="N", help="GRU hidden state size (default 256)")
     p.add_argument("--prev-action", action="store_true",
                    help="with --recurrent: the previous action as an extra network input (a state of the exported graph)")
     p.add_argument("--bf16", action="store_true", help="gradient steps under bfloat16 autocast (faster on AMX CPUs; experimental)")
@@ -61,16 +61,6 @@ def register(sub) -> None:
     e.set_defaults(func=_export)
 
 
-def _positive_int(text: str) -> int:
-    try:
-        v = int(float(text))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if v < 1 or v != float(text):
-        raise argparse.ArgumentTypeError(f"must be a positive whole number, got {text!r}")
-    return v
-
-
 def _train(args) -> int:
     from mapless.plant.scenario import load_scenario
 
@@ -80,9 +70,10 @@ def _train(args) -> int:
             raise UserError("--route and --route-set: not with --resume (a resumed run flies its checkpoint's planner "
                             "settings; start a new run with --init-from to change them)")
         ckpt = Path(args.resume)
-        if not ckpt.is_file():
-            raise UserError(f"--resume {ckpt}: no such checkpoint file")
+        from mapless.training.checkpoint import check_archive
         from mapless.training.ppo import train
+
+        check_archive(ckpt, f"--resume {ckpt}")
 
         trainer = train(out_dir=out, resume=ckpt, total_steps=args.steps, progress=not args.no_progress)
         print(f"resumed to {trainer.global_step} steps in {trainer.wall_s:.0f} s; checkpoints in {out / 'checkpoints'}")
@@ -95,8 +86,10 @@ def _train(args) -> int:
     from mapless.evaluation_cli import route_settings
     from mapless.training.ppo import PPOConfig, train
 
-    if args.init_from and not Path(args.init_from).is_file():
-        raise UserError(f"--init-from {args.init_from}: no such checkpoint file")
+    if args.init_from:
+        from mapless.training.checkpoint import check_archive
+
+        check_archive(Path(args.init_from), f"--init-from {args.init_from}")
     cfg = PPOConfig(scenario=args.scenario, curriculum=args.curriculum, seed=args.seed, random_current=args.random_current,
                     init_from=str(args.init_from) if args.init_from else None, sonar_noise=args.sonar_noise,
                     worlds=args.worlds, world_pool=args.world_pool, near_wall_targets=args.near_wall_targets,

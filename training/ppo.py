@@ -341,7 +341,7 @@ class Trainer:
         self.curriculum = Curriculum(cfg.curriculum, window=cfg.r_pe_window, ratchet=cfg.model3_ratchet,
                                      model4_decay_steps=cfg.model4_decay_steps)
         if cfg.init_from:
-            warm = load_checkpoint(cfg.init_from)
+            warm = load_checkpoint(cfg.init_from, f"--init-from {cfg.init_from}")
             arch = ("recurrent", "gru_hidden", "prev_action", "hidden", "layers")
             if cfg.recurrent or warm["config"].get("recurrent"):
                 theirs = PPOConfig.from_dict(warm["config"])
@@ -604,8 +604,11 @@ class Trainer:
         return trainer
 
 
-def load_checkpoint(path) -> dict:
-    return torch.load(path, map_location="cpu", weights_only=False)
+def load_checkpoint(path, name: str | None = None) -> dict:
+    """A checkpoint's dict; CheckpointError (one line) for any file that is not one."""
+    from mapless.training.checkpoint import read_checkpoint
+
+    return read_checkpoint(path, name)
 
 
 # ---------------------------------------------------------------------------- the run ---
