@@ -20,13 +20,17 @@ def add_controller_arguments(p) -> None:
                         ".plan, a QGC WPL 110 .waypoints file or a scenario (name or .toml); default: download "
                         "the vehicle's mission")
     p.add_argument("--rate", type=positive_float, default=2.0, metavar="HZ", help="control rate (default 2 Hz, the policy's 0.5 s)")
-    p.add_argument("--sysid", type=mavlink_id, default=255, help="our system id (ArduSub's SYSID_MYGCS, default 255)")
+    p.add_argument("--sysid", type=mavlink_id, help="our system id (default: the vehicle's, --target-system: a component of "
+                   "its system, as a companion computer is; ArduSub obeys MANUAL_CONTROL only from SYSID_MYGCS)")
     p.add_argument("--compid", type=mavlink_id, default=191, help="our component id (default 191, onboard computer)")
     p.add_argument("--target-system", type=mavlink_id, default=1)
     p.add_argument("--target-component", type=mavlink_id, default=1)
     p.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing: 64 hex digits or a passphrase")
-    p.add_argument("--gcs", metavar="URL", help="forward telemetry and our status to a ground station, "
-                   "e.g. udpout:127.0.0.1:14550")
+    p.add_argument("--gcs", metavar="URL", action="append", help="forward telemetry and our status to a ground station, "
+                   "e.g. udpout:127.0.0.1:14550; repeatable, one per ground station")
+    p.add_argument("--gcs-takeover-params", action="store_true",
+                   help="pass on a ground station's writes of SYSID_MYGCS, SYSID_THISMAV and the like, which take the "
+                        "vehicle away from the controller (refused by default)")
     p.add_argument("--tlog", metavar="FILE.tlog", help="log of every message (default: mapless-YYYYmmdd-HHMMSS.tlog "
                    "in the current directory; 'none' for none)")
     p.add_argument("--json", dest="json_out", metavar="OUT.json", help="write the run's summary")
@@ -98,6 +102,7 @@ def config_from_args(args):
         connect=args.connect, policy=args.policy, mission=args.mission, rate=args.rate, baud=args.baud,
         sysid=args.sysid, compid=args.compid, target_system=args.target_system,
         target_component=args.target_component, signing_key=key, gcs=args.gcs, tlog=tlog, lockstep=args.lockstep,
+        gcs_takeover_params=args.gcs_takeover_params,
         sensor_timeout=args.sensor_timeout, link_timeout=args.link_timeout, exit_when_done=args.exit_when_done,
         max_time=args.max_time, heartbeat_wait=args.heartbeat_wait, max_steps_per_target=args.max_steps_per_target,
         abort_on_collision=not args.no_collision_abort, json_out=args.json_out, quiet=args.quiet,
@@ -155,21 +160,26 @@ def _health(args) -> int:
     from mapless.mavlink.link import mavlink
 
     conn = link.connect(args.listen, 254, 190)
-    values, hb, vehicle = {}, None, None
+    values_by_source, hb, vehicle = {}, None, None
     end = time.monotonic() + args.timeout
     try:
-        while time.monotonic() < end and not (hb and vehicle and {"loop_hz", "failsafe", "overruns"} <= set(values)):
+        def heard():  # the NAMED_VALUE_FLOATs of the controller whose heartbeat was heard
+            return values_by_source.get((hb.get_srcSystem(), hb.get_srcComponent()), {}) if hb else {}
+
+        while time.monotonic() < end and not (hb and vehicle and {"loop_hz", "failsafe", "overruns"} <= set(heard())):
             link.wait_readable([conn], 0.2)
             for m in link.recv_messages(conn):
                 kind = m.get_type()
-                if kind == "HEARTBEAT" and m.type == mavlink.MAV_TYPE_ONBOARD_CONTROLLER:
+                if (kind == "HEARTBEAT" and m.type == mavlink.MAV_TYPE_ONBOARD_CONTROLLER
+                        and args.sysid in (None, m.get_srcSystem())):
                     hb = m
                 elif kind == "HEARTBEAT" and m.get_srcComponent() == 1:
                     vehicle = m
-                elif kind == "NAMED_VALUE_FLOAT" and m.get_srcSystem() == args.sysid:
-                    values[m.name] = m.value
+                elif kind == "NAMED_VALUE_FLOAT":
+                    values_by_source.setdefault((m.get_srcSystem(), m.get_srcComponent()), {})[m.name] = m.value
     finally:
         conn.close()
+    values = heard()
     if hb is None:
         raise UserError(f"no controller heartbeat on {args.listen} within {args.timeout:.0f} s "
                         "(is `mapless controller --gcs` pointed here?)")
@@ -199,6 +209,7 @@ def register(sub) -> None:
     h.add_argument("--listen", default="udpin:127.0.0.1:14550", metavar="URL",
                    help="where the controller's --gcs sends (default udpin:127.0.0.1:14550)")
     h.add_argument("--rate", type=positive_float, default=2.0, help="the loop rate expected (Hz)")
-    h.add_argument("--sysid", type=mavlink_id, default=255, help="the controller's system id")
+    h.add_argument("--sysid", type=mavlink_id, help="the controller's system id (default: whichever onboard controller "
+                   "is heard)")
     h.add_argument("--timeout", type=positive_float, default=5.0, metavar="S")
     h.set_defaults(func=_health)

@@ -48,12 +48,13 @@ class ControllerConfig:
     mission: str | None = None
     rate: float = 1.0 / CONTROL_PERIOD_S
     baud: int | None = None
-    sysid: int = 255  # ArduSub obeys MANUAL_CONTROL only from SYSID_MYGCS (255)
+    sysid: int | None = None  # None: the vehicle's (target_system): a companion computer is a component of its system
     compid: int = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
     target_system: int = 1
     target_component: int = 1
     signing_key: bytes | None = None
-    gcs: str | None = None
+    gcs: list[str] | str | None = None  # ground-station endpoints (controller/gcs_links.py)
+    gcs_takeover_params: bool = False  # forward a ground station's SYSID_MYGCS & co. writes (gcs_links.TAKEOVER_PARAMS)
     tlog: str | None = None
     lockstep: bool = False
     sensor_timeout: float = 1.5
@@ -123,6 +124,8 @@ class VehicleState:
 class Controller:
     def __init__(self, cfg: ControllerConfig):
         self.cfg = cfg
+        if cfg.sysid is None:
+            cfg.sysid = cfg.target_system  # MAVProxy and QGC show a component of the vehicle's own system
         # the policy first: a wrong model is refused before a connection is even opened
         self.policy = load_policy(cfg.policy)
         from mapless.mavlink.link import ARDUSUB_MODES
@@ -178,6 +181,7 @@ class Controller:
         self.commanded_current = None
         self._mission_rx = None  # collects mission-protocol replies while downloading
         self._filter_s = 0.0  # filter time spent on INS samples since the last tick
+        self.takeover_refused = 0  # ground-station writes of SYSID_MYGCS & co. not passed on
         self._loop = None  # the fixed-rate loop (real time), once it runs: _hold_stream keeps its deadlines
         self.stop_signals = StopSignals(deferred=True)  # SIGTERM / SIGINT: raised at the next pump
         self.stopped_by = None  # the signal's name, when one stopped the run
@@ -223,8 +227,11 @@ class Controller:
         self.conn = link.connect(self.cfg.connect, self.cfg.sysid, self.cfg.compid, self.cfg.baud)
         if self.cfg.signing_key:
             self.signing = link.enable_signing(self.conn, self.cfg.signing_key)
-        if self.cfg.gcs:
-            self.gcs = link.connect(self.cfg.gcs, self.cfg.sysid, self.cfg.compid)
+        urls = [self.cfg.gcs] if isinstance(self.cfg.gcs, str) else list(self.cfg.gcs or [])
+        if urls:
+            from mapless.controller.gcs_links import GcsLinks
+
+            self.gcs = GcsLinks(urls, self.cfg.sysid, self.cfg.compid)
             self.gcs_batch = link.Batch(self.gcs)
         if self.cfg.tlog:
             self.tlog = link.Tlog(self.cfg.tlog, clock=self._tlog_time)
@@ -248,9 +255,11 @@ class Controller:
     def pump(self, timeout: float = 0.0) -> int:
         from mapless.mavlink import link
 
+        from mapless.controller.gcs_links import takes_vehicle_away
+
         self.stop_signals.check()  # a stop request ends the loop here, between messages
         if timeout > 0:
-            link.wait_readable([self.conn, self.gcs], timeout)
+            link.wait_readable([self.conn] + (self.gcs.conns if self.gcs is not None else []), timeout)
         msgs = link.recv_messages(self.conn)
         if self.gcs is not None and msgs:
             with self.gcs_batch:  # the forwarded telemetry in as few datagrams as it fits
@@ -263,7 +272,7 @@ class Controller:
         if self.gcs is not None:
             # the ground station's messages go on to the vehicle (as a companion computer's router
             # does: mission upload, commands, parameter requests), except the pilot input, which is ours
-            for msg in link.recv_messages(self.gcs):
+            for _, msg in self.gcs.receive():
                 kind = msg.get_type()
                 if kind != "BAD_DATA" and self.station.handle(msg):  # GUIDED, AUTO, pause, the pilot's input
                     if self.tlog is not None:
@@ -271,14 +280,33 @@ class Controller:
                     continue
                 if kind in ("BAD_DATA", "MANUAL_CONTROL", "RC_CHANNELS_OVERRIDE"):
                     continue
-                if getattr(msg, "target_system", None) == self.cfg.sysid and kind != "HEARTBEAT":
-                    continue  # addressed to us
+                if (getattr(msg, "target_system", None) == self.cfg.sysid
+                        and getattr(msg, "target_component", None) == self.cfg.compid):
+                    continue  # addressed to us (the vehicle is the same system, component target_component)
+                if not self.cfg.gcs_takeover_params and takes_vehicle_away(msg):
+                    self._refuse_takeover(msg)
+                    continue
                 buf = msg.get_msgbuf()
                 self.conn.write(buf)
                 if self.tlog is not None:
                     self.tlog.write(buf)
         self._periodic()
         return n
+
+    def _refuse_takeover(self, msg) -> None:
+        """A ground station's write of SYSID_MYGCS & co. (gcs_links.TAKEOVER_PARAMS) is not passed on:
+        it is read instead, so the ground station gets the value in force, and told why."""
+        from mapless.controller.gcs_links import param_name
+        from mapless.mavlink.link import mavlink
+
+        name = param_name(msg)
+        self.takeover_refused += 1
+        self.conn.mav.param_request_read_send(self.cfg.target_system, self.cfg.target_component, name.encode(), -1)
+        text = f"refused PARAM_SET {name}: it takes the vehicle from the controller (--gcs-takeover-params)"
+        self.log(text)
+        from mapless.mavlink.link import statustext
+
+        statustext(self.gcs, text, mavlink.MAV_SEVERITY_WARNING)
 
     def _periodic(self) -> None:
         from mapless.mavlink.link import mavlink
@@ -344,6 +372,12 @@ class Controller:
         if kind == "BAD_DATA":
             return
         if msg.get_srcSystem() != self.cfg.target_system:
+            return
+        if msg.get_srcComponent() != self.cfg.target_component:
+            # another component of the vehicle's system (a camera, a gimbal) goes on to the ground
+            # station; our own messages echoed by a router are dropped: neither is the autopilot
+            if msg.get_srcComponent() != self.cfg.compid and self.gcs is not None:
+                self.gcs_batch.write(msg.get_msgbuf())
             return
         wall = time.monotonic()
         self.v.rx_wall = wall
@@ -857,6 +891,7 @@ class Controller:
             "failsafe_history": [{"t": t, "kind": k, "text": x} for t, k, x in self.failsafe.history],
             "events": self.events,
             "rx_messages": self.rx_count,
+            "takeover_refused": self.takeover_refused,  # ground-station writes of SYSID_MYGCS & co. not passed on
             "receive_errors": self.conn.mav.total_receive_errors if self.conn is not None else None,
             "tx_messages": self.tx_count,
             "signing": self.signing.as_dict(self.conn) if self.signing else None,
@@ -875,7 +910,7 @@ class Controller:
                         f"{r.inference_s * 1e3:.4f},{r.send_s * 1e3:.4f},{r.work_s * 1e3:.4f},{int(r.held)}\n")
 
     def close(self) -> None:
-        for c in (self.conn, self.gcs):
+        for c in (self.conn, self.gcs):  # GcsLinks.close closes every ground-station endpoint
             try:
                 if c is not None:
                     c.close()

@@ -86,7 +86,8 @@ def register(sub) -> None:
     s.add_argument("--scenario", default="multi-target")
     s.add_argument("--policy", metavar="FILE.onnx")
     s.add_argument("--realtime", action="store_true", help="run on the clock (default: lockstep, faster than real time)")
-    s.add_argument("--gcs", metavar="URL", help="forward to a ground station, e.g. udpout:127.0.0.1:14550")
+    s.add_argument("--gcs", metavar="URL", action="append",
+                   help="forward to a ground station, e.g. udpout:127.0.0.1:14550; repeatable")
     s.add_argument("--json", dest="json_out", metavar="OUT.json")
     s.add_argument("--out", default="out/sitl", help="directory for the .tlog, the PNG and the logs")
     s.add_argument("--signing-key", metavar="FILE", help="sign the link on both ends")

@@ -39,10 +39,16 @@ def _cli() -> list[str]:
     return [sys.executable, "-m", "mapless.cli"]
 
 
+# the controller runs as a component of the vehicle's system (its sysid, component 191), so the
+# vehicle takes MANUAL_CONTROL from that system: ArduSub's SYSID_MYGCS set to SYSID_THISMAV
+CONTROLLER_SYSID = 1
+
+
 def plant_server_command(scenario, connect: str, realtime: bool = False, result_json: str | None = None,
-                         signing_key: str | None = None, ins_noise: dict | None = None, extra=()) -> list[str]:
+                         signing_key: str | None = None, ins_noise: dict | None = None, extra=(),
+                         gcs_sysid: int = CONTROLLER_SYSID) -> list[str]:
     cmd = _cli() + ["plant-server", "--scenario", _scenario_arg(scenario), "--connect", connect, "--exit-on-disarm",
-                    "--idle-timeout", "15"]
+                    "--idle-timeout", "15", "--gcs-sysid", str(int(gcs_sysid))]
     if realtime:
         cmd.append("--realtime")
     if result_json:
@@ -57,7 +63,7 @@ def plant_server_command(scenario, connect: str, realtime: bool = False, result_
 
 
 def controller_command(connect: str, policy: str | None, lockstep: bool = True, tlog: str | None = None,
-                       json_out: str | None = None, gcs: str | None = None, signing_key: str | None = None,
+                       json_out: str | None = None, gcs: str | list | None = None, signing_key: str | None = None,
                        max_steps_per_target: int | None = None, extra=()) -> list[str]:
     cmd = _cli() + ["controller", "--connect", connect, "--exit-when-done", "--heartbeat-wait", "60",
                     "--tlog", tlog or "none"]
@@ -67,8 +73,8 @@ def controller_command(connect: str, policy: str | None, lockstep: bool = True, 
         cmd.append("--lockstep")
     if json_out:
         cmd += ["--json", json_out]
-    if gcs:
-        cmd += ["--gcs", gcs]
+    for url in ([gcs] if isinstance(gcs, str) else list(gcs or [])):
+        cmd += ["--gcs", url]  # one per ground station
     if signing_key:
         cmd += ["--signing-key", str(signing_key)]
     if max_steps_per_target:
@@ -124,7 +130,7 @@ def stop_children(controller, vehicle) -> None:
             stop_process(proc, grace)
 
 
-def run_sitl(scenario, policy_path=None, realtime: bool = False, gcs: str | None = None, json_out: str | None = None,
+def run_sitl(scenario, policy_path=None, realtime: bool = False, gcs: str | list | None = None, json_out: str | None = None,
              out_dir: str = "out/sitl", signing_key: str | None = None, ins_noise=False, timeout: float | None = None,
              show_progress: bool = True, controller_extra=(), server_extra=(), png: bool = True) -> dict:
     """Fly `scenario` with the policy; returns the summary (see the module doc)."""
@@ -158,7 +164,8 @@ def run_sitl(scenario, policy_path=None, realtime: bool = False, gcs: str | None
                                    extra=server_extra)
     if show_progress:
         print(f"sitl: {name}, {scenario.n_targets} targets, {'real time' if realtime else 'lockstep'}, "
-              f"UDP 127.0.0.1:{port}{', gcs ' + gcs if gcs else ''}", flush=True)
+              f"UDP 127.0.0.1:{port}{', gcs ' + ' '.join([gcs] if isinstance(gcs, str) else gcs) if gcs else ''}",
+              flush=True)
     t0 = time.monotonic()
     ctrl = srv = None
     with StopSignals() as stop:  # SIGTERM / SIGINT: stop the controller (it disarms), then the vehicle

@@ -78,7 +78,7 @@ def test_a_stop_signal_zeroes_thrust_disarms_and_writes_the_summary(tmp_path, si
     assert any(f"stopped by {signal.Signals(signum).name}" in e["text"] for e in c["events"])
     assert "disarmed" in log and "disarm not acknowledged" not in log
     # what went out after the signal: zero thrust, then the disarm command
-    sent = [m for m in _tlog_messages(out / "c.tlog") if m.get_srcSystem() == 255 and m._timestamp >= t_signal - 0.05]
+    sent = [m for m in _tlog_messages(out / "c.tlog") if m.get_srcComponent() == 191 and m._timestamp >= t_signal - 0.05]
     manual = [m for m in sent if m.get_type() == "MANUAL_CONTROL"]
     disarm = [i for i, m in enumerate(sent) if m.get_type() == "COMMAND_LONG"
               and m.command == link.mavlink.MAV_CMD_COMPONENT_ARM_DISARM and m.param1 == 0]

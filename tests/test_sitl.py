@@ -137,11 +137,12 @@ def test_mission_uploaded_by_a_ground_station_script_is_flown(tmp_path, steer):
         end = time.monotonic() + 60
         while time.monotonic() < end and hb is None:
             hb = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=0.5,
-                                condition="HEARTBEAT.get_srcSystem() == 1")
+                                condition="HEARTBEAT.get_srcSystem() == 1 and HEARTBEAT.get_srcComponent() == 1")
         assert hb is not None and hb.type == mavlink.MAV_TYPE_SUBMARINE
         assert _wait_for_line(out / "controller.log", "no mission", 30)
         origin = LocalOrigin()
-        pts = [(90.0, 125.0), (105.0, 140.0)]
+        # ArduPilot's convention (QGC, MAVProxy): seq 0 is the home, the targets start at seq 1
+        pts = [(90.0, 100.0), (90.0, 125.0), (105.0, 140.0)]
         gcs.mav.mission_count_send(1, 1, len(pts), 0)
         for seq, (n, e) in enumerate(pts):
             req = gcs.recv_match(type="MISSION_REQUEST_INT", blocking=True, timeout=10,
@@ -156,7 +157,7 @@ def test_mission_uploaded_by_a_ground_station_script_is_flown(tmp_path, steer):
             m = gcs.recv_match(type="MISSION_ITEM_REACHED", blocking=True, timeout=0.5)
             if m is not None:
                 reached.add(m.seq)
-        assert reached == {0, 1}
+        assert reached == {1, 2}  # the home is not flown to
         ctrl.wait(30)
         srv.wait(30)
     finally:
@@ -291,3 +292,59 @@ def test_lockstep_survives_lost_datagrams_and_stays_deterministic(tmp_path, stee
     assert p0["targets_reached"] == p1["targets_reached"] == 2
     assert p1["trajectory"] == p0["trajectory"] and p1["distance_m"] == p0["distance_m"]
     assert c1["mission_state"] == "complete"
+
+
+def test_two_ground_stations_each_see_the_controller_and_are_answered(tmp_path, steer):
+    """--gcs twice: both get the vehicle's telemetry and the controller's status from the vehicle's
+    system, component 191 (MAVProxy and QGC show a component of the vehicle they watch); each one's
+    requests reach the vehicle and are answered; a write of SYSID_MYGCS is not passed on."""
+    scn = _scenario(tmp_path, [[90.0, 300.0]])
+    port, ports = link.free_udp_port(), [link.free_udp_port(), link.free_udp_port()]
+    stations = [link.connect(f"udpin:127.0.0.1:{p}", 250 + i, 190) for i, p in enumerate(ports)]
+    out = tmp_path / "out"
+    out.mkdir()
+    ctrl = start_process(controller_command(f"udpin:127.0.0.1:{port}", steer, lockstep=False,
+                                            json_out=str(out / "c.json"),
+                                            gcs=[f"udpout:127.0.0.1:{p}" for p in ports], extra=["--max-time", "12"]),
+                         out / "controller.log")
+    srv = start_process(plant_server_command(scn, f"udpout:127.0.0.1:{port}", realtime=True,
+                                             result_json=str(out / "p.json")), out / "plant.log")
+
+    def until(conn, pred, timeout=15.0):
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            m = conn.recv_match(blocking=True, timeout=0.2)
+            if m is not None and pred(m):
+                return m
+        return None
+
+    try:
+        for gcs in stations:
+            assert until(gcs, lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1, 60) is not None
+            hb = until(gcs, lambda m: m.get_type() == "HEARTBEAT" and m.type == mavlink.MAV_TYPE_ONBOARD_CONTROLLER)
+            assert hb is not None and (hb.get_srcSystem(), hb.get_srcComponent()) == (1, 191)
+            nv = until(gcs, lambda m: m.get_type() == "NAMED_VALUE_FLOAT" and m.name == "loop_hz")
+            assert nv is not None and (nv.get_srcSystem(), nv.get_srcComponent()) == (1, 191)
+        # each station's request reaches the vehicle, and the reply comes back to it
+        for i, gcs in enumerate(stations):
+            gcs.mav.param_request_read_send(1, 1, b"FS_PILOT_TIMEOUT", -1)
+            got = until(gcs, lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "FS_PILOT_TIMEOUT", 5)
+            assert got is not None, i
+        # a ground station's SYSID_MYGCS write would take the vehicle from the controller: refused, read back
+        a = stations[0]
+        a.mav.param_set_send(1, 1, b"SYSID_MYGCS", 255.0, mavlink.MAV_PARAM_TYPE_REAL32)
+        text = until(a, lambda m: m.get_type() == "STATUSTEXT" and "refused PARAM_SET SYSID_MYGCS" in m.text, 5)
+        assert text is not None and text.get_srcComponent() == 191
+        value = until(a, lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "SYSID_MYGCS", 5)
+        assert value is not None and value.param_value == 1.0  # unchanged: the vehicle still obeys the controller
+        ctrl.wait(60)
+        srv.wait(20)
+    finally:
+        stop_process(ctrl)
+        stop_process(srv)
+        for gcs in stations:
+            gcs.close()
+    p = json.loads((out / "p.json").read_text())
+    assert p["manual_control_ignored"] == 0 and p["manual_control"] > 15
+    c = json.loads((out / "c.json").read_text())
+    assert c["takeover_refused"] == 1
