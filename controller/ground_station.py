@@ -19,7 +19,9 @@ component id) or to the vehicle while the controller has it (it hears the vehicl
   (controller/override.py), which has priority over the controller.
 
 Commands get a COMMAND_ACK (SET_MODE too, as ArduPilot answers it), a guided waypoint a
-MISSION_ACK; a refused request gets the refusal and a STATUSTEXT that says why. The task the
+MISSION_ACK, from the component the request was addressed to (the autopilot's ids for what the
+controller takes on the vehicle's behalf); a refused request gets the refusal and a STATUSTEXT
+that says why. The task the
 controller is on is in its HEARTBEAT's custom_mode, in ArduSub's numbers (AUTO 3, GUIDED 4,
 MANUAL 19 while the pilot has it or nothing is flown).
 """
@@ -305,14 +307,25 @@ class GroundStation:
             invalid = {5: M.MAV_MISSION_INVALID_PARAM5_X, 6: M.MAV_MISSION_INVALID_PARAM6_Y}
             self._mission_ack(msg, invalid.get(exc.param, M.MAV_MISSION_INVALID))
 
+    def _answerer(self, msg):
+        """The encoder an answer goes out with: from the component the request was addressed to
+        (the vehicle's autopilot, when the controller takes a request for it: ground stations
+        match an acknowledgement to the component they asked, and retry otherwise), else the
+        controller's own ids."""
+        gcs, cfg = self.ctrl.gcs, self.ctrl.cfg
+        if gcs is None:
+            return None
+        if self._addressee(msg) != "vehicle":
+            return gcs.mav
+        return mavlink.MAVLink(gcs, srcSystem=cfg.target_system, srcComponent=cfg.target_component)
+
     def _ack(self, msg, result: int, command: int | None = None) -> None:
-        gcs = self.ctrl.gcs
-        if gcs is not None:
-            gcs.mav.command_ack_send(msg.command if command is None else command, result, 0, 0,
-                                     msg.get_srcSystem(), msg.get_srcComponent())
+        mav = self._answerer(msg)
+        if mav is not None:
+            mav.command_ack_send(msg.command if command is None else command, result, 0, 0,
+                                 msg.get_srcSystem(), msg.get_srcComponent())
 
     def _mission_ack(self, msg, result: int) -> None:
-        gcs = self.ctrl.gcs
-        if gcs is not None:
-            gcs.mav.mission_ack_send(msg.get_srcSystem(), msg.get_srcComponent(), result,
-                                     getattr(msg, "mission_type", 0))
+        mav = self._answerer(msg)
+        if mav is not None:
+            mav.mission_ack_send(msg.get_srcSystem(), msg.get_srcComponent(), result, getattr(msg, "mission_type", 0))

@@ -72,6 +72,7 @@ def test_mission_start_pause_continue_with_mission_current_true(tmp_path, steer)
         s.command_long(M.MAV_CMD_MISSION_START, (0, 0), target=VEHICLE)
         ack = s.wait_ack(M.MAV_CMD_MISSION_START)
         assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED, s.logs()
+        assert (ack.get_srcSystem(), ack.get_srcComponent()) == VEHICLE  # answered for the component asked
         assert s.wait_text("AUTO: flying the mission from target 1/3 (seq 1)", 30), s.logs()
         assert s.wait_text("target 1/3 reached", 60), s.logs()
         assert s.wait(lambda m: m.get_type() == "MISSION_CURRENT" and m.seq == 2, 10) is not None
