@@ -180,3 +180,115 @@ def test_pilot_override_takes_over_and_hands_back(tmp_path, steer):
         p = s.plant_result()
     assert summary["ground_station"]["pilot_takeovers"] == 2
     assert summary["mission_state"] == "complete" and p["targets_reached"] == 1 and not p["collided"]
+
+
+# -- MAVProxy, as a user drives it -------------------------------------------------------------------
+def _mavproxy():
+    import shutil
+
+    return shutil.which("mavproxy.py", path=os.path.dirname(sys.executable)) or shutil.which("mavproxy.py")
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(_mavproxy() is None, reason="MAVProxy is not installed (a dev dependency: pip install mavproxy)")
+def test_mavproxy_guided_arm_wpl_upload_and_auto(tmp_path, steer):
+    """MAVProxy on the controller's --gcs link, typed at as a user would (its stdin): `mode GUIDED`
+    (the controller holds), `arm throttle`, `wp load` of a QGC WPL 110 file (uploaded to the
+    vehicle, downloaded by the controller), `mode AUTO`: the controller flies it in GUIDED."""
+    import subprocess
+    import threading
+
+    from mapless.mavlink import link
+    from mapless.mavlink.sitl import controller_command, plant_server_command, start_process, stop_process
+
+    from gcs_session import geo, open_water
+
+    out = tmp_path / "run"
+    state = out / "mavproxy"
+    state.mkdir(parents=True)
+    pts = [(90.0, 100.0), (95.0, 125.0), (105.0, 140.0)]  # seq 0: home
+    wpl = out / "m.waypoints"
+    wpl.write_text("QGC WPL 110\n" + "".join(
+        f"{i}\t{int(i == 0)}\t{0 if i == 0 else 3}\t16\t0\t0\t0\t0\t{lat:.8f}\t{lon:.8f}\t{0 if i == 0 else -2}\t1\n"
+        for i, (lat, lon) in enumerate(geo(n, e) for n, e in pts)))
+    port, gcs_port = link.free_udp_port(), link.free_udp_port()
+    mp = subprocess.Popen([sys.executable, _mavproxy(), f"--master=udpin:127.0.0.1:{gcs_port}", f"--state-basedir={state}",
+                           f"--logfile={state / 'mav.tlog'}"], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                          stderr=subprocess.STDOUT, text=True, cwd=state, bufsize=1)
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(iter(mp.stdout.readline, "")), daemon=True)
+    reader.start()
+
+    def said(text, timeout=60.0, since=0):
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if any(text in ln for ln in lines[since:]):
+                return True
+            time.sleep(0.05)
+        return False
+
+    def type_in(command):
+        mp.stdin.write(command + "\n")
+        mp.stdin.flush()
+
+    scn = open_water(tmp_path, [[90.0, 300.0]])
+    ctrl = srv = None
+    try:
+        assert said("Waiting for heartbeat", 60), "".join(lines)
+        ctrl = start_process(controller_command(f"udpin:127.0.0.1:{port}", steer, json_out=str(out / "c.json"),
+                                                gcs=f"udpout:127.0.0.1:{gcs_port}",
+                                                extra=["--command", "guided", "--start", "command"]),
+                             out / "controller.log")
+        srv = start_process(plant_server_command(scn, f"udpout:127.0.0.1:{port}", result_json=str(out / "p.json"),
+                                                 extra=["--no-mission"]), out / "plant.log")
+        assert said("Detected vehicle 1:1", 60) and said("Mode MANUAL", 30), "".join(lines)
+        mark = len(lines)
+        type_in("mode GUIDED")
+        assert said("Got COMMAND_ACK: DO_SET_MODE: ACCEPTED", 20, mark), "".join(lines[mark:])
+        type_in("arm throttle")
+        assert said("ARMED", 20, mark), "".join(lines[mark:])
+        type_in(f"wp load {wpl}")
+        assert said("Sent all 3 waypoints", 20, mark) and said("mission received: 2 waypoints", 20, mark)
+        assert _wait_file_text(out / "controller.log", "AUTO or MISSION_START flies it", 30)
+        type_in("mode AUTO")
+        assert said("Mode GUIDED", 30, mark), "".join(lines[mark:])  # the controller drives the vehicle in GUIDED
+        assert said("reached waypoint 2/2", 90, mark), "".join(lines[mark:])
+        ctrl.wait(60)
+        srv.wait(30)
+    finally:
+        for proc in (ctrl, srv):
+            if proc is not None:
+                stop_process(proc)
+        mp.terminate()
+        try:
+            mp.wait(10)
+        except subprocess.TimeoutExpired:
+            mp.kill()
+    import json
+
+    c = json.loads((out / "c.json").read_text())
+    p = json.loads((out / "p.json").read_text())
+    assert c["mission_state"] == "complete" and c["command"] == "guided" and c["ground_station"]["requests"]["auto"] == 1
+    assert p["targets_reached"] == 2 and not p["collided"]
+    # MAVProxy received the controller's own STATUSTEXT (system 1, component 191)
+    from pymavlink import mavutil
+
+    log = mavutil.mavlink_connection(str(state / "mav.tlog"))
+    texts = []
+    while True:
+        m = log.recv_match(type="STATUSTEXT")
+        if m is None:
+            break
+        if m.get_srcComponent() == mavlink.MAV_COMP_ID_ONBOARD_COMPUTER:
+            texts.append(m.text)
+    assert any("GUIDED: holding for a target" in t for t in texts), texts
+    assert any("AUTO: flying the mission" in t for t in texts), texts
+
+
+def _wait_file_text(path, text, timeout):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if path.exists() and text in path.read_text():
+            return True
+        time.sleep(0.1)
+    return False
