@@ -11,7 +11,15 @@ line when a failsafe engages and when it clears (data back), and the mission res
 * the vehicle left the flight mode we set (a pilot or an autopilot failsafe changed it: their
   mode wins, we hold zero thrust until it is back); disarmed while we fly aborts the mission;
 * the observation: NaN, infinite or outside controller.contract.OBSERVATION_LIMITS, and an
-  action from the policy that is not finite.
+  action from the policy that is not finite;
+* the vehicle ignores us (`VehicleFailsafe`), as ArduSub reports it: its HEARTBEAT's
+  system_status CRITICAL or EMERGENCY (ArduSub's send_heartbeat sets CRITICAL while any of its
+  failsafes holds: pilot input, GCS, battery, EKF), a failsafe STATUSTEXT ("Lost manual
+  control", the plant-server's "pilot input failsafe"; until a "restored" text, or a later
+  HEARTBEAT that is no longer CRITICAL), SYS_STATUS with the RC receiver (the pilot input)
+  present and unhealthy, and a SYSID_MYGCS (MAV_GCS_SYSID) that is not the controller's system
+  id: ArduSub takes MANUAL_CONTROL only from that system. An uplink-only outage shows up this
+  way, as the link failsafe never fires while the telemetry still arrives.
 """
 from __future__ import annotations
 
@@ -89,3 +97,63 @@ def ins_problems(z) -> str:
         if not lo <= z[i] <= hi:
             out.append(f"{_INS_NAMES[i]} = {z[i]:.3g} outside [{lo}, {hi}]")
     return ("INS " + "; ".join(out)) if out else ""
+
+
+# STATUSTEXTs of severity CRITICAL or worse that say the vehicle stopped taking our input, and
+# those that say it takes it again (ArduSub: failsafe_pilot_input_check, failsafe_gcs_check;
+# the plant-server's own wording)
+_LOST_WORDS = ("lost manual control", "pilot input failsafe", "heartbeat lost", "failsafe")
+_BACK_WORDS = ("restored", "regained", "cleared", "recovered")
+CRITICAL_STATES = (5, 6)  # MAV_STATE_CRITICAL, MAV_STATE_EMERGENCY
+RC_RECEIVER = 0x10000  # MAV_SYS_STATUS_SENSOR_RC_RECEIVER
+GCS_SYSID_PARAMS = ("SYSID_MYGCS", "MAV_GCS_SYSID")
+
+
+@dataclass
+class VehicleFailsafe:
+    """What the vehicle says of its own failsafes; `reasons(now_wall)` for the tick's failsafe."""
+
+    our_sysid: int
+    system_status: int | None = None
+    critical_since_text: bool = False
+    text: str | None = None  # the failsafe STATUSTEXT in force
+    text_wall: float = 0.0
+    rc_unhealthy: bool = False
+    gcs_sysid: int | None = None  # the vehicle's SYSID_MYGCS, when it told us
+
+    def heartbeat(self, system_status: int, wall: float) -> None:
+        self.system_status = system_status
+        if system_status in CRITICAL_STATES:
+            self.critical_since_text = True
+        elif self.text is not None and self.critical_since_text and wall - self.text_wall > 1.0:
+            self.text = None  # it reported the failsafe in its state, and the state is clear again
+
+    def statustext(self, severity: int, text: str, wall: float) -> None:
+        low = text.lower()
+        if any(w in low for w in _BACK_WORDS) and ("pilot" in low or "manual" in low or "failsafe" in low):
+            self.text = None
+        elif severity <= 2 and any(w in low for w in _LOST_WORDS) and "collision" not in low:
+            self.text, self.text_wall, self.critical_since_text = text.strip(), wall, False
+
+    def sys_status(self, present: int, enabled: int, health: int) -> None:
+        self.rc_unhealthy = bool(present & enabled & RC_RECEIVER) and not health & RC_RECEIVER
+
+    def param(self, name: str, value: float) -> None:
+        if name in GCS_SYSID_PARAMS and value == value:  # not NaN
+            self.gcs_sysid = int(value)
+
+    def reasons(self) -> dict:
+        out = {}
+        if self.gcs_sysid is not None and self.gcs_sysid != self.our_sysid:
+            out["vehicle_gcs"] = (f"the vehicle takes MANUAL_CONTROL only from system {self.gcs_sysid} (SYSID_MYGCS), "
+                                  f"not from us ({self.our_sysid})")
+        why = []
+        if self.system_status in CRITICAL_STATES:
+            why.append("state " + ("CRITICAL" if self.system_status == 5 else "EMERGENCY"))
+        if self.text:
+            why.append(f"'{self.text}'")
+        if self.rc_unhealthy:
+            why.append("pilot input unhealthy")
+        if why:
+            out["vehicle"] = "vehicle in failsafe: " + ", ".join(why)
+        return out

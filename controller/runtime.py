@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from mapless.controller.contract import CONTROL_PERIOD_S, N_SONARS, build_observation, observation_problems
-from mapless.controller.failsafe import Failsafe, FailsafeConfig, check_ages, ins_problems
+from mapless.controller.failsafe import Failsafe, FailsafeConfig, VehicleFailsafe, check_ages, ins_problems
 from mapless.controller.filter import NavFilter, NavFilterConfig
 from mapless.controller.loop import FixedRateLoop, LoopStats, TickRecord
 from mapless.controller.mission import Mission, load_mission_file
@@ -157,6 +157,7 @@ class Controller:
 
             self.router = RoutePlanner(config_from(cfg.route_set), fence=self.mission.fence)
         self.failsafe = Failsafe(FailsafeConfig(cfg.sensor_timeout, cfg.link_timeout))
+        self.vehicle_fs = VehicleFailsafe(cfg.sysid)  # the vehicle's own failsafes: it ignores us
         self.v = VehicleState()
         self.events: list[dict] = []
         self.conn = None
@@ -396,6 +397,14 @@ class Controller:
             v.heartbeat_wall = wall
             v.armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
             v.mode = msg.custom_mode
+            self.vehicle_fs.heartbeat(msg.system_status, wall)
+        elif kind == "SYS_STATUS":
+            self.vehicle_fs.sys_status(msg.onboard_control_sensors_present, msg.onboard_control_sensors_enabled,
+                                       msg.onboard_control_sensors_health)
+        elif kind == "PARAM_VALUE":
+            from mapless.controller.gcs_links import param_name
+
+            self.vehicle_fs.param(param_name(msg), msg.param_value)
         elif kind == "ATTITUDE":
             v.att = (msg.time_boot_ms, msg.yaw, msg.yawspeed)
         elif kind == "LOCAL_POSITION_NED":
@@ -446,6 +455,7 @@ class Controller:
                 self.log(text, status=True)
         elif kind == "STATUSTEXT":
             text = msg.text
+            self.vehicle_fs.statustext(msg.severity, text, wall)
             if msg.severity <= 2 and "COLLISION" in text.upper():
                 v.collision = text
                 if self.cfg.abort_on_collision and self.mission.active:
@@ -512,6 +522,8 @@ class Controller:
 
         self.log(f"vehicle found: mode {MODE_NAMES.get(self.v.mode, self.v.mode)}, "
                  f"{'armed' if self.v.armed else 'disarmed'}")
+        # whose MANUAL_CONTROL it takes (ArduSub: SYSID_MYGCS); the answer, if any, is read in _handle
+        self.conn.mav.param_request_read_send(self.cfg.target_system, self.cfg.target_component, b"SYSID_MYGCS", -1)
 
     def download_mission(self, timeout: float = 1.0) -> Mission | None:
         """The vehicle's mission (MISSION_REQUEST_LIST ... MISSION_ACK); None if it fails."""
@@ -616,6 +628,7 @@ class Controller:
             ins_t = v.ins_rx
             sonar_t = float(np.nanmin(v.sonar_rx)) if not np.any(np.isnan(v.sonar_rx)) else None
         reasons = check_ages(now, ins_t, sonar_t, v.rx_wall, wall, self.failsafe.config)
+        reasons.update(self.vehicle_fs.reasons())
         if v.ins_problem:
             reasons["ins_values"] = v.ins_problem
         if self.armed_by_us and v.mode is not None and v.mode != self._mode_number:
@@ -674,7 +687,7 @@ class Controller:
                     self.last_action = action
         if reasons and not self.mission.active:
             # idle, complete or aborted: stale data is not a failsafe while we hold zero thrust
-            reasons = {k2: t for k2, t in reasons.items() if k2 == "link"}
+            reasons = {k2: t for k2, t in reasons.items() if k2 in ("link", "vehicle", "vehicle_gcs")}
         events = self.failsafe.update(self.clock_since_start(), reasons)
         if any(kind == "engaged" for kind, _ in events):
             self._forget()  # after a failsafe: the estimate may have jumped
@@ -741,6 +754,13 @@ class Controller:
         if self.need_mode and self.v.mode == self._mode_number:
             self.need_mode = False  # a ground station's AUTO / GUIDED found the vehicle in our mode
         if not self.armed_by_us or not self.v.armed or self.need_mode:
+            refusal = self.vehicle_fs.reasons().get("vehicle_gcs")
+            if refusal:  # it would ignore every command we send: say so, and do not arm
+                if time.monotonic() - self._last_arm_try >= 5.0:
+                    self._last_arm_try = time.monotonic()
+                    self.log(f"not arming: {refusal}; set SYSID_MYGCS to {self.cfg.sysid} on the autopilot",
+                             status=True, severity=mavlink.MAV_SEVERITY_WARNING)
+                return False
             if time.monotonic() - self._last_arm_try < 5.0:
                 return False  # refused a moment ago: try again in a while, the loop keeps ticking
             self._last_arm_try = time.monotonic()

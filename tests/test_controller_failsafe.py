@@ -235,3 +235,83 @@ def test_no_control_slot_goes_empty_while_the_controller_waits_on_the_vehicle(tm
     assert result["held_ticks"] >= 3, result["held_ticks"]  # the download's retry and the disarm's wait
     held = [x for (t, _, x, _) in vehicle.manual if t > vehicle.gone_at]
     assert len(held) >= 2 and all(x == 0 for x in held)  # zero thrust on time while waiting for the disarm
+
+
+# -- the vehicle ignores the controller (issue 24, defect 5): a real plant-server ------------------------
+def _fly_with_impaired_link(tmp_path, impair: str, max_time: float, extra=(), during=None):
+    """Plant-server (real time) and controller as processes, the impairment layer between them, a
+    ground station on --gcs; `during(gcs, wall_of)` runs once the controller has armed."""
+    from mapless.hil.impair import LinkImpairment, UdpImpairProxy
+    from mapless.mavlink.sitl import controller_command, plant_server_command, start_process, stop_process
+    from test_sitl import _scenario, _wait_for_line
+
+    policy = save(steer_model(surge=0.7), tmp_path / "steer.onnx")
+    scn = _scenario(tmp_path, [[90.0, 300.0]])
+    port, gcs_port = link.free_udp_port(), link.free_udp_port()
+    relay = UdpImpairProxy(target_port=port, impairment=LinkImpairment.parse(impair, seed=1)).start()
+    wall_of = time.time() - time.monotonic()  # monotonic (the relay's clock) -> wall (the events' clock)
+    gcs = link.connect(f"udpin:127.0.0.1:{gcs_port}", 250, 190)
+    out = tmp_path / "out"
+    out.mkdir()
+    ctrl = start_process(controller_command(f"udpin:127.0.0.1:{port}", policy, lockstep=False,
+                                            json_out=str(out / "c.json"), gcs=f"udpout:127.0.0.1:{gcs_port}",
+                                            extra=["--max-time", str(max_time), *extra]), out / "controller.log")
+    srv = start_process(plant_server_command(scn, f"udpout:127.0.0.1:{relay.listen_port}", realtime=True,
+                                             result_json=str(out / "p.json")), out / "plant.log")
+    try:
+        assert _wait_for_line(out / "controller.log", "armed;", 30), (out / "controller.log").read_text()
+        if during is not None:
+            during(gcs, relay, wall_of)
+        ctrl.wait(60)
+        srv.wait(20)
+    finally:
+        stop_process(ctrl)
+        stop_process(srv)
+        relay.close()
+        gcs.close()
+    return json.loads((out / "c.json").read_text()), (out / "plant.log").read_text(), relay, wall_of
+
+
+def _engaged(c, word):
+    return [e for e in c["events"] if e["text"].startswith("FAILSAFE") and word in e["text"]]
+
+
+def test_an_uplink_only_outage_is_seen_as_the_vehicle_in_failsafe_within_1_5_s(tmp_path):
+    """The controller still hears the vehicle, so its link failsafe never fires; the vehicle, without
+    MANUAL_CONTROL for its FS_PILOT_TIMEOUT (1.5 s), says so, and the controller reports it."""
+    start, length = 9.0, 3.0
+
+    def during(gcs, relay, wall_of):
+        assert time.monotonic() < relay.t0 + start, "armed too late for the outage"
+
+    c, plant_log, relay, wall_of = _fly_with_impaired_link(tmp_path, f"up.outage={start}:{length}", 10.0,
+                                                           during=during)
+    assert "pilot input failsafe" in plant_log and "pilot input restored" in plant_log
+    assert relay.counters()["up"]["dropped_outage"] >= 4 and relay.counters()["down"]["dropped_outage"] == 0
+    vehicle_fs_wall = relay.t0 + start + 1.5 + wall_of  # the vehicle's pilot-input failsafe
+    seen = _engaged(c, "vehicle in failsafe")
+    assert seen, [e["text"] for e in c["events"]]
+    assert -0.3 < seen[0]["wall"] - vehicle_fs_wall < 1.5, seen[0]["wall"] - vehicle_fs_wall
+    assert not _engaged(c, "link lost")  # the telemetry kept coming: not a link failsafe
+    assert any(e["text"] == "failsafe cleared: vehicle ok" and e["wall"] > vehicle_fs_wall for e in c["events"])
+    assert any(h["kind"] == "engaged" and "vehicle in failsafe" in h["text"] for h in c["failsafe_history"])
+
+
+def test_a_forwarded_sysid_mygcs_write_is_seen_within_1_5_s(tmp_path):
+    """With --gcs-takeover-params a ground station's SYSID_MYGCS = 255 reaches the vehicle, which then
+    ignores the controller: the controller says so at once (the vehicle's PARAM_VALUE), before the
+    vehicle's own pilot-input failsafe."""
+    wrote = {}
+
+    def during(gcs, relay, wall_of):
+        assert gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=5) is not None  # udpin: learn the peer
+        time.sleep(0.5)
+        wrote["wall"] = time.time()
+        gcs.mav.param_set_send(1, 1, b"SYSID_MYGCS", 255.0, mavlink.MAV_PARAM_TYPE_REAL32)
+
+    c, plant_log, _, _ = _fly_with_impaired_link(tmp_path, "loss=0.05", 6.0, extra=["--gcs-takeover-params"],
+                                                 during=during)
+    seen = _engaged(c, "takes MANUAL_CONTROL only from system 255")
+    assert seen, [e["text"] for e in c["events"]]
+    assert 0.0 < seen[0]["wall"] - wrote["wall"] < 1.5, seen[0]["wall"] - wrote["wall"]
+    assert "pilot input failsafe" in plant_log  # and the vehicle did ignore it
