@@ -429,6 +429,11 @@ class RoutePlanner:
         return goal, self.policy_sonar(sonar, north, east, target)
 
     @property
+    def route(self) -> list | None:
+        """The route being flown: grid cells (i, j) from the vehicle to the target (None: none)."""
+        return self._path
+
+    @property
     def unsticking(self) -> bool:
         """A stall was found within the last unstick_ticks ticks."""
         return self.tick < self._unstick_until

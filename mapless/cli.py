@@ -13,6 +13,7 @@ from mapless.errors import UserError
 COMMAND_MODULES = (
     "mapless.plant.cli",
     "mapless.training.cli",
+    "mapless.training.sweep",
     "mapless.controller.cli",
     "mapless.mavlink.cli",
     "mapless.hil.cli",
@@ -21,6 +22,7 @@ COMMAND_MODULES = (
     "mapless.bench",
     "mapless.demo",
     "mapless.cosim.cli",
+    "mapless.view.cli",
 )
 
 
@@ -31,7 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
         try:
             module = importlib.import_module(name)
         except ModuleNotFoundError as exc:
-            if exc.name == name:  # an area not built yet
+            if exc.name == name or name.startswith(f"{exc.name}."):  # an area not in this install (onboard/)
                 continue
             raise
         module.register(sub)
