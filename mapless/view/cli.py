@@ -12,6 +12,7 @@ import logging
 
 from mapless.cli_types import int_in, positive_float
 from mapless.errors import UserError
+from mapless.signals import StopSignals
 
 log = logging.getLogger("mapless.view")
 
@@ -59,28 +60,29 @@ def run(args) -> int:
             log.info("wrote %s", out)
             return 0
         store.extend(frames)
-        info = meta("replay", str(args.tlog), scn, ViewState(), {"replay": stats})
-        server = ViewServer(info, store, args.host, args.port)
+        server = ViewServer(meta("replay", str(args.tlog), scn, ViewState(), {"replay": stats}), store,
+                            args.host, args.port)
+        source = None
     else:
         from mapless.view.source import LiveSource
 
         state = ViewState(_mission(scn))
-        info = meta("live", args.connect, scn, state)
         source = LiveSource(args.connect, lambda msg, t: store.extend(state.feed(msg, t)), args.wait)
-        server = ViewServer(info, store, args.host, args.port)  # a taken port is refused before we wait
-        source.start()
-        log.info("listening on %s (read-only: nothing is sent)", args.connect)
+        server = ViewServer(meta("live", args.connect, scn, state), store, args.host, args.port)
+    with StopSignals():  # SIGTERM as Ctrl-C: the link and the port are closed on the way out
         try:
-            source.wait_first()
-        except UserError:
+            server.start()
+            log.info("open %s", server.url)
+            if source is not None:
+                source.start()
+                log.info("listening on %s (read-only: nothing is sent)", args.connect)
+                source.wait_first()
+                log.info("receiving from %s", args.connect)
+            server.wait()
+        finally:
+            if source is not None:
+                source.close()
             server.close()
-            raise
-    log.info("open %s", server.url)
-    try:
-        server.serve_forever()
-    finally:
-        if args.connect is not None:
-            source.close()
     return 0
 
 

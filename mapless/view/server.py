@@ -131,12 +131,19 @@ class ViewServer:
         host, port = self.httpd.server_address[:2]
         self.url = f"http://{host}:{port}/"
 
-    def serve_forever(self) -> None:
-        try:
-            self.httpd.serve_forever(poll_interval=0.2)
-        finally:
-            self.close()
+    def start(self) -> None:
+        """Serve from a thread (the page can be opened before the first message arrives)."""
+        self.thread = threading.Thread(target=self.httpd.serve_forever, kwargs={"poll_interval": 0.2},
+                                       name="view-http", daemon=True)
+        self.thread.start()
+
+    def wait(self) -> None:
+        """Until Ctrl-C / SIGTERM (mapless.signals raises it here)."""
+        while self.thread.is_alive():
+            self.thread.join(0.5)
 
     def close(self) -> None:
         self.store.close()
+        if getattr(self, "thread", None) is not None:
+            self.httpd.shutdown()
         self.httpd.server_close()

@@ -90,8 +90,7 @@ class ViewState:
         """Where the controller calls _forget(): the obstacle memory starts afresh."""
         self.planner.reset()
         self.planner.fence = self.mission.fence
-        self._hits[:] = False
-        self._grid_fresh = True
+        self._grid_fresh = True  # the cells still shown are taken back by the next frame's delta
 
     # -- messages -----------------------------------------------------------------------------
     def feed(self, msg, t: float) -> list[dict]:
@@ -253,15 +252,19 @@ class ViewState:
             self._subgoal = [round(float(goal[0]), 2), round(float(goal[1]), 2)]
 
     def _grid_delta(self) -> dict:
+        """The planner's occupied cells as changes since the last frame (flat indices i * n_cells + j);
+        after a reset, once the new grid is placed, all of them with its origin and grid_reset."""
         p = self.planner
-        out = {}
-        if p.origin is None:
-            return out
         hits = p.hits
-        changed = np.flatnonzero(hits != self._hits)
-        if self._grid_fresh:
-            out["grid_origin"] = [round(p.origin[0], 3), round(p.origin[1], 3)]
+        out = {}
+        if self._grid_fresh and p.origin is not None:
             self._grid_fresh = False
+            out["grid_reset"] = True
+            out["grid_origin"] = [round(p.origin[0], 3), round(p.origin[1], 3)]
+            out["grid_add"] = np.flatnonzero(hits).tolist()
+            self._hits = hits.copy()
+            return out
+        changed = np.flatnonzero(hits != self._hits)
         if changed.size:
             now = hits.ravel()[changed]
             out["grid_add"] = changed[now].tolist()
@@ -281,7 +284,6 @@ class ViewState:
 
     def _frame(self) -> dict:
         self._navigate()
-        was_grid_fresh = self._grid_fresh
         frame = {"k": self.frames, "t": round(self.vt, 3)}
         self.frames += 1
         if self.pose is not None:
@@ -306,8 +308,6 @@ class ViewState:
         else:
             frame["route"] = None
         frame.update(self._grid_delta())
-        if was_grid_fresh and "grid_origin" in frame:
-            frame["grid_reset"] = True
         frame["telemetry"] = dict(self.telemetry)
         frame.update(self._loop())
         frame["events"] = self._events
