@@ -351,7 +351,8 @@ class PlantServer:
                                        cog, 12)
         self.conn.mav.battery_status_send(0, R.MAV_BATTERY_FUNCTION_ALL, R.MAV_BATTERY_TYPE_LIPO, 32767,
                                           [int(BATTERY_V * 250)] * 4 + [65535] * 6, -1, -1, -1, 100)
-        throttle = int(round(100 * (self.surge_applied if self.armed else 0.0)))
+        # VFR_HUD.throttle is an unsigned percentage: astern reads as its magnitude (as ArduPilot Rover reports it)
+        throttle = min(100, int(round(100 * abs(self.surge_applied if self.armed else 0.0))))
         self.conn.mav.vfr_hud_send(float(out["ins_u"]), float(speed), int(round(math.degrees(out["ins_psi"]) % 360)) % 360,
                                    throttle, float(o.alt - self.cfg.depth), 0.0)
 
