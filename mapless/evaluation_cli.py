@@ -51,6 +51,11 @@ def register(sub) -> None:
     p.add_argument("--current", metavar="NORTH,EAST", help="constant current in m/s, e.g. -0.25,0 (default: the scenario's)")
     p.add_argument("--json", metavar="OUT.json", help="write the summary and every episode as JSON")
     p.add_argument("--workers", type=_positive_int, default=None, help="worker processes (default: all cores)")
+    p.add_argument("--ray", nargs="?", const="", default=None, metavar="ADDRESS",
+                   help="run the episodes (with --suite: the worlds) as tasks on a Ray cluster instead of local "
+                        "worker processes, with the same results: the cluster at ADDRESS (HOST:PORT as `ray start "
+                        "--head` prints it), or without one RAY_ADDRESS, this machine's cluster or a new local one "
+                        "(pip install 'mapless[ray]'; docs/ray.md)")
     p.add_argument("--sonar-noise", type=_nonneg_float, default=0.1, metavar="M", help="sonar range noise, 1 sigma (default 0.1 m)")
     p.add_argument("--jitter-m", type=_nonneg_float, default=1.0, metavar="M", help="start position jitter radius (default 1 m)")
     p.add_argument("--jitter-deg", type=_nonneg_float, default=5.0, metavar="DEG", help="start heading jitter (default +-5 deg)")
@@ -185,7 +190,16 @@ def _eval(args) -> int:
         jitter_m=args.jitter_m, jitter_deg=args.jitter_deg, sonar_noise_std=args.sonar_noise, record=record,
         optimum=not args.no_optimum, route=route_settings(args),
     )
-    summary, results = evaluate(spec, workers=args.workers, progress=not args.no_progress and sys.stderr.isatty())
+    progress = not args.no_progress and sys.stderr.isatty()
+    if args.ray is not None:
+        from mapless.evaluation import ray_backend
+
+        _refuse_workers_with_ray(args)
+        with ray_backend.connect(args.ray or None) as cluster:
+            summary, results = evaluate(spec, progress=progress, executor=ray_backend.RayExecutor())
+        print(f"ran on the Ray cluster {cluster.address}: {cluster.nodes} node(s), {cluster.cpus} CPU(s)")
+    else:
+        summary, results = evaluate(spec, workers=args.workers, progress=progress)
     print(f"{scenario.name} ({scenario.source}), {spec.controller_name()}, seed {args.seed}, current "
           f"{scenario.current_north:g},{scenario.current_east:g} m/s")
     print(format_summary(summary))
@@ -238,17 +252,32 @@ def _eval_suite(args) -> int:
         raise UserError(f"--json {args.json}: is a directory; give a file name")
     controllers = S.resolve_controllers(args.policy or [], args.planner, default_policy=not args.no_default_policy,
                                         route=route_settings(args))
-    doc = S.run_suite(controllers, n, seed=args.seed, workers=args.workers, sonar_noise_std=args.sonar_noise,
-                      jitter_m=args.jitter_m, jitter_deg=args.jitter_deg, optimum=not args.no_optimum,
-                      progress=not args.no_progress and sys.stderr.isatty(), suite=args.suite)
+    kwargs = dict(seed=args.seed, sonar_noise_std=args.sonar_noise, jitter_m=args.jitter_m, jitter_deg=args.jitter_deg,
+                  optimum=not args.no_optimum, progress=not args.no_progress and sys.stderr.isatty(), suite=args.suite)
+    if args.ray is not None:
+        from mapless.evaluation import ray_backend
+
+        _refuse_workers_with_ray(args)
+        with ray_backend.connect(args.ray or None) as cluster:
+            doc = S.run_suite(controllers, n, workers=cluster.cpus, executor=ray_backend.RayExecutor(), **kwargs)
+        doc["run"]["ray"] = cluster.to_dict()
+        where = f"the Ray cluster {cluster.address} ({cluster.nodes} node(s), {cluster.cpus} CPU(s))"
+    else:
+        doc = S.run_suite(controllers, n, workers=args.workers, **kwargs)
+        where = f"{doc['run']['workers']} worker(s)"
     print("\n".join(S.header_lines(doc)))
     print(S.format_table(doc))
-    print(f"wall time {doc['run']['wall_s']:.1f} s on {doc['run']['workers']} worker(s)")
+    print(f"wall time {doc['run']['wall_s']:.1f} s on {where}")
     if out_json is not None:
         out_json.parent.mkdir(parents=True, exist_ok=True)
         out_json.write_text(json.dumps(_finite(doc), indent=1, default=_jsonable, allow_nan=False) + "\n")
         print(f"wrote {out_json}")
     return 0
+
+
+def _refuse_workers_with_ray(args) -> None:
+    if args.workers is not None:
+        raise UserError(f"--workers {args.workers}: not with --ray (the cluster's CPUs run the tasks)")
 
 
 def write_json(path: Path, summary: dict, results, record: int = 0) -> None:

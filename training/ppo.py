@@ -613,9 +613,10 @@ def load_checkpoint(path, name: str | None = None) -> dict:
 
 # ---------------------------------------------------------------------------- the run ---
 def train(cfg: PPOConfig | None = None, out_dir=None, resume=None, total_steps: int | None = None,
-          progress: bool | None = None, log=print) -> Trainer:
+          progress: bool | None = None, log=print, on_update=None) -> Trainer:
     """Train (or resume) a run; writes config.json, progress.csv, TensorBoard events and
-    checkpoints/{latest,final}.pt under out_dir. Returns the Trainer."""
+    checkpoints/{latest,final}.pt under out_dir. Returns the Trainer. `on_update(row)` is called
+    after each update's row and checkpoint are written (a Ray Tune trial reports it: training/sweep.py)."""
     if resume is not None:
         trainer = Trainer.from_checkpoint(resume, total_steps=total_steps)
         cfg = trainer.cfg
@@ -665,6 +666,8 @@ def train(cfg: PPOConfig | None = None, out_dir=None, resume=None, total_steps: 
                 trainer.save(out / "checkpoints" / "latest.pt")
                 if last:
                     trainer.save(out / "checkpoints" / "final.pt")
+            if on_update is not None:
+                on_update(row)
     finally:
         if bar:
             bar.close()

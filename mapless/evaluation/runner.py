@@ -361,13 +361,19 @@ def default_workers() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def evaluate(spec: EvalSpec, workers: int | None = None, progress: bool = False) -> tuple[dict, list[EpisodeResult]]:
-    """Run the evaluation; returns (summary dict, per-episode results in episode order)."""
+def evaluate(spec: EvalSpec, workers: int | None = None, progress: bool = False,
+             executor=None) -> tuple[dict, list[EpisodeResult]]:
+    """Run the evaluation; returns (summary dict, per-episode results in episode order).
+
+    `executor` (a concurrent.futures.Executor, e.g. mapless.evaluation.ray_backend's for a Ray
+    cluster) runs the same blocks instead of local worker processes: the results are the same."""
     setups = episode_setups(spec)
     blocks = [setups[i : i + BLOCK] for i in range(0, len(setups), BLOCK)]
     workers = default_workers() if workers is None else max(1, int(workers))
     workers = min(workers, len(blocks)) if blocks else 1
     if spec.controller is not None:
+        if executor is not None:
+            raise ValueError("a ready controller object runs in this process only, not on an executor")
         workers = 1  # an object cannot travel to the workers
     make_controller(spec)  # a bad policy file or planner fails here, before any worker starts
     bar = None
@@ -377,7 +383,9 @@ def evaluate(spec: EvalSpec, workers: int | None = None, progress: bool = False)
         bar = tqdm(total=len(setups), unit="ep", desc=f"eval {spec.scenario.name}", leave=False)
     results: list[EpisodeResult] = []
     try:
-        if workers == 1:
+        if executor is not None:
+            results += _run_on(executor, spec, blocks, bar)
+        elif workers == 1:
             for b in blocks:
                 results += run_block(spec, b, bar.update if bar else None)
         else:
@@ -414,6 +422,26 @@ def evaluate(spec: EvalSpec, workers: int | None = None, progress: bool = False)
             r.optimum_m = episode_optimum(spec.scenario, r.targets, r.start[:2], spec.clearance_m)
     summary = summarize_run(spec, results)
     return summary, results
+
+
+def _run_on(executor, spec: EvalSpec, blocks: list[list[Setup]], bar) -> list[EpisodeResult]:
+    """The blocks on a caller's executor; the bar moves on by a block as each one ends (a task
+    elsewhere cannot report its episodes one by one), and the first failed block stops the run."""
+    from concurrent.futures import FIRST_COMPLETED, wait
+
+    futures = {executor.submit(run_block, spec, b): len(b) for b in blocks}
+    pending = set(futures)
+    try:
+        while pending:
+            done, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for f in done:
+                f.result()
+                if bar:
+                    bar.update(futures[f])
+    except BaseException:
+        executor.shutdown(wait=False, cancel_futures=True)
+        raise
+    return [r for f in futures for r in f.result()]
 
 
 def fixed_optimum(spec: EvalSpec):

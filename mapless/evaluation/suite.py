@@ -220,10 +220,13 @@ def check_episodes_per_family(value) -> int:
 def run_suite(controllers: list[SuiteController], episodes_per_family: int = DEFAULT_EPISODES_PER_FAMILY,
               seed: int = 0, workers: int | None = 1, families=None, sonar_noise_std: float = 0.1,
               jitter_m: float = 1.0, jitter_deg: float = 5.0, optimum: bool = True, progress: bool = False,
-              suite: str = "generalisation") -> dict:
+              suite: str = "generalisation", executor=None) -> dict:
     """Run the suite; returns the JSON document (see docs/evaluation.md for its keys).
 
-    `families` (default: all) restricts the run to some families (the document says so)."""
+    `families` (default: all) restricts the run to some families (the document says so).
+    `executor` (a concurrent.futures.Executor, e.g. mapless.evaluation.ray_backend's for a Ray
+    cluster) runs the same tasks instead of local worker processes; `workers` is then only
+    recorded."""
     from mapless.evaluation.metrics import summarize
     from mapless.evaluation.runner import EvalSpec, default_workers, episode_setups, max_speed_mps
 
@@ -263,7 +266,7 @@ def run_suite(controllers: list[SuiteController], episodes_per_family: int = DEF
 
     block_results: dict = {}
     try:
-        if workers == 1:
+        if workers == 1 and executor is None:
             world_list = []
             for f, j, ws, n in used:
                 world_list.append(_world_task(f, ws, optimum))
@@ -277,8 +280,9 @@ def run_suite(controllers: list[SuiteController], episodes_per_family: int = DEF
             import multiprocessing as mp
             from concurrent.futures import ProcessPoolExecutor
 
-            ctx = mp.get_context("spawn")
-            with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker) as pool:
+            pool = executor if executor is not None else ProcessPoolExecutor(
+                workers, mp_context=mp.get_context("spawn"), initializer=_init_worker)
+            with pool:
                 try:
                     wf = [pool.submit(_world_task, f, ws, optimum) for f, j, ws, n in used]
                     world_list = []
