@@ -41,13 +41,20 @@ def _wall_range(north: float, bearing_deg: float) -> float:
     return r if r < SONAR_RANGE_M else SONAR_RANGE_M
 
 
-def _telemetry(n_frames: int = 24, failsafe_at: int | None = None):
+def _telemetry(n_frames: int = 24, failsafe_at: int | None = None, mission: bool = False):
     """(t, msgbuf) of a vehicle flying north at 1 m/s towards the wall, with its controller's
-    messages: what the plant-server and the controller put in a tlog, frame by frame."""
+    messages: what the plant-server and the controller put in a tlog, frame by frame. `mission`:
+    the controller's download of a one-target mission (LOCAL_NED) first."""
     veh = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
     ctl = mavlink.MAVLink(None, srcSystem=1, srcComponent=191)
     out = []
     t0 = 1.7e9
+    if mission:
+        out.append((t0, veh.mission_count_encode(1, 191, 2, 0).pack(veh)))
+        for seq, (n, e) in enumerate(((0.0, 0.0), TARGET)):
+            item = veh.mission_item_int_encode(1, 191, seq, mavlink.MAV_FRAME_LOCAL_NED, 16, 0, 1, 0, 3.0, 0, 0,
+                                               int(n * 1e4), int(e * 1e4), 0.0, 0)
+            out.append((t0, item.pack(veh)))
     for k in range(n_frames):
         ms = 500 * k
         t = t0 + ms / 1000.0
@@ -161,6 +168,13 @@ def test_the_grid_holds_the_wall_and_the_route_leads_round_it(tmp_path):
     assert last["route"] and last["subgoal"] is not None
     assert last["route"][-1] == pytest.approx(list(TARGET), abs=state.cell_m)  # the route ends at the target
     assert frames[0]["behaviour"] == "target" and frames[0]["current"] == 0 and frames[0]["reached"] == []
+
+
+def test_a_mission_in_the_stream_gives_the_targets(tmp_path):
+    frames, _ = replay_frames(_write_tlog(tmp_path / "run.tlog", _telemetry(24, mission=True)))
+    assert frames[0]["targets"] == [list(TARGET)] and frames[0]["radius"] == 3.0
+    assert any(e["kind"] == "mission" for e in frames[0]["events"])
+    assert any(f["behaviour"] == "route" for f in frames)
 
 
 def test_a_failsafe_is_on_the_timeline_and_resets_the_memory(tmp_path):
@@ -345,3 +359,34 @@ def test_browser_follows_a_sitl_run_live(tmp_path):
     assert len({tuple(s["sonar"]) for s in seen}) >= 2  # the cones changed
     assert final["grid"] > 0 and int(final["attr"]) == final["grid"]  # the grid layer is there
     assert final["n"] >= 0.8 * 2 * min(90.0, result["time_s"] or 0)  # it kept up: a frame per 0.5 s of the run
+
+
+def test_browser_replay_plays_pauses_and_seeks(tmp_path):
+    tlog = _write_tlog(tmp_path / "run.tlog", _telemetry(24, mission=True))
+    browser = _browser()
+    view = subprocess.Popen([sys.executable, "-m", "mapless.cli", "view", str(tlog), "--port", "0"],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        url = next(line.split("open ", 1)[1].strip() for line in view.stdout if "open http" in line)
+        browser.get(url)
+        state = "return {ready: viewState.ready, idx: viewState.idx, playing: viewState.playing, grid: viewState.gridCells}"
+        end = time.monotonic() + 30
+        while not browser.execute_script(state)["ready"] and time.monotonic() < end:
+            time.sleep(0.1)
+        browser.execute_script("viewState.speed = 50")  # 11.5 s of the run in about a quarter of a second
+        end = time.monotonic() + 30
+        while browser.execute_script(state)["playing"] and time.monotonic() < end:
+            time.sleep(0.1)
+        s = browser.execute_script(state)
+        assert s["idx"] == 23 and s["grid"] > 0  # played to the end, the wall in the grid
+        seek = browser.find_element("id", "seek")
+        browser.execute_script("arguments[0].value = 5; arguments[0].dispatchEvent(new Event('input'))", seek)
+        time.sleep(0.3)
+        s = browser.execute_script(state)
+        assert s["idx"] == 5 and not s["playing"] and s["grid"] == 0  # seeking back takes the grid back too
+        time.sleep(0.5)
+        assert browser.execute_script(state)["idx"] == 5  # paused: it stays
+    finally:
+        browser.quit()
+        view.terminate()
+        view.wait(10)

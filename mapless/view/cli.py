@@ -45,6 +45,10 @@ def run(args) -> int:
         raise UserError("give a FILE.tlog to replay or --connect URL to watch live (one of them)")
     if args.export and args.tlog is None:
         raise UserError("--export: exports a replay; give a FILE.tlog")
+    if args.export:
+        from mapless.view.export import check_target
+
+        check_target(args.export)
     scn = _scenario(args.scenario)
     store = FrameStore()
     if args.tlog is not None:

@@ -92,6 +92,17 @@ def _draw(ax, frames, idx: int, grid: _Grid, scene: dict | None, n_cells: int, c
     ax.tick_params(labelsize=7)
 
 
+def check_target(out) -> Path:
+    """OUT as a path, or UserError when it is not a kind export writes (or MP4 without ffmpeg)."""
+    out = Path(out)
+    suffix = out.suffix.lower()
+    if suffix not in (".gif", ".mp4", ".png"):
+        raise UserError(f"--export {out}: expected a .gif, .mp4 or .png file name")
+    if suffix == ".mp4" and shutil.which("ffmpeg") is None:
+        raise UserError(f"--export {out}: MP4 needs ffmpeg on the PATH (not found); write a .gif instead")
+    return out
+
+
 def export(frames: list[dict], out, scn=None, every: int = 4, fps: float = 10.0,
            n_cells: int | None = None, cell_m: float | None = None) -> Path:
     """Write frames to OUT: .gif (Pillow), .mp4 (ffmpeg) or .png (a strip of STRIP_PANELS snapshots)."""
@@ -100,12 +111,8 @@ def export(frames: list[dict], out, scn=None, every: int = 4, fps: float = 10.0,
 
     from mapless.controller.routing import RouteConfig
 
-    out = Path(out)
+    out = check_target(out)
     suffix = out.suffix.lower()
-    if suffix not in (".gif", ".mp4", ".png"):
-        raise UserError(f"--export {out}: expected a .gif, .mp4 or .png file name")
-    if suffix == ".mp4" and shutil.which("ffmpeg") is None:
-        raise UserError(f"--export {out}: MP4 needs ffmpeg on the PATH (not found); write a .gif instead")
     cfg = RouteConfig()
     n_cells = n_cells or int(math.ceil(cfg.extent_m / cfg.cell_m))
     cell_m = cell_m or cfg.cell_m
