@@ -412,6 +412,8 @@ def _sweep(args: argparse.Namespace) -> int:
     from mapless.evaluation.ray_backend import import_ray
 
     import_ray()  # the one line about installing Ray before anything else
+    if "://" in args.out:
+        raise UserError(f"--out {args.out}: a filesystem path (local, or one every node mounts), not a URI")
     sweep = load_sweep(args.file)
     doc = run_sweep(sweep, Path(args.out), resume=args.resume, address=args.ray)
     print(format_results(doc))
