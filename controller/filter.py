@@ -1,4 +1,4 @@
-"""Navigation filter: an extended Kalman filter (filterpy) over the INS measurements.
+"""Navigation filter: an extended Kalman filter over the INS measurements.
 
 State x = [north, east, psi, u, v, r] (m, m, rad, m/s, m/s, rad/s), earth frame NED with psi
 clockwise from north, u and v over ground in the body frame (the plant's convention).
@@ -20,6 +20,15 @@ Noise settings (NavFilterConfig, all one standard deviation):
   yaw_acc_std 0.3 rad/s^2
 Match pos/psi/vel/r to the INS data sheet on a real vehicle; the filter's advantage grows with
 the INS noise (position is smoothed by the integrated velocity, heading by the yaw rate).
+
+The Kalman equations are the textbook ones (Kalman 1960; Simon, *Optimal State Estimation*,
+2006, ch. 5), in the same operations as filterpy's KalmanFilter, which this replaced
+(tests/test_onboard_install.py checks the two give the same numbers):
+    predict  P = F P F' + Q
+    update   K = P H' (H P H' + R)^-1,  x = x + K (z - H x),
+             P = (I - K H) P (I - K H)' + K R K'   (Joseph form: stays symmetric positive)
+filterpy is not used onboard: it ships no wheel (its sdist needs a build step on the vehicle),
+and importing it loads scipy.stats, which took 0.8 s and 80 MB of the controller's start.
 """
 from __future__ import annotations
 
@@ -50,13 +59,12 @@ class NavFilter:
     """predict(t) to a time, update(t, z) with one INS sample; estimate() -> (6,)."""
 
     def __init__(self, config: NavFilterConfig | None = None):
-        from filterpy.kalman import KalmanFilter
-
         self.config = config or NavFilterConfig()
         c = self.config
-        self.kf = KalmanFilter(dim_x=6, dim_z=6)
-        self.kf.H = np.eye(6)
-        self.kf.R = np.diag([c.pos_std ** 2, c.pos_std ** 2, c.psi_std ** 2, c.vel_std ** 2, c.vel_std ** 2, c.r_std ** 2])
+        self.x = np.zeros((6, 1))  # state estimate (column)
+        self.P = np.eye(6)  # its covariance
+        self.H = np.eye(6)  # the INS measures the whole state
+        self.R = np.diag([c.pos_std ** 2, c.pos_std ** 2, c.psi_std ** 2, c.vel_std ** 2, c.vel_std ** 2, c.r_std ** 2])
         self.t: float | None = None
         self.initialised = False
         self.updates = 0
@@ -78,14 +86,9 @@ class NavFilter:
         Q[2, 5] = Q[5, 2] = qr * dt ** 2 / 2.0
         return Q
 
-    def predict(self, t: float) -> None:
-        if not self.initialised or self.t is None:
-            return
-        dt = t - self.t
-        if dt <= 0.0:
-            return
-        x = self.kf.x[:, 0]
-        n, e, psi, u, v, r = x
+    def _F(self, dt: float) -> np.ndarray:
+        """The process model's Jacobian at the current estimate, over dt."""
+        _, _, psi, u, v, _ = self.x[:, 0]
         c, s = math.cos(psi), math.sin(psi)
         F = np.eye(6)
         F[0, 2] = (-u * s - v * c) * dt
@@ -95,14 +98,23 @@ class NavFilter:
         F[1, 3] = s * dt
         F[1, 4] = c * dt
         F[2, 5] = dt
+        return F
+
+    def predict(self, t: float) -> None:
+        if not self.initialised or self.t is None:
+            return
+        dt = t - self.t
+        if dt <= 0.0:
+            return
+        n, e, psi, u, v, r = self.x[:, 0]
+        F = self._F(dt)
         # midpoint heading for the position propagation (the vehicle turns during dt)
         pm = psi + 0.5 * r * dt
         cm, sm = math.cos(pm), math.sin(pm)
         x_new = np.array([n + (u * cm - v * sm) * dt, e + (u * sm + v * cm) * dt, psi + r * dt, u, v, r])
-        self.kf.F = F
-        self.kf.Q = self._Q(dt)
-        self.kf.predict()  # P = F P F' + Q (and x = F x, replaced by the nonlinear step below)
-        self.kf.x = x_new.reshape(6, 1)
+        # the covariance through the linearised model; the state through the nonlinear one
+        self.P = np.dot(np.dot(F, self.P), F.T) + self._Q(dt)
+        self.x = x_new.reshape(6, 1)
         self.t = t
 
     def update(self, t: float, z) -> None:
@@ -111,22 +123,32 @@ class NavFilter:
         if not np.all(np.isfinite(z)):
             return  # the failsafe reports it; the filter keeps its estimate
         if not self.initialised or self.t is None or t - self.t > self.config.max_dt or t < self.t - 1e-9:
-            self.kf.x = z.reshape(6, 1).copy()
-            self.kf.P = self.kf.R.copy()
+            self.x = z.reshape(6, 1).copy()
+            self.P = self.R.copy()
             self.t = t
             self.initialised = True
             self.updates += 1
             return
         self.predict(t)
         z = z.copy()
-        z[2] = self.kf.x[2, 0] + wrap_pi(z[2] - self.kf.x[2, 0])  # heading innovation on the circle
-        self.kf.update(z.reshape(6, 1))
-        self.kf.x[2, 0] = wrap_pi(self.kf.x[2, 0])
+        z[2] = self.x[2, 0] + wrap_pi(z[2] - self.x[2, 0])  # heading innovation on the circle
+        self._correct(z.reshape(6, 1))
+        self.x[2, 0] = wrap_pi(self.x[2, 0])
         self.updates += 1
+
+    def _correct(self, z: np.ndarray) -> None:
+        """The Kalman measurement update with z (6, 1), Joseph form."""
+        H, R = self.H, self.R
+        y = z - np.dot(H, self.x)
+        PHT = np.dot(self.P, H.T)
+        K = np.dot(PHT, np.linalg.inv(np.dot(H, PHT) + R))
+        self.x = self.x + np.dot(K, y)
+        I_KH = np.eye(6) - np.dot(K, H)
+        self.P = np.dot(np.dot(I_KH, self.P), I_KH.T) + np.dot(np.dot(K, R), K.T)
 
     def estimate(self, t: float | None = None) -> np.ndarray:
         """The state, extrapolated to t if given (without changing the filter)."""
-        x = self.kf.x[:, 0].copy()
+        x = self.x[:, 0].copy()
         if t is not None and self.t is not None and t > self.t:
             dt = t - self.t
             n, e, psi, u, v, r = x
@@ -137,4 +159,4 @@ class NavFilter:
         return x
 
     def std(self) -> np.ndarray:
-        return np.sqrt(np.clip(np.diag(self.kf.P), 0.0, None))
+        return np.sqrt(np.clip(np.diag(self.P), 0.0, None))

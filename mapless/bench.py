@@ -3,6 +3,7 @@
     mapless bench plant [--json OUT.json]        FMU through fmpy vs the batch path
     mapless bench train [--json OUT.json]        rollout and update speed (training/bench.py)
     mapless bench controller [--json OUT.json]   inference, jitter, SITL speed (controller/bench.py)
+    mapless bench onboard [--json OUT.json]      start time, memory, install size (controller/onboard_bench.py)
 
 Results go in BENCHMARKS.md with the command and date. The machine is noisy: each figure is
 the median of several repeats.
@@ -22,6 +23,7 @@ EXTERNAL = {
     "train": ("mapless.training.bench", "bench_train"),
     "controller": ("mapless.controller.bench", "bench_controller"),
     "hil": ("mapless.hil.bench", "bench_hil"),
+    "onboard": ("mapless.controller.onboard_bench", "bench_onboard"),
 }
 
 
