@@ -77,17 +77,19 @@ def config_from_args(args):
     from mapless.controller.runtime import ControllerConfig
     from mapless.errors import UserError
 
-    from mapless.controller.routing import parse_settings
-
     if args.command_kind == "guided" and args.mode:
         raise UserError(f"--mode {args.mode}: not with --command guided (the autopilot flies in GUIDED)")
     mode = "GUIDED" if args.command_kind == "guided" else (args.mode or "MANUAL")
     if args.route_set and args.no_route:
         raise UserError(f"--route-set {args.route_set[0]}: not with --no-route")
-    try:
-        route_set = parse_settings(args.route_set)
-    except ValueError as e:
-        raise UserError(str(e)) from None
+    route_set = {}
+    if not args.no_route:
+        from mapless.controller.routing import parse_settings  # scipy: loaded only with the route planner
+
+        try:
+            route_set = parse_settings(args.route_set)
+        except ValueError as e:
+            raise UserError(str(e)) from None
     key = None
     if args.signing_key:
         from mapless.mavlink.link import load_signing_key
