@@ -64,7 +64,7 @@ def register(sub) -> None:
     p.add_argument("--step", type=positive_float, default=0.5, help="lockstep: simulated seconds per command (default 0.5)")
     p.add_argument("--telemetry-period", type=positive_float, default=0.1, help="real time: plant step (default 0.1 s)")
     p.add_argument("--sysid", type=mavlink_id, default=1)
-    p.add_argument("--gcs-sysid", type=mavlink_id, default=255, help="SYSID_MYGCS: MANUAL_CONTROL only from it")
+    p.add_argument("--gcs-sysid", type=mavlink_id, default=255, help="SYSID_MYGCS: MANUAL_CONTROL only from it (ArduSub's default 255; `mapless controller` runs as the vehicle's system, 1, as a companion computer does, and `mapless sitl` passes 1)")
     p.add_argument("--origin", metavar="LAT,LON[,ALT]", help="geographic position of north=0, east=0")
     p.add_argument("--signing-key", metavar="FILE")
     p.add_argument("--pilot-timeout", type=_pilot_timeout, default=1.5,

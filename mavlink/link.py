@@ -31,11 +31,14 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
 from mapless.errors import UserError  # noqa: E402
 
-# Ids used by default (ArduSub: the autopilot is 1:1; SYSID_MYGCS is 255, the only system whose
-# MANUAL_CONTROL it obeys; the controller runs as that system from the companion computer).
+# Ids used by default. ArduSub: the autopilot is 1:1 and obeys MANUAL_CONTROL only from
+# SYSID_MYGCS, 255 out of the box (the ground station's id). The controller is a companion
+# computer: the vehicle's own system id with component 191, so ground stations show its messages;
+# a vehicle it drives has SYSID_MYGCS set to that system (the SITL and HIL launchers do so).
 VEHICLE_SYSID = 1
 VEHICLE_COMPID = mavlink.MAV_COMP_ID_AUTOPILOT1  # 1
-CONTROLLER_SYSID = 255
+GCS_SYSID = 255  # ArduSub's SYSID_MYGCS default
+CONTROLLER_SYSID = VEHICLE_SYSID
 CONTROLLER_COMPID = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
 
 # ArduSub flight modes (custom_mode in HEARTBEAT)

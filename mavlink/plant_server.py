@@ -88,7 +88,7 @@ class PlantServerConfig:
     telemetry_period: float = 0.1  # real time: plant step and ATTITUDE/LOCAL_POSITION_NED period
     sysid: int = link.VEHICLE_SYSID
     compid: int = link.VEHICLE_COMPID
-    gcs_sysid: int = link.CONTROLLER_SYSID  # SYSID_MYGCS
+    gcs_sysid: int = link.GCS_SYSID  # SYSID_MYGCS
     origin: LocalOrigin = field(default_factory=LocalOrigin)
     depth: float = 2.0  # m, reported (the plant is planar)
     signing_key: bytes | None = None

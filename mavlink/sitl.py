@@ -39,14 +39,14 @@ def _cli() -> list[str]:
     return [sys.executable, "-m", "mapless.cli"]
 
 
-# the controller runs as a component of the vehicle's system (its sysid, component 191), so the
-# vehicle takes MANUAL_CONTROL from that system: ArduSub's SYSID_MYGCS set to SYSID_THISMAV
-CONTROLLER_SYSID = 1
-
-
 def plant_server_command(scenario, connect: str, realtime: bool = False, result_json: str | None = None,
                          signing_key: str | None = None, ins_noise: dict | None = None, extra=(),
-                         gcs_sysid: int = CONTROLLER_SYSID) -> list[str]:
+                         gcs_sysid: int | None = None) -> list[str]:
+    """The plant-server's command line; it obeys MANUAL_CONTROL from `gcs_sysid`, by default the
+    controller's system (link.CONTROLLER_SYSID)."""
+    from mapless.mavlink.link import CONTROLLER_SYSID
+
+    gcs_sysid = CONTROLLER_SYSID if gcs_sysid is None else gcs_sysid
     cmd = _cli() + ["plant-server", "--scenario", _scenario_arg(scenario), "--connect", connect, "--exit-on-disarm",
                     "--idle-timeout", "15", "--gcs-sysid", str(int(gcs_sysid))]
     if realtime:

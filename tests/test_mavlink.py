@@ -321,7 +321,8 @@ def test_controller_holds_zero_thrust_when_the_vehicle_leaves_its_mode(tmp_path)
     mission = tmp_path / "m.json"
     mission.write_text(json.dumps({"targets": [[90.0, 300.0]]}))
     port = link.free_udp_port()
-    srv, th = _server(port, realtime=True)
+    # the vehicle obeys the controller's system, as `mapless sitl` sets it up (ArduSub: SYSID_MYGCS)
+    srv, th = _server(port, realtime=True, gcs_sysid=link.CONTROLLER_SYSID)
     ctrl = Controller(ControllerConfig(connect=f"udpin:127.0.0.1:{port}", policy=policy, mission=str(mission),
                                        rate=4.0, max_time=6.0, quiet=True))
     result = {}
