@@ -1,0 +1,150 @@
+"""The stack's behaviour: an explicit state machine per vehicle, its state and every transition
+reported (the controller's NAMED_VALUE_INT "NAV_STATE" and STATUSTEXT, `--json`, and per
+episode by `mapless eval --nav stack`).
+
+States (the integer is what telemetry carries):
+
+    0 FOLLOW_POLICY  the target is in line of sight on the costmap (the straight segment is no
+                     costlier than the route): the policy gets the real target, as without the stack
+    1 FOLLOW_ROUTE   otherwise: the policy gets the route's subgoal (planner.pull_subgoal)
+    2 RECOVER        (a) no progress along the route for stall_s: for stall_s the policy gets a
+                     goal abeam on the side with more sonar room (it leaves a fixed point of the
+                     reactive policy); (b) no way on the grid: the policy flies at the target and
+                     its sonars look again at what closes the way (a smeared arc is taken back)
+    3 UNREACHABLE    the verdict, kept until the target changes: the target lies outside the
+                     fence; or the grid and the fence have held it cut off from the vehicle
+                     (under the freespace assumption) for confirm_s; or for explore_s no new
+                     water was seen and no progress made
+
+Transitions, checked in this order every tick (t the mission time, s):
+
+    any              -> FOLLOW_POLICY   new target (the machine starts afresh)
+    any              -> UNREACHABLE     target outside the fence
+    any              -> UNREACHABLE     cut off for confirm_s, or explored nothing and no progress for explore_s
+    any              -> RECOVER (b)     cut off (no route), not yet for confirm_s
+    RECOVER (a)      stays              until its stall_s are over
+    FOLLOW_*         -> RECOVER (a)     no progress for stall_s
+    any              -> FOLLOW_POLICY / FOLLOW_ROUTE   by line of sight
+
+Progress is a new least cost-to-go of the vehicle's cell (planner), by at least a cell; when the
+map changes and the cost-to-go rises above that least value (a dead end found), the least value
+is taken afresh from there, so flying back out of a dead end is progress.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import IntEnum
+
+from mapless.controller.navigation.config import BehaviourConfig
+
+
+class NavState(IntEnum):
+    FOLLOW_POLICY = 0
+    FOLLOW_ROUTE = 1
+    RECOVER = 2
+    UNREACHABLE = 3
+
+
+@dataclass(frozen=True)
+class Transition:
+    t_s: float
+    old: NavState
+    new: NavState
+    reason: str
+
+    def to_dict(self) -> dict:
+        return {"t_s": self.t_s, "from": self.old.name, "to": self.new.name, "reason": self.reason}
+
+    def statustext(self) -> str:
+        """One STATUSTEXT line (at most 50 characters, MAVLink's limit)."""
+        return f"nav {self.new.name}: {self.reason}"[:50]
+
+
+class Behaviour:
+    """One vehicle's state machine. step() once per tick with what the grid, costmap and planner found."""
+
+    def __init__(self, config: BehaviourConfig | None = None, cell_m: float = 2.0):
+        self.cfg = config or BehaviourConfig()
+        self.cell_m = cell_m
+        self.reset()
+
+    def reset(self) -> None:
+        self.state = NavState.FOLLOW_POLICY
+        self.log: list[Transition] = []
+        self.target = None
+        self.counts = {s.name: 0 for s in NavState}  # ticks spent in each state
+        self._new_target(None, 0.0)
+
+    def _new_target(self, target, t_s: float) -> None:
+        self.target = target
+        self._best = None  # least cost-to-go of this target's since the last rise
+        self._progress_t = t_s  # the last progress
+        self._stall_t = t_s  # the stall window's start: the last progress or the end of a recovery
+        self._explored_t = t_s
+        self._cut_since = None
+        self._recover_until = None
+        self.reason = ""
+
+    def _go(self, new: NavState, t_s: float, reason: str) -> NavState:
+        if new != self.state:
+            self.log.append(Transition(t_s, self.state, new, reason))
+            self.state = new
+        self.reason = reason
+        return new
+
+    def step(self, t_s: float, target, *, outside_fence: bool, cost_to_go: float, map_changed: bool,
+             new_cells: int, in_sight: bool) -> NavState:
+        """The state for this tick. cost_to_go: the vehicle cell's (inf: cut off)."""
+        cfg = self.cfg
+        if target != self.target:
+            self._new_target(target, t_s)
+            self._go(NavState.FOLLOW_POLICY, t_s, "new target")
+        state = self._decide(t_s, outside_fence, cost_to_go, map_changed, new_cells, in_sight, cfg)
+        self.counts[state.name] += 1
+        return state
+
+    def _decide(self, t_s, outside_fence, cost_to_go, map_changed, new_cells, in_sight, cfg) -> NavState:
+        if self.state == NavState.UNREACHABLE:
+            return self.state
+        if outside_fence:
+            return self._go(NavState.UNREACHABLE, t_s, "target outside the fence")
+        if new_cells > 0:
+            self._explored_t = t_s
+        reachable = cost_to_go < float("inf")
+        if reachable:
+            self._cut_since = None
+            if self._best is None or cost_to_go < self._best - self.cell_m:
+                self._best = cost_to_go
+                self._progress_t = self._stall_t = t_s
+            elif map_changed and cost_to_go > self._best:
+                self._best = cost_to_go  # a dead end found: progress counts from here
+                self._progress_t = self._stall_t = t_s
+        elif self._cut_since is None:
+            self._cut_since = t_s
+        if self._cut_since is not None and t_s - self._cut_since >= cfg.confirm_s:
+            return self._go(NavState.UNREACHABLE, t_s, f"cut off for {cfg.confirm_s:g} s")
+        if t_s - max(self._progress_t, self._explored_t) >= cfg.explore_s:
+            return self._go(NavState.UNREACHABLE, t_s, f"nothing explored, no progress {cfg.explore_s:g} s")
+        if not reachable:
+            self._recover_until = None
+            return self._go(NavState.RECOVER, t_s, "no way on the grid")
+        if self._recover_until is not None:
+            if t_s < self._recover_until:
+                return self._go(NavState.RECOVER, t_s, f"no progress for {cfg.stall_s:g} s")
+            self._recover_until = None
+            self._stall_t = t_s  # a whole window before the next recovery
+        elif t_s - self._stall_t >= cfg.stall_s:
+            self._recover_until = t_s + cfg.stall_s
+            return self._go(NavState.RECOVER, t_s, f"no progress for {cfg.stall_s:g} s")
+        if in_sight:
+            return self._go(NavState.FOLLOW_POLICY, t_s, "target in line of sight")
+        return self._go(NavState.FOLLOW_ROUTE, t_s, "route round an obstacle")
+
+    @property
+    def stalled(self) -> bool:
+        """RECOVER for lack of progress (not for lack of a way)."""
+        return self.state == NavState.RECOVER and self._recover_until is not None
+
+    def summary(self) -> dict:
+        """Per episode: the last state, ticks per state and the transitions."""
+        return {"state": self.state.name, "ticks": dict(self.counts), "transitions": [t.to_dict() for t in self.log]}

@@ -1,0 +1,150 @@
+"""controller/navigation/behaviour.py and the stack: the state machine's transitions, and the
+UNREACHABLE verdict on a sealed target and on a target outside the fence."""
+import math
+
+import numpy as np
+
+from mapless.controller.contract import CONTROL_PERIOD_S, SONAR_RANGE_M
+from mapless.controller.navigation.behaviour import Behaviour, NavState
+from mapless.controller.navigation.config import BehaviourConfig, NavigationConfig
+from mapless.controller.navigation.stack import NavigationBackend, NavigationStack
+
+DT = CONTROL_PERIOD_S
+CFG = BehaviourConfig(stall_s=10.0, confirm_s=20.0, explore_s=60.0)
+
+
+def run(beh, ticks, t0=0.0, target=(1.0, 1.0), **kw):
+    args = dict(outside_fence=False, cost_to_go=100.0, map_changed=False, new_cells=5, in_sight=False)
+    args.update(kw)
+    states = []
+    for k in range(ticks):
+        t = t0 + k * DT
+        a = {key: (v(t) if callable(v) else v) for key, v in args.items()}
+        states.append(beh.step(t, target, **a))
+    return states
+
+
+def test_line_of_sight_chooses_between_policy_and_route():
+    beh = Behaviour(CFG)
+    flying = lambda t: 100.0 - t  # noqa: E731  (a metre of progress a second)
+    assert run(beh, 1, cost_to_go=flying, in_sight=True) == [NavState.FOLLOW_POLICY]
+    assert run(beh, 1, t0=DT, cost_to_go=flying) == [NavState.FOLLOW_ROUTE]
+    assert run(beh, 1, t0=2 * DT, cost_to_go=flying, in_sight=True) == [NavState.FOLLOW_POLICY]
+    assert [(t.old, t.new) for t in beh.log] == [(NavState.FOLLOW_POLICY, NavState.FOLLOW_ROUTE),
+                                                (NavState.FOLLOW_ROUTE, NavState.FOLLOW_POLICY)]
+    assert beh.log[0].reason == "route round an obstacle"
+    assert len(beh.log[0].statustext()) <= 50
+
+
+def test_no_progress_recovers_for_stall_s_then_follows_again():
+    beh = Behaviour(CFG)
+    states = run(beh, int(35 / DT))  # cost-to-go stuck at 100: no progress
+    t_recover = states.index(NavState.RECOVER) * DT
+    assert t_recover == 10.0
+    back = states.index(NavState.FOLLOW_ROUTE, states.index(NavState.RECOVER)) * DT
+    assert back == 20.0  # RECOVER lasts stall_s
+    assert states[int(30 / DT)] == NavState.RECOVER  # and comes again after a whole window
+    assert beh.stalled
+
+
+def test_a_dead_end_found_restarts_the_progress_count():
+    beh = Behaviour(CFG)
+    # flying at a metre a second, then at 6 s a wall closes the way: the cost-to-go jumps to 300 and
+    # falls again as the vehicle flies out; no RECOVER, since that is progress
+    cost = lambda t: 100.0 - t if t < 6.0 else 300.0 - (t - 6.0)  # noqa: E731
+    changed = lambda t: abs(t - 6.0) < 1e-9  # noqa: E731
+    states = run(beh, int(30 / DT), cost_to_go=cost, map_changed=changed)
+    assert NavState.RECOVER not in states
+
+
+def test_cut_off_recovers_then_is_unreachable_after_confirm_s_until_a_new_target():
+    beh = Behaviour(CFG)
+    states = run(beh, int(25 / DT), cost_to_go=math.inf)
+    assert states[0] == NavState.RECOVER and beh.log[-1].new == NavState.UNREACHABLE
+    assert states.index(NavState.UNREACHABLE) * DT == 20.0
+    assert beh.log[-1].reason == "cut off for 20 s"
+    # the verdict holds for this target even if a way seems to open
+    assert run(beh, 1, t0=30.0, cost_to_go=50.0, in_sight=True) == [NavState.UNREACHABLE]
+    # a new target starts afresh
+    assert run(beh, 1, t0=31.0, target=(5.0, 5.0), in_sight=True) == [NavState.FOLLOW_POLICY]
+    assert beh.log[-1].reason == "target in line of sight" or beh.log[-1].reason == "new target"
+
+
+def test_a_way_that_opens_before_confirm_s_is_followed():
+    beh = Behaviour(CFG)
+    cost = lambda t: math.inf if t < 15.0 else 100.0 - t  # noqa: E731
+    states = run(beh, int(40 / DT), cost_to_go=cost)
+    assert NavState.UNREACHABLE not in states and states[-1] == NavState.FOLLOW_ROUTE
+
+
+def test_nothing_explored_and_no_progress_for_explore_s_is_unreachable():
+    beh = Behaviour(CFG)
+    states = run(beh, int(70 / DT), new_cells=0)
+    assert states.index(NavState.UNREACHABLE) * DT == 60.0
+    assert "explored" in beh.log[-1].reason
+    # exploring keeps it going
+    beh = Behaviour(CFG)
+    assert NavState.UNREACHABLE not in run(beh, int(70 / DT), new_cells=3)
+
+
+def test_the_stack_says_unreachable_for_a_target_outside_the_fence():
+    stack = NavigationStack(1, fence=(0.0, 100.0, 0.0, 100.0))
+    goal = stack.look([0], [np.full(10, SONAR_RANGE_M)], [50.0], [50.0], [0.0], [[150.0, 50.0]])
+    assert stack.states[0] == NavState.UNREACHABLE
+    assert stack.behaviours[0].log[-1].reason == "target outside the fence"
+    assert np.allclose(goal[0], [150.0, 50.0])  # the controller decides what to do with the target
+
+
+def sealed_stack(cfg=None):
+    """A stack whose grid holds a closed ring of wall round the target at (80, 80), more than a
+    sonar range from the vehicle (so that its looks cannot take it back)."""
+    stack = NavigationStack(1, cfg, fence=(0.0, 100.0, 0.0, 100.0))
+    g = stack.grids
+    c = g.cfg.cell_m
+    cn, ce = g.origin[0, 0] + (np.arange(g.shape[0]) + 0.5) * c, g.origin[0, 1] + (np.arange(g.shape[1]) + 0.5) * c
+    d = np.hypot(cn[:, None] - 80.0, ce[None, :] - 80.0)
+    ring = (d > 6.0) & (d < 9.0)
+    g.logodds[0][ring] = g.l_max
+    g.seen[0][ring] = True
+    stack.costs.reset(0, stack.fence)
+    return stack
+
+
+def test_a_sealed_target_is_unreachable_within_confirm_s():
+    stack = sealed_stack()
+    confirm = stack.cfg.behaviour.confirm_s
+    scan = np.full(10, SONAR_RANGE_M)
+    for k in range(int(300 / DT)):
+        stack.look([0], [scan], [20.0], [20.0 + 0.01 * k], [0.0], [[80.0, 80.0]])
+        if stack.states[0] == NavState.UNREACHABLE:
+            break
+    assert stack.states[0] == NavState.UNREACHABLE
+    t = stack.ticks[0] * DT
+    assert confirm <= t <= confirm + DT
+    assert stack.behaviours[0].log[0].new == NavState.RECOVER
+
+
+def test_the_same_target_unsealed_is_reached_by_a_route():
+    stack = sealed_stack()
+    g = stack.grids
+    # open a gap in the ring on its west side
+    i, j = g.cell_of([0], [80.0], [72.5])
+    g.logodds[0, int(i[0]) - 1 : int(i[0]) + 2, int(j[0]) - 1 : int(j[0]) + 1] = -g.l_max
+    stack.costs.reset(0, stack.fence)
+    scan = np.full(10, SONAR_RANGE_M)
+    for k in range(int(60 / DT)):
+        stack.look([0], [scan], [20.0], [20.0], [0.0], [[80.0, 80.0]])
+    assert stack.states[0] != NavState.UNREACHABLE
+
+
+def test_the_backend_reports_state_and_transitions_and_keeps_the_sonar():
+    nav = NavigationBackend(fence=(0.0, 100.0, 0.0, 100.0))
+    scan = np.linspace(5.0, 20.0, 10)
+    goal, ranges = nav.look(scan, 50.0, 50.0, 0.0, (60.0, 50.0))
+    assert np.array_equal(ranges, scan)  # the policy's sonar inputs are not altered
+    assert nav.state in (NavState.FOLLOW_POLICY, NavState.FOLLOW_ROUTE)
+    summary = nav.summary()
+    assert set(summary) >= {"state", "ticks", "transitions", "safety_ticks"}
+    nav.fence = (0.0, 200.0, 0.0, 200.0)
+    nav.reset()
+    assert nav.stack.grids.shape == (102, 102)

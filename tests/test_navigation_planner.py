@@ -1,0 +1,98 @@
+"""controller/navigation/planner.py: D* Lite's incremental replanning equals a fresh search, and
+the subgoal never cuts a corner."""
+import math
+
+import numpy as np
+import pytest
+
+from mapless.controller.navigation.costmap import LETHAL
+from mapless.controller.navigation.planner import DStarLite, fresh_cost_to_go, line_of_sight, pull_subgoal, segment_cells
+
+
+def random_costs(rng, shape, lethal=0.2):
+    cost = 1.0 + rng.uniform(0.0, 3.0, shape)
+    cost[rng.uniform(size=shape) < lethal] = LETHAL
+    return cost
+
+
+def route_cost(cost, route, cell_m):
+    total = 0.0
+    for (a, b), (c, d) in zip(route, route[1:]):
+        total += cell_m * math.hypot(c - a, d - b) * 0.5 * (cost[a, b] + cost[c, d])
+    return total
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_incremental_replanning_equals_a_fresh_search(seed):
+    rng = np.random.default_rng(seed)
+    shape = (30, 40)
+    cost = random_costs(rng, shape)
+    goal, start = (25, 35), (2, 3)
+    cost[goal] = cost[start] = 1.0
+    planner = DStarLite(cost, goal, 2.0, start)
+    for step in range(25):
+        g0 = planner.plan(start)
+        fresh = fresh_cost_to_go(cost, goal, 2.0)
+        assert g0 == pytest.approx(fresh[start]) if math.isfinite(fresh[start]) else g0 == math.inf
+        route = planner.route(start)
+        if math.isfinite(g0):
+            assert route[0] == start and route[-1] == goal
+            assert route_cost(cost, route, 2.0) == pytest.approx(g0)
+            assert all(math.isfinite(cost[c]) for c in route)
+        else:
+            assert route == []
+        # the world changes (cells turn lethal or clear, costs move) and the vehicle moves on its route
+        cells = rng.choice(cost.size, size=int(rng.integers(1, 40)), replace=False)
+        new = random_costs(rng, (cells.size,), lethal=0.3)
+        flat = cost.ravel()
+        flat[cells] = new
+        cost[goal] = 1.0
+        if len(route) > 2 and math.isfinite(cost[route[1]]):
+            start = route[1]
+        cost[start] = 1.0
+        planner.update_cells(np.concatenate([cells, [goal[0] * 40 + goal[1], start[0] * 40 + start[1]]]), cost)
+
+
+def test_a_wall_found_on_the_route_is_replanned_round():
+    cost = np.ones((20, 20))
+    planner = DStarLite(cost, (10, 18), 2.0, (10, 1))
+    assert planner.plan((10, 1)) == pytest.approx(34.0)
+    cost[2:18, 10] = LETHAL  # a wall across, gaps at both ends
+    planner.update_cells(np.flatnonzero(cost.ravel() == LETHAL), cost)
+    g = planner.plan((10, 1))
+    assert g == pytest.approx(fresh_cost_to_go(cost, (10, 18), 2.0)[10, 1]) and g > 34.0
+    route = planner.route((10, 1))
+    assert any(c[1] == 10 and c[0] in (0, 1, 18, 19) for c in route)
+    cost[:, 10] = LETHAL  # sealed
+    planner.update_cells(np.array([0 * 20 + 10, 1 * 20 + 10, 18 * 20 + 10, 19 * 20 + 10]), cost)
+    assert planner.plan((10, 1)) == math.inf and planner.route((10, 1)) == []
+
+
+def test_no_diagonal_squeeze_between_two_corner_cells():
+    cost = np.ones((3, 3))
+    cost[0, 1] = cost[1, 0] = LETHAL
+    planner = DStarLite(cost, (0, 0), 1.0, (1, 1))
+    assert planner.plan((1, 1)) == math.inf  # (0, 0) is reachable only through the corner
+    assert math.isinf(fresh_cost_to_go(cost, (0, 0), 1.0)[1, 1])
+
+
+def test_the_subgoal_never_cuts_a_corner():
+    """An L-shaped route round a block: the farthest point in line of sight is the corner, not a
+    point beyond it, and the segment to it crosses nothing dearer than the route."""
+    cost = np.ones((20, 20))
+    cost[5:15, 5:15] = LETHAL
+    cost[4, 4:16] = cost[4:16, 4] = 3.0  # the inflation round the block
+    route = [(2, j) for j in range(2, 18)] + [(i, 17) for i in range(3, 18)]
+    k = pull_subgoal(cost, (2.5, 2.5), route, lookahead_cells=40)
+    assert route[k] == (2, 17) or route[k][1] == 17 and route[k][0] <= 4
+    assert line_of_sight(cost, (2.5, 2.5), (route[k][0] + 0.5, route[k][1] + 0.5), 1.0)
+    far = (17.5, 17.5)
+    assert not line_of_sight(cost, (2.5, 2.5), far, 1.0)  # straight at the goal: through the block
+    # a lookahead shorter than the first leg: the farthest route point within it
+    k = pull_subgoal(cost, (2.5, 2.5), route, lookahead_cells=6)
+    assert route[k] == (2, 8)
+
+
+def test_segment_cells_cover_the_line():
+    i, j = segment_cells((0.5, 0.5), (3.5, 0.5))
+    assert list(dict.fromkeys(zip(i.tolist(), j.tolist()))) == [(0, 0), (1, 0), (2, 0), (3, 0)]
