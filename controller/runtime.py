@@ -31,7 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
-from mapless.controller.contract import CONTROL_PERIOD_S, N_SONARS, build_observation, observation_problems
+from mapless.controller.autonomy import Autonomy, AutonomySettings
+from mapless.controller.contract import CONTROL_PERIOD_S, N_SONARS, observation_problems
 from mapless.controller.failsafe import Failsafe, FailsafeConfig, VehicleFailsafe, check_ages, ins_problems
 from mapless.controller.filter import NavFilter, NavFilterConfig
 from mapless.controller.loop import FixedRateLoop, LoopStats, TickRecord
@@ -151,11 +152,11 @@ class Controller:
         if cfg.max_steps_per_target and not self.mission.max_steps_per_target:
             self.mission.max_steps_per_target = cfg.max_steps_per_target
         self.filter = NavFilter(cfg.filter)
-        self.router = None
-        if cfg.route:
-            from mapless.controller.routing import RoutePlanner, config_from
-
-            self.router = RoutePlanner(config_from(cfg.route_set), fence=self.mission.fence)
+        # the decision tick around the policy (controller/autonomy.py); its one vehicle's route
+        # planner is self.router (None: flown straight at the target)
+        self.autonomy = Autonomy(AutonomySettings.from_overrides(cfg.route_set if cfg.route else None),
+                                 fence=self.mission.fence)
+        self.router = self.autonomy.navigators[0] if self.autonomy.routed else None
         self.failsafe = Failsafe(FailsafeConfig(cfg.sensor_timeout, cfg.link_timeout))
         self.vehicle_fs = VehicleFailsafe(cfg.sysid)  # the vehicle's own failsafes: it ignores us
         self.v = VehicleState()
@@ -358,9 +359,7 @@ class Controller:
         """Mission start or a failsafe: the recurrent policy's state and the route planner's
         obstacle memory start afresh."""
         self.policy.reset_state()
-        if self.router is not None:
-            self.router.reset()
-            self.router.fence = self.mission.fence
+        self.autonomy.start(fence=self.mission.fence)
 
     def _target_distance(self) -> float:
         if not self.filter.initialised or not self.mission.active:
@@ -663,14 +662,12 @@ class Controller:
         if target is not None and est is not None and not reasons:
             if self.policy.recurrent and self.failsafe.engaged:
                 self.policy.reset_state()  # the first tick after a failsafe: from a zero state
-            goal, sonar = target, v.sonar
-            if self.router is not None:
-                tracks = self.router.tracks
-                goal, sonar = self.router.look(v.sonar, est[0], est[1], est[2], target)  # the target, or a route's subgoal
-                if self.router.tracks > tracks:
-                    secs = self.router.cfg.track_after_ticks * CONTROL_PERIOD_S
-                    self.log(f"route: no progress in {secs:.0f} s, the tracker flies", status=True)
-            obs = build_observation(sonar, est[0], est[1], est[2], est[3], est[4], est[5], goal[0], goal[1])
+            tracks = self.router.tracks if self.router is not None else 0
+            # the target, or a route's subgoal, and the ranges as the policy is to see them
+            obs = self.autonomy.observe_one(v.sonar, est[0], est[1], est[2], est[3], est[4], est[5], target)
+            if self.router is not None and self.router.tracks > tracks:
+                secs = self.router.cfg.track_after_ticks * CONTROL_PERIOD_S
+                self.log(f"route: no progress in {secs:.0f} s, the tracker flies", status=True)
             problems = observation_problems(obs)
             if problems:
                 reasons["observation"] = "bad observation: " + "; ".join(problems[:3])
@@ -680,9 +677,8 @@ class Controller:
                 if not np.all(np.isfinite(action)):
                     reasons["action"] = "the policy returned a non-finite action"
                 else:
-                    if self.router is not None:
-                        # the tracker's action while it flies, else the policy's with no backing into a remembered return
-                        action = self.router.command(action, est[0], est[1], est[2], est[3])
+                    # the tracker's action while it flies, else the policy's with no backing into a remembered return
+                    action = self.autonomy.command_one(action, est[0], est[1], est[2], est[3])
                     surge, yaw = float(action[0]), float(action[1])
                     self.last_action = action
         if reasons and not self.mission.active:

@@ -14,7 +14,7 @@ episode), ends on a collision (r_b), on reaching the last target (r_a; every ear
 also pays r_a and the next one becomes active), or is truncated after
 ``episode.max_steps_per_target`` steps without reaching the active target.
 
-Route planner (``route={...}``, `mapless train --route`): each vehicle flies through its own
+Route planner (``route={...}``, its overrides; `mapless train --route`): each vehicle flies through its own
 onboard route planner (mapless.controller.routing.RoutePlanner), as `mapless controller` does:
 the observation holds the planner's goal and ranges, the applied action is its guarded one, and
 the reward stays that of the true target (docs/training.md).
@@ -29,12 +29,13 @@ checkpoint resume).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import gymnasium as gym
 import numpy as np
 
 from mapless.controller import contract
+from mapless.controller.autonomy import Autonomy, AutonomySettings
 from mapless.controller.mission import scenario_fence
 from mapless.plant.batch import INPUT_NAMES, BatchPlant, substeps_per
 from mapless.plant.scenario import Scenario, load_scenario
@@ -153,14 +154,8 @@ class VectorAUVEnv:
         # subgoal) and ranges, and its reversing is guarded. The reward stays that of the true
         # target (with r_c = 0, Eq. 14 pays only arrival, collision and time), so the policy learns
         # to reach the target *through* the planner. None: the paper's setup (the target itself).
-        self.routers = None
-        if route is not None:
-            from mapless.controller.routing import RoutePlanner, config_from
-
-            cfg = config_from(route)  # bad settings fail here, naming the parameter
-            # its tracker never flies in training (_guard), so it is not run either
-            cfg = replace(cfg, track_after_ticks=0)
-            self.routers = [RoutePlanner(cfg) for _ in range(self.num_envs)]
+        # bad settings fail here, naming the parameter; the tracker never flies in training (_command)
+        self.autonomy = Autonomy(AutonomySettings.from_overrides(route, tracker=False), self.num_envs)
         self.seed(seed)
 
     # -- seeding -----------------------------------------------------------------------
@@ -212,9 +207,7 @@ class VectorAUVEnv:
                                            "walls": w.walls, "obstacles": w.obstacles_string()}, index=int(i))
             self.episodes[i] = ep
             self.inputs[i] = self._input_row(ep, 0.0, 0.0)
-            if self.routers is not None:
-                self.routers[i].reset()
-                self.routers[i].fence = scenario_fence(self._world(ep.world))
+            self.autonomy.start([i], fence=scenario_fence(self._world(ep.world)))
         poses = np.array([ep.pose for ep in episodes], dtype=np.float64).reshape(-1, 3)
         self.plant.reset(np.asarray(idx), poses, np.array([ep.seed for ep in episodes]))
         self._out = self.plant.outputs(self.inputs).copy()
@@ -231,23 +224,20 @@ class VectorAUVEnv:
         out = out[rows]
         tgt = np.array([self.episodes[i].targets[self.episodes[i].target_index] for i in rows]).reshape(-1, 2)
         n, e, psi, u, v, r = (out[:, c] for c in self._c_ins)
-        sonar = out[:, self._sonar]
-        if self.routers is not None:
-            sonar, tgt = sonar.copy(), tgt.copy()
-            for k, i in enumerate(rows):
-                tgt[k], sonar[k] = self.routers[i].look(sonar[k], n[k], e[k], psi[k], (tgt[k, 0], tgt[k, 1]))
-        obs = contract.build_observation(sonar, n, e, psi, u, v, r, tgt[:, 0], tgt[:, 1])
+        obs = self.autonomy.observe(out[:, self._sonar], n, e, psi, u, v, r, tgt, rows)
         return np.clip(obs, _OBS_LOW, _OBS_HIGH)
 
-    def _guard(self, actions: np.ndarray) -> np.ndarray:
+    def _command(self, actions: np.ndarray) -> np.ndarray:
         """The route planner's reversing guard on the actions (as the controller applies it).
-        Its tracker (RoutePlanner.command) never flies here: PPO must apply the policy's own
-        action, and an episode the tracker would have rescued onboard is the policy's failure."""
-        if self.routers is None:
-            return actions
+        Its tracker never flies here: PPO must apply the policy's own action, and an episode the
+        tracker would have rescued onboard is the policy's failure."""
         n, e, psi, u = (self._out[:, c] for c in self._c_ins[:4])
-        return np.array([self.routers[i].guard(actions[i], n[i], e[i], psi[i], u[i])
-                         for i in range(self.num_envs)], dtype=np.float64)
+        return self.autonomy.command(actions, n, e, psi, u)
+
+    @property
+    def routers(self):
+        """Each vehicle's route planner (None: flown without one)."""
+        return self.autonomy.navigators
 
     def reset(self, seed: int | None = None) -> tuple[np.ndarray, dict]:
         if seed is not None:
@@ -259,7 +249,7 @@ class VectorAUVEnv:
     # -- stepping ------------------------------------------------------------------------
     def step(self, actions: np.ndarray):
         a = contract.clip_action(np.asarray(actions, dtype=np.float32).reshape(self.num_envs, contract.ACTION_DIM))
-        self.inputs[:, 0:2] = contract.clip_action(self._guard(a))  # the guard's brake is clipped too, as onboard
+        self.inputs[:, 0:2] = contract.clip_action(self._command(a))  # the guard's brake is clipped too, as onboard
         for i, ep in enumerate(self.episodes):
             ep.inputs.append(self.inputs[i].copy())
         prev = self._out[:, self._c_true[:2]].copy()
@@ -309,7 +299,7 @@ class VectorAUVEnv:
         if self.autoreset and done.any():
             idx = np.flatnonzero(done)
             self._start(idx, [self._new_episode(i) for i in idx])
-            if self.routers is None:
+            if not self.autonomy.routed:
                 obs = self._observe(self._out)
             else:  # each planner ticks once per step: a second look would count the same returns twice
                 obs[idx] = self._observe(self._out, idx)

@@ -31,6 +31,8 @@ from typing import Callable
 import numpy as np
 
 from mapless.controller import contract
+from mapless.controller.autonomy import Autonomy, AutonomySettings
+from mapless.controller.mission import scenario_fence
 from mapless.evaluation.metrics import EpisodeResult, summarize
 
 BLOCK = 128  # episodes per work unit
@@ -186,17 +188,9 @@ def run_block(spec: EvalSpec, setups: list[Setup], progress: Callable[[int], Non
     state: list[_Lane | None] = [None] * lanes
     results: list[EpisodeResult] = []
     max_steps = int(scn.max_steps_per_target)
-    routers = None
-    tracker = False  # the route planner's tracker is on: count the steps it flies
-    if spec.route is not None:
-        from mapless.controller.routing import RoutePlanner, config_from
-
-        route_cfg = config_from(spec.route)
-        from mapless.controller.mission import scenario_fence
-
-        routers = [RoutePlanner(route_cfg, fence=scenario_fence(scn)) for _ in range(lanes)]
-        tracker = route_cfg.track_after_ticks > 0
-    goals = np.zeros((lanes, 2))  # what the policy is asked to reach: the target, or the route planner's subgoal
+    settings = AutonomySettings.from_overrides(spec.route)
+    autonomy = Autonomy(settings, lanes, fence=scenario_fence(scn))
+    tracker = settings.route is not None and settings.route.track_after_ticks > 0  # count the steps it flies
 
     def start(idx: list[int]) -> None:
         poses, seeds = [], []
@@ -212,9 +206,7 @@ def run_block(spec: EvalSpec, setups: list[Setup], progress: Callable[[int], Non
             seeds.append(s.seed)
         plant.reset(np.asarray(idx), np.asarray(poses), np.asarray(seeds))
         ctrl.reset(idx)
-        if routers is not None:
-            for i in idx:
-                routers[i].reset()
+        autonomy.start(idx, fence=scenario_fence(scn))
 
     start(list(range(lanes)))
     out = plant.outputs(inputs).copy()
@@ -223,22 +215,13 @@ def run_block(spec: EvalSpec, setups: list[Setup], progress: Callable[[int], Non
             state[i].traj.append((out[i, c_n], out[i, c_e]))
     while any(s is not None for s in state):
         n, e, psi, u, v, r = (out[:, c] for c in c_ins)
-        goals[:] = inputs[:, 4:6]
-        sonar = out[:, sonar_cols]
-        if routers is not None:
-            sonar = sonar.copy()
+        running = [i if s is not None else None for i, s in enumerate(state)]
+        obs = autonomy.observe(out[:, sonar_cols], n, e, psi, u, v, r, inputs[:, 4:6], running)
+        act = autonomy.command(ctrl.act(obs), n, e, psi, u, running)
+        if tracker:
             for i, s in enumerate(state):
                 if s is not None:
-                    goals[i], sonar[i] = routers[i].look(sonar[i], n[i], e[i], psi[i], inputs[i, 4:6])
-        obs = contract.build_observation(sonar, n, e, psi, u, v, r, goals[:, 0], goals[:, 1])
-        act = ctrl.act(obs)
-        if routers is not None:
-            act = np.array(act, dtype=np.float64)
-            for i, s in enumerate(state):
-                if s is not None:
-                    act[i] = routers[i].command(act[i], n[i], e[i], psi[i], u[i])
-                    if tracker:
-                        s.tracked = (s.tracked or 0) + int(routers[i].tracking)
+                    s.tracked = (s.tracked or 0) + int(autonomy.navigators[i].tracking)
         inputs[:, 0:2] = contract.clip_action(act)
         for i, s in enumerate(state):
             if s is None:
