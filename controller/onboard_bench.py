@@ -127,7 +127,8 @@ def _fly_once(python: str, scenario, max_time: float, summary: Path, extra: list
     ctrl = controller_command(f"udpin:127.0.0.1:{port}", None, lockstep=True, json_out=str(summary),
                               extra=["--max-time", repr(max_time), "--no-collision-abort", "--quiet", *extra])
     ctrl[0] = python
-    srv = plant_server_command(scenario, f"udpout:127.0.0.1:{port}", extra=["--quiet"])
+    # a slow interpreter (an emulated aarch64 one: about 20 s to start) is waited for, not given up on
+    srv = plant_server_command(scenario, f"udpout:127.0.0.1:{port}", extra=["--quiet", "--idle-timeout", "120"])
     logs = [open(summary.with_suffix(f".{who}.log"), "w") for who in ("controller", "plant-server")]
     procs = [subprocess.Popen(c, stdout=log, stderr=subprocess.STDOUT, cwd=summary.parent)
              for c, log in zip((ctrl, srv), logs)]
