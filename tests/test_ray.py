@@ -23,6 +23,8 @@ from mapless.errors import UserError  # noqa: E402
 from mapless.evaluation import ray_backend  # noqa: E402
 
 MAPLESS = [sys.executable, "-m", "mapless.cli"]
+# no usage report from the test clusters (inherited by their processes and the subprocesses here)
+os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
 
 
 @pytest.fixture(scope="module")
