@@ -11,6 +11,7 @@ the median of several repeats.
 from __future__ import annotations
 
 import importlib
+import importlib.util
 import json
 import os
 import platform
@@ -123,14 +124,15 @@ def register(sub) -> None:
     bench = sub.add_parser("bench", help="machine-dependent speed benchmarks (results in BENCHMARKS.md)")
     which = bench.add_subparsers(dest="benchmark", metavar="BENCHMARK", required=True)
 
-    p = which.add_parser("plant", help="env-steps/s of the FMU (fmpy) and of the batch path")
-    p.add_argument("--scenario", default="training")
-    p.add_argument("--vehicles", type=int, default=64)
-    p.add_argument("--batch-steps", type=int, default=400)
-    p.add_argument("--fmu-steps", type=int, default=400)
-    p.add_argument("--repeats", type=int, default=5)
-    p.add_argument("--json")
-    p.set_defaults(func=_runner(bench_plant))
+    if importlib.util.find_spec("mapless.plant") is not None:  # not in the onboard install
+        p = which.add_parser("plant", help="env-steps/s of the FMU (fmpy) and of the batch path")
+        p.add_argument("--scenario", default="training")
+        p.add_argument("--vehicles", type=int, default=64)
+        p.add_argument("--batch-steps", type=int, default=400)
+        p.add_argument("--fmu-steps", type=int, default=400)
+        p.add_argument("--repeats", type=int, default=5)
+        p.add_argument("--json")
+        p.set_defaults(func=_runner(bench_plant))
 
     for name, (module_name, fn_name) in EXTERNAL.items():
         try:
