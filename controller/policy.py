@@ -86,14 +86,33 @@ def probe_situations(speed: float = 0.5) -> list[tuple[str, np.ndarray]]:
     return out
 
 
+def _batch_axis(shape) -> int | None:
+    """The first symbolic dimension of an ONNX input shape (None when all are fixed)."""
+    for k, d in enumerate(shape):
+        if not isinstance(d, int):
+            return k
+    return None
+
+
 class Policy:
-    """A checked ONNX policy: act(obs (15,)) -> action (2,) float32, clipped by the graph.
+    """A checked ONNX policy run on a batch of vehicles (lanes), each with its own recurrent state.
+
+    * ``act(obs (15,)) -> (2,)``: one vehicle, as onboard (lane 0 of a batch of one; the time of
+      the inference in ``last_inference_s``);
+    * ``run(obs (B, 15)) -> (B, 2)`` (also ``policy(obs)``): row i of every call is lane i at its
+      next step: `mapless eval`, the training environment's evaluation;
+    * ``reset_state(lanes=None)`` zeroes the state of `lanes` (all without it): they start a new
+      episode (mission). A change of the batch size starts every lane afresh.
+    * ``act_batch(obs (B, 15))``: a probe, not a rollout: the rows one after another as one
+      vehicle's sequence from a zero state, which is zero again afterwards.
 
     Recurrent policies carry their hidden state as explicit inputs and outputs: every input
     besides `observation` is a state, fed back from the output of the same name with `_in`
-    replaced by `_out` (h_in -> h_out), or else from the remaining outputs in order. Symbolic
-    dimensions are 1 (one vehicle); the state starts at zero and reset_state() zeroes it (the
-    controller does so at mission start and when a failsafe engages or clears).
+    replaced by `_out` (h_in -> h_out), or else from the remaining outputs in order
+    (_state_pairs: the one rule). A state's batch axis is its first symbolic dimension
+    (`[batch, H]`, or `[1, batch, H]` as torch.nn.GRU exports); a graph whose observation or
+    state has a fixed size instead is run one lane at a time, each with its own state, which
+    gives the same actions. The actions are clipped by the graph (load_policy checks that).
     """
 
     def __init__(self, path, session, metadata: dict, state_pairs=(), batch_one: bool = False):
@@ -101,38 +120,97 @@ class Policy:
         self.session = session
         self.metadata = metadata
         self.batch_one = batch_one  # the graph's batch is fixed at 1: one observation per run, as onboard
-        self._buf = np.zeros((1, OBS_DIM), dtype=np.float32)
         self.last_inference_s = 0.0
-        self.state_pairs = list(state_pairs)  # (input name, output name, shape)
+        self.state_pairs = list(state_pairs)  # (input name, output name, shape with batch 1)
         self._fetch = [ONNX_OUTPUT_NAME] + [o for _, o, _ in self.state_pairs]
-        self.state = {}
-        self.reset_state()
+        inputs = {i.name: i for i in session.get_inputs()}
+        self._axes = {name: _batch_axis(inputs[name].shape) for name, _, _ in self.state_pairs}
+        # one call on the whole batch needs a symbolic batch dimension everywhere (observation first)
+        self.batched = (_batch_axis(inputs[ONNX_INPUT_NAME].shape) == 0 and not batch_one
+                        and all(a is not None for a in self._axes.values()))
+        # batched: name -> array with the lanes on its batch axis; else name -> list of per-lane arrays
+        self.state: dict | None = None
+        self._lanes = 0
 
     @property
     def recurrent(self) -> bool:
         return bool(self.state_pairs)
 
-    def reset_state(self) -> None:
-        self.state = {i: np.zeros(shape, dtype=np.float32) for i, _, shape in self.state_pairs}
+    # -- state ---------------------------------------------------------------------------
+    def _zeros(self, lanes: int) -> dict:
+        if self.batched:
+            out = {}
+            for name, _, shape in self.state_pairs:
+                shp = list(shape)
+                shp[self._axes[name]] = lanes
+                out[name] = np.zeros(shp, dtype=np.float32)
+            return out
+        return {name: [np.zeros(shape, dtype=np.float32) for _ in range(lanes)] for name, _, shape in self.state_pairs}
+
+    def reset_state(self, lanes=None) -> None:
+        """Zero the state of `lanes` (all lanes when None): they start a new episode (mission)."""
+        if self.state is None or lanes is None:
+            self.state = None  # zeros at the next call
+            return
+        idx = [int(i) for i in np.atleast_1d(np.asarray(lanes, dtype=int))]
+        for name, _, shape in self.state_pairs:
+            if self.batched:
+                np.moveaxis(self.state[name], self._axes[name], 0)[idx] = 0.0  # a view: writes go through
+            else:
+                for i in idx:
+                    self.state[name][i] = np.zeros(shape, dtype=np.float32)
+
+    def lane_state(self, lane: int) -> dict:
+        """The state of one lane with batch 1, e.g. for a check against act()."""
+        if self.state is None:
+            return {name: np.zeros(shape, dtype=np.float32) for name, _, shape in self.state_pairs}
+        if self.batched:
+            return {name: np.take(self.state[name], [lane], axis=self._axes[name]).copy()
+                    for name, _, _ in self.state_pairs}
+        return {name: self.state[name][lane].copy() for name, _, _ in self.state_pairs}
+
+    # -- inference -----------------------------------------------------------------------
+    def run(self, obs) -> np.ndarray:
+        """Actions (B, 2) float32 for the observations (B, 15) of B lanes, one step each."""
+        obs = np.ascontiguousarray(obs, dtype=np.float32).reshape(-1, OBS_DIM)
+        b = obs.shape[0]
+        if not self.state_pairs and not self.batch_one:
+            return np.asarray(self.session.run([ONNX_OUTPUT_NAME], {ONNX_INPUT_NAME: obs})[0], dtype=np.float32)
+        if self.state is None or b != self._lanes:
+            self.state, self._lanes = self._zeros(b), b
+        if self.batched:
+            outs = self.session.run(self._fetch, {ONNX_INPUT_NAME: obs, **self.state})
+            for (name, _, _), value in zip(self.state_pairs, outs[1:]):
+                self.state[name] = np.array(value, dtype=np.float32)  # a copy: the next run owns its inputs
+            return np.asarray(outs[0], dtype=np.float32)
+        actions = np.empty((b, ACTION_DIM), dtype=np.float32)
+        for i in range(b):
+            feeds = {ONNX_INPUT_NAME: obs[i : i + 1], **{name: self.state[name][i] for name, _, _ in self.state_pairs}}
+            outs = self.session.run(self._fetch, feeds)
+            for (name, _, _), value in zip(self.state_pairs, outs[1:]):
+                self.state[name][i] = np.array(value, dtype=np.float32)
+            actions[i] = np.asarray(outs[0], dtype=np.float32).reshape(-1)[:ACTION_DIM]
+        return actions
+
+    __call__ = run
 
     def act(self, obs) -> np.ndarray:
-        self._buf[0] = obs
-        feeds = {ONNX_INPUT_NAME: self._buf, **self.state} if self.state_pairs else {ONNX_INPUT_NAME: self._buf}
+        """One vehicle's action (2,) float32 for its observation (15,)."""
         t0 = time.perf_counter()
-        outs = self.session.run(self._fetch, feeds)
+        action = self.run(np.asarray(obs, dtype=np.float32).reshape(1, OBS_DIM))[0]
         self.last_inference_s = time.perf_counter() - t0
-        for (i, _, _), value in zip(self.state_pairs, outs[1:]):
-            self.state[i] = np.asarray(value, dtype=np.float32)
-        return np.asarray(outs[0][0], dtype=np.float32)
+        return action
 
     def act_batch(self, obs) -> np.ndarray:
+        """A probe: for a recurrent (or fixed-batch) graph the rows as one vehicle's sequence from
+        a zero state (zeroed again afterwards); a feed-forward graph runs the batch at once."""
         obs = np.asarray(obs, dtype=np.float32)
-        if self.state_pairs or self.batch_one:  # one vehicle at a time (a recurrent state carried along)
+        if self.state_pairs or self.batch_one:
             self.reset_state()
             out = np.stack([self.act(o) for o in obs])
             self.reset_state()
             return out
-        return self.session.run([ONNX_OUTPUT_NAME], {ONNX_INPUT_NAME: obs})[0]
+        return self.run(obs)
 
     def describe(self) -> str:
         extra = {k: v for k, v in self.metadata.items() if k not in ONNX_METADATA}

@@ -158,7 +158,7 @@ def gru_lines(gru: Path, episodes: int, steps: int, work: Path) -> list[str]:
     try:
         from mapless.training.export import OnnxPolicy as runner
     except ImportError:  # after the ONNX runners became one
-        from mapless.controller.policy import BatchPolicy as runner
+        from mapless.controller.policy import load_policy as runner
     from mapless.training.env import VectorAUVEnv
 
     policy = runner(gru)

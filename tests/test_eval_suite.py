@@ -70,7 +70,7 @@ def test_batched_recurrent_state_matches_one_vehicle_at_a_time(gru_path):
     from mapless.evaluation.planners import OnnxController
 
     ctrl = OnnxController(gru_path)
-    assert ctrl.recurrent and ctrl.batch.batched
+    assert ctrl.recurrent and ctrl.policy.batched
     ref = load_policy(gru_path)
     b, steps = 4, 12
     obs = probe_observations(b * steps, seed=3).reshape(steps, b, contract.OBS_DIM)
@@ -86,7 +86,7 @@ def test_batched_recurrent_state_matches_one_vehicle_at_a_time(gru_path):
         got.append(ctrl.act(obs[t]))
         for lane in range(b):  # the lane's state is the one Policy.act carries over its episode so far
             _sequential(ref, obs[starts[lane] : t + 1, lane])
-            np.testing.assert_allclose(ctrl.batch.lane_state(lane)["h_in"], ref.state["h_in"], atol=1e-5)
+            np.testing.assert_allclose(ctrl.policy.lane_state(lane)["h_in"], ref.state["h_in"], atol=1e-5)
     got = np.stack(got)
     for lane in range(b):
         bounds = sorted({0, *[t for t, ls in resets.items() if lane in ls], steps})
@@ -152,7 +152,6 @@ def test_runner_carries_and_resets_the_state_per_vehicle(gru_path, monkeypatch):
 def test_fixed_batch_graph_runs_lane_by_lane(tmp_path):
     """A recurrent graph exported with a fixed batch of 1 is run one lane at a time, same actions."""
     from mapless.controller.policy import load_policy, probe_observations
-    from mapless.evaluation.recurrent import BatchedPolicy
 
     onnx = pytest.importorskip("onnx")
     src = _write_gru(tmp_path / "dyn.onnx")
@@ -161,15 +160,15 @@ def test_fixed_batch_graph_runs_lane_by_lane(tmp_path):
         v.type.tensor_type.shape.dim[0].ClearField("dim_param")
         v.type.tensor_type.shape.dim[0].dim_value = 1
     onnx.save(model, str(tmp_path / "fixed.onnx"))
-    fixed = BatchedPolicy(load_policy(tmp_path / "fixed.onnx"))
-    dyn = BatchedPolicy(load_policy(src))
+    fixed = load_policy(tmp_path / "fixed.onnx")
+    dyn = load_policy(src)
     assert not fixed.batched and dyn.batched
     obs = probe_observations(15, seed=1).reshape(5, 3, contract.OBS_DIM)
     for t in range(5):
         if t == 3:
-            fixed.reset([0])
-            dyn.reset([0])
-        np.testing.assert_allclose(fixed.act(obs[t]), dyn.act(obs[t]), atol=1e-5)
+            fixed.reset_state([0])
+            dyn.reset_state([0])
+        np.testing.assert_allclose(fixed.run(obs[t]), dyn.run(obs[t]), atol=1e-5)
 
 
 # -------------------------------------------------------------------------- the suite ---

@@ -14,7 +14,8 @@ import torch  # noqa: E402
 
 from mapless.controller import contract  # noqa: E402
 from mapless.errors import UserError  # noqa: E402
-from mapless.training.export import OnnxPolicy, export_onnx, resolve_checkpoint, torch_policy  # noqa: E402
+from mapless.controller.policy import load_policy  # noqa: E402
+from mapless.training.export import export_onnx, resolve_checkpoint, torch_policy  # noqa: E402
 from mapless.training.ppo import PPOConfig, Trainer  # noqa: E402
 
 DEFAULT_POLICY = Path(__file__).resolve().parents[1] / "controller" / "policies" / "default.onnx"
@@ -59,7 +60,7 @@ def test_export_checker_metadata_and_equality(checkpoint, tmp_path):
     assert [o.name for o in model.graph.output] == [contract.ONNX_OUTPUT_NAME]
 
     obs = random_observations(10_000, seed=3)
-    ort_out = OnnxPolicy(out)(obs)
+    ort_out = load_policy(out)(obs)
     with torch.no_grad():
         torch_out = torch_policy(checkpoint)(torch.as_tensor(obs)).numpy()
     assert ort_out.shape == (10_000, 2) and ort_out.dtype == np.float32
@@ -68,7 +69,7 @@ def test_export_checker_metadata_and_equality(checkpoint, tmp_path):
     assert ort_out[:, 0].min() >= -0.2 and ort_out[:, 0].max() <= 1.0 and np.abs(ort_out[:, 1]).max() <= 1.0
     assert (ort_out[:, 0] == 1.0).any() and (ort_out[:, 0] == np.float32(-0.2)).any()
     # a single observation (batch of one) works too
-    one = OnnxPolicy(out)(obs[:1])
+    one = load_policy(out)(obs[:1])
     np.testing.assert_allclose(one, torch_out[:1], rtol=0, atol=1e-5)
 
 
@@ -96,6 +97,6 @@ def test_shipped_default_policy_follows_the_contract():
     meta = {p.key: p.value for p in model.metadata_props}
     for k, v in contract.ONNX_METADATA.items():
         assert meta[k] == v
-    act = OnnxPolicy(DEFAULT_POLICY)(random_observations(256, seed=4))
+    act = load_policy(DEFAULT_POLICY)(random_observations(256, seed=4))
     assert act.shape == (256, 2)
     assert np.all(act >= contract.ACTION_LOW) and np.all(act <= contract.ACTION_HIGH)

@@ -20,8 +20,8 @@ import torch  # noqa: E402
 from mapless.controller import contract  # noqa: E402
 from mapless.plant.scenario import parse_scenario  # noqa: E402
 from mapless.training.env import evaluate  # noqa: E402
-from mapless.training.export import (OnnxPolicy, RecurrentDeterministicPolicy, export_onnx, load_agent,  # noqa: E402
-                                     torch_policy)
+from mapless.controller.policy import load_policy  # noqa: E402
+from mapless.training.export import RecurrentDeterministicPolicy, export_onnx, load_agent, torch_policy  # noqa: E402
 from mapless.training.ppo import Agent, PPOConfig, RecurrentAgent, Trainer, make_agent  # noqa: E402
 
 DEFAULT_POLICY = Path(__file__).resolve().parents[1] / "controller" / "policies" / "default.onnx"
@@ -309,7 +309,7 @@ def test_evaluate_resets_each_vehicles_state_at_episode_start():
 
 def test_onnx_policy_keeps_one_state_per_vehicle(recurrent_checkpoint, tmp_path):
     out = export_onnx(recurrent_checkpoint, tmp_path / "policy.onnx")
-    policy = OnnxPolicy(out)
+    policy = load_policy(out)
     assert policy.recurrent
     obs = _observations(np.random.default_rng(3), 3)
     fresh = policy(obs)

@@ -428,10 +428,10 @@ class AUVEnv(gym.Env):
 
 def evaluate(policy, scenario="training", episodes: int = 1000, num_envs: int = 100, seed: int = 12345,
              current: tuple | None = None, random_current: float = 0.0) -> dict:
-    """Run `policy` (obs (n, 15) -> actions (n, 2), e.g. an OnnxPolicy) for exactly `episodes`
+    """Run `policy` (obs (n, 15) -> actions (n, 2), e.g. a controller.policy.Policy) for exactly `episodes`
     episodes of `scenario` and tally them (deterministic for a given seed).
 
-    A policy with memory (a recurrent OnnxPolicy) has a method ``reset_state(index=None)``: it is
+    A policy with memory (a recurrent Policy) has a method ``reset_state(index=None)``: it is
     called for all vehicles before the first step and for each vehicle whose episode ended (its
     next observation is a new episode's first), so every episode starts from a zero state.
 
@@ -489,7 +489,7 @@ def _main(argv=None) -> int:
     import argparse
     import json
 
-    from mapless.training.export import OnnxPolicy
+    from mapless.controller.policy import load_policy
 
     p = argparse.ArgumentParser(prog="python -m mapless.training.env", description=_main.__doc__)
     p.add_argument("--policy", required=True)
@@ -501,7 +501,7 @@ def _main(argv=None) -> int:
     p.add_argument("--random-current", type=float, default=0.0)
     a = p.parse_args(argv)
     cur = tuple(float(x) for x in a.current.split(",")) if a.current else None
-    res = evaluate(OnnxPolicy(a.policy), a.scenario, episodes=a.episodes, num_envs=a.envs, seed=a.seed, current=cur,
+    res = evaluate(load_policy(a.policy), a.scenario, episodes=a.episodes, num_envs=a.envs, seed=a.seed, current=cur,
                    random_current=a.random_current)
     print(json.dumps(res))
     return 0

@@ -23,7 +23,6 @@ import json
 import warnings
 from pathlib import Path
 
-import numpy as np
 import torch
 import torch.nn as nn
 
@@ -191,54 +190,3 @@ def torch_policy(checkpoint) -> nn.Module:
     """The exported computation in PyTorch (DeterministicPolicy or RecurrentDeterministicPolicy)."""
     agent, _ = load_agent(checkpoint)
     return _deterministic(agent)
-
-
-class OnnxPolicy:
-    """An exported policy run with onnxruntime: __call__(obs (n, 15)) -> actions (n, 2).
-
-    Recurrent policies keep one state per row (vehicle) between calls: zero at first, zeroed for
-    rows `index` by reset_state(index) (all rows without it) and when the batch size changes.
-    For a feed-forward policy reset_state does nothing."""
-
-    def __init__(self, path):
-        import onnxruntime as ort
-
-        opts = ort.SessionOptions()
-        opts.intra_op_num_threads = 1
-        self.session = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
-        self.metadata = self.session.get_modelmeta().custom_metadata_map
-        outs = {o.name for o in self.session.get_outputs()}
-        self.state_pairs = []  # (input, output, width)
-        for i in self.session.get_inputs():
-            if i.name == contract.ONNX_INPUT_NAME:
-                continue
-            twin = i.name[:-3] + "_out" if i.name.endswith("_in") else None
-            if twin not in outs or not isinstance(i.shape[-1], int):
-                raise UserError(f"{path}: input '{i.name}' is neither the observation nor a recurrent state X_in "
-                                "with an output X_out")
-            self.state_pairs.append((i.name, twin, int(i.shape[-1])))
-        self._fetch = [contract.ONNX_OUTPUT_NAME] + [o for _, o, _ in self.state_pairs]
-        self.state = None
-
-    @property
-    def recurrent(self) -> bool:
-        return bool(self.state_pairs)
-
-    def reset_state(self, index=None) -> None:
-        if self.state is None or index is None:
-            self.state = None
-            return
-        for v in self.state.values():
-            v[index] = 0.0
-
-    def __call__(self, obs: np.ndarray) -> np.ndarray:
-        obs = np.asarray(obs, dtype=np.float32).reshape(-1, contract.OBS_DIM)
-        if not self.state_pairs:
-            return self.session.run([contract.ONNX_OUTPUT_NAME], {contract.ONNX_INPUT_NAME: obs})[0]
-        n = len(obs)
-        if self.state is None or len(next(iter(self.state.values()))) != n:
-            self.state = {i: np.zeros((n, w), dtype=np.float32) for i, _, w in self.state_pairs}
-        outs = self.session.run(self._fetch, {contract.ONNX_INPUT_NAME: obs, **self.state})
-        for (i, _, _), value in zip(self.state_pairs, outs[1:]):
-            self.state[i] = np.array(value, dtype=np.float32)
-        return outs[0]

@@ -53,14 +53,12 @@ class OnnxController(Controller):
 
     A recurrent policy (hidden state as extra inputs/outputs, e.g. h_in -> h_out) carries one
     state per lane across steps, zeroed when the lane starts an episode
-    (mapless.evaluation.recurrent.BatchedPolicy)."""
+    (mapless.controller.policy.Policy.run)."""
 
     def __init__(self, path, threads: int = 1):
         from mapless.controller.policy import load_policy
-        from mapless.evaluation.recurrent import BatchedPolicy
 
         self.policy = load_policy(path, intra_threads=threads)
-        self.batch = BatchedPolicy(self.policy)
         self.path = str(path)
         self.name = f"policy:{self.path}"
 
@@ -69,10 +67,10 @@ class OnnxController(Controller):
         return self.policy.recurrent
 
     def reset(self, lanes) -> None:
-        self.batch.reset(lanes)
+        self.policy.reset_state(lanes)
 
     def act(self, obs):
-        return contract.clip_action(self.batch.act(np.asarray(obs, dtype=np.float32)))
+        return contract.clip_action(self.policy.run(np.asarray(obs, dtype=np.float32)))
 
     def describe(self) -> str:
         return self.policy.describe()
