@@ -258,3 +258,21 @@ def test_onboard_controller_flies_against_the_full_installs_plant(onboard_venv, 
     summary = _fly_once(str(onboard_venv), load_scenario("multi-target"), 120.0, tmp_path / "controller.json", [])
     assert summary["ticks"] >= 200 and summary["targets_reached_estimate"] >= 1, summary["events"][-5:]
     assert summary["overruns"] == 0 and summary["rss_mb"] > 0
+
+
+def test_bench_onboard_reports_its_figures():
+    """`mapless bench onboard` measures this install's controller (the figures themselves are
+    machine-dependent and go in BENCHMARKS.md, never asserted)."""
+    import argparse
+
+    from mapless.controller.onboard_bench import add_arguments, bench_onboard
+
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    result = bench_onboard(p.parse_args(["--repeats", "1", "--no-sitl"]))
+    for key in ("start_s", "start_cpu_s", "rss_mb", "start_s_no_route", "rss_mb_no_route", "check_policy_s",
+                "install_mb"):
+        assert result[key] > 0, key
+    assert result["install_prefix"] == sys.prefix
+    assert {"numpy", "onnxruntime", "pymavlink", "scipy"} <= set(result["imported"])
+    assert not set(result["imported"]) & FORBIDDEN
