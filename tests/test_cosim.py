@@ -245,3 +245,19 @@ def test_bad_input_is_one_line(tmp_path, capsys, argv, names):
 def test_run_refuses_a_duration_off_the_step(system, tmp_path, capsys):
     assert main(["cosim", "run", str(system), "-d", "0.3", "--output-dir", str(tmp_path)]) == 2
     assert "--duration 0.3" in capsys.readouterr().err
+
+
+def test_without_libcosimpy_one_line_names_the_cosim_extra(system):
+    """`pip install mapless` has no libcosimpy: `mapless cosim run` says which extra brings it."""
+    import sys
+    import tomllib
+    from pathlib import Path
+
+    extras = tomllib.loads((Path(__file__).parents[1] / "pyproject.toml").read_text())["project"]["optional-dependencies"]
+    assert any(d.startswith("libcosimpy") for d in extras["cosim"])
+    code = "import sys; sys.modules['libcosimpy'] = None; from mapless.cli import main; sys.exit(main(sys.argv[1:]))"
+    r = subprocess.run([sys.executable, "-c", code, "cosim", "run", str(system), "-d", "1"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "pip install 'mapless[cosim]'" in lines[0], r.stderr

@@ -21,13 +21,15 @@ from pathlib import Path
 from typing import Iterable
 from xml.sax.saxutils import quoteattr
 
+import mapless.plant
 from mapless import __version__
 from mapless.errors import UserError
 
 MODEL_IDENTIFIER = "mapless_tidal_current"
 MODEL_NAME = "mapless tidal current (mean flow + one tidal ellipse)"
 FMU_NAME = "TidalCurrent.fmu"
-ENVSRC = Path(__file__).resolve().parents[2] / "plant" / "envsrc"
+# beside the plant package: plant/envsrc in a checkout, mapless/plant/envsrc in the wheel
+ENVSRC = Path(mapless.plant.__file__).resolve().parent / "envsrc"
 # in the order CMakeLists.txt hashes them into the GUID (TIDE_FILES), and the ones compiled
 TIDE_FILES = ("tidal_current.c", "tidal_current.h", "tidal_fmi2.c")
 TIDE_SOURCES = ("tidal_current.c", "tidal_fmi2.c")

@@ -90,8 +90,8 @@ def run_system(system_dir: str | Path, duration: float, output_dir: str | Path |
         from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
         from libcosimpy.CosimObserver import CosimObserver
     except ImportError as exc:
-        raise UserError(f"libcosim is not installed ({exc}): pip install libcosimpy "
-                        "(it is in the dev extra: pip install -e '.[dev]')") from None
+        raise UserError(f"libcosim is not installed ({exc}): pip install 'mapless[cosim]' "
+                        "(or pip install libcosimpy)") from None
 
     from mapless.cosim.system import LOG_CONFIG_FILE, STRUCTURE_FILE
 
