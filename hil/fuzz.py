@@ -38,6 +38,8 @@ from collections import Counter
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 
+from mapless.hil.fuzz_fields import FLOAT_SPECIALS, INT_RANGES
+
 os.environ.setdefault("MAVLINK20", "1")
 
 VEHICLE_TYPES = ("HEARTBEAT", "ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "DISTANCE_SENSOR",
@@ -128,10 +130,8 @@ def _dialect():
     return ardupilotmega
 
 
-_RANGES = {"int8_t": (-128, 127), "uint8_t": (0, 255), "int16_t": (-32768, 32767), "uint16_t": (0, 65535),
-           "int32_t": (-2 ** 31, 2 ** 31 - 1), "uint32_t": (0, 2 ** 32 - 1), "int64_t": (-2 ** 63, 2 ** 63 - 1),
-           "uint64_t": (0, 2 ** 64 - 1)}
-_SPECIAL_FLOATS = (0.0, -0.0, float("nan"), float("inf"), float("-inf"), 1e38, -1e38, 1e-38)
+# the field fuzzer's special values (hil/fuzz_fields.py), and a zero and a denormal-sized float
+_SPECIAL_FLOATS = FLOAT_SPECIALS + (0.0, 1e-38)
 
 
 def random_message(rng: random.Random, name: str):
@@ -145,7 +145,7 @@ def random_message(rng: random.Random, name: str):
         def one():
             if t in ("float", "double"):
                 return rng.choice(_SPECIAL_FLOATS) if rng.random() < 0.2 else rng.uniform(-1e4, 1e4)
-            lo, hi = _RANGES[t] if t in _RANGES else (0, 255)
+            lo, hi = INT_RANGES.get(t, (0, 255))
             return rng.choice((lo, hi, 0)) if rng.random() < 0.2 else rng.randint(lo, hi)
 
         if t == "char":

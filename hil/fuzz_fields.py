@@ -18,6 +18,12 @@ HEARTBEAT from it). The endpoint is any pymavlink URL, so the same run points at
 plant-server or at the controller:
 
     python -m mapless.hil.fuzz_fields --connect udpin:127.0.0.1:14551 --target 1:1 --source 255:190
+
+An endpoint that acts on a zero field (a controller flying a mission: an ARM_DISARM with param1 0
+disarms the vehicle it flies) takes `bases`, per message type, of fields set so that the frame is
+harmless unless the spoilt field makes it otherwise, `values` that leave out the genuine ones
+among the specials (a zero), and `probe_target` when the probe goes to another component than
+the frames (the vehicle behind a controller that forwards to it).
 """
 from __future__ import annotations
 
@@ -69,8 +75,9 @@ def _dialect():
     return ardupilotmega
 
 
-def baseline(name: str, target: tuple[int, int], command: int | None = None):
-    """A message of type `name` the endpoint would act on, every field zero but the addressing."""
+def baseline(name: str, target: tuple[int, int], command: int | None = None, bases: dict | None = None):
+    """A message of type `name` the endpoint would act on, every field zero but the addressing;
+    `bases[(name, command)]` or `bases[name]` (field -> value) set over it."""
     m = _dialect()
     cls = getattr(m, f"MAVLink_{name.lower()}_message")
     lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths))
@@ -94,28 +101,36 @@ def baseline(name: str, target: tuple[int, int], command: int | None = None):
         msg.param_id, msg.param_value = b"FS_PILOT_TIMEOUT", 1.5
     if name == "MISSION_COUNT":
         msg.count = 2
+    for fname, v in ((bases or {}).get((name, command)) or (bases or {}).get(name) or {}).items():
+        n = lengths[fname]
+        setattr(msg, fname, [v] * n if n and not isinstance(v, (list, bytes)) else v)
     return msg
 
 
-def _cases(types, target):
-    """(preamble messages, the message, field name, value) for every case."""
+def cases(types, target, commands=None, bases=None, values=specials):
+    """(preamble messages, the message, field name, value) for every case: each field of each type
+    (each command id of `commands` for COMMAND_LONG/INT, by default every handled one and one
+    unknown) set to each of `values(ftype, length)`, by default `specials`."""
     from mapless.mavlink.validate import COMMANDS
 
     m = _dialect()
     for name in types:
-        commands = sorted(COMMANDS) + [31337] if name in ("COMMAND_LONG", "COMMAND_INT") else [None]
-        for command in commands:
-            base = baseline(name, target, command)
+        if name in ("COMMAND_LONG", "COMMAND_INT"):
+            ids = sorted(COMMANDS) + [31337] if commands is None else list(commands)
+        else:
+            ids = [None]
+        for command in ids:
+            base = baseline(name, target, command, bases)
             cls = type(base)
             lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths))
             for fname, t in zip(cls.fieldnames, cls.fieldtypes):
                 if command is not None and fname == "command":
                     continue  # the command id is what this loop varies
-                for v in specials(t, lengths[fname]):
-                    msg = baseline(name, target, command)
+                for v in values(t, lengths[fname]):
+                    msg = baseline(name, target, command, bases)
                     setattr(msg, fname, v)
                     pre = []
-                    if name in ("MISSION_ITEM_INT", "MISSION_ITEM"):
+                    if name in ("MISSION_ITEM_INT", "MISSION_ITEM") and base.current != 2:  # 2: a guided waypoint, no upload
                         home = baseline("MISSION_ITEM_INT", target)
                         home.seq = 0
                         pre = [m.MAVLink_mission_count_message(target[0], target[1], 2, 0), home]
@@ -123,13 +138,17 @@ def _cases(types, target):
 
 
 def fuzz_fields(url: str, target: tuple[int, int] = (1, 1), source: tuple[int, int] = (255, 190), types=None,
-                probe: str = "command", probe_timeout: float = 2.0, wait_first: float = 10.0) -> FieldFuzzResult:
-    """Send every case to the endpoint at `url` (a pymavlink URL) and probe it after each field."""
+                probe: str = "command", probe_timeout: float = 2.0, wait_first: float = 10.0, commands=None,
+                bases: dict | None = None, probe_target: tuple[int, int] | None = None,
+                values=specials) -> FieldFuzzResult:
+    """Send every case (`cases`) to the endpoint at `url` (a pymavlink URL) and probe it after each
+    field (at `probe_target`, by default `target`)."""
     from mapless.mavlink import link
     from mapless.mavlink.validate import HANDLED
 
     m = _dialect()
     types = tuple(types or HANDLED)
+    probe_target = probe_target or target
     conn = link.connect(url, source[0], source[1])
     res = FieldFuzzResult()
     t0 = time.perf_counter()
@@ -141,12 +160,12 @@ def fuzz_fields(url: str, target: tuple[int, int] = (1, 1), source: tuple[int, i
         res.probes += 1
         end = time.monotonic() + probe_timeout
         if probe == "command":
-            conn.mav.command_long_send(target[0], target[1], m.MAV_CMD_REQUEST_MESSAGE, 0,
+            conn.mav.command_long_send(probe_target[0], probe_target[1], m.MAV_CMD_REQUEST_MESSAGE, 0,
                                        m.MAVLINK_MSG_ID_HEARTBEAT, 0, 0, 0, 0, 0, 0)
         while time.monotonic() < end:
             link.wait_readable([conn], 0.05)
             for msg in link.recv_messages(conn):
-                if msg.get_srcSystem() != target[0] or msg.get_srcComponent() != target[1]:
+                if msg.get_srcSystem() != probe_target[0] or msg.get_srcComponent() != probe_target[1]:
                     continue
                 if probe == "command" and msg.get_type() == "COMMAND_ACK" and msg.command == m.MAV_CMD_REQUEST_MESSAGE:
                     return True
@@ -159,7 +178,7 @@ def fuzz_fields(url: str, target: tuple[int, int] = (1, 1), source: tuple[int, i
         while time.monotonic() < end and not conn.recv_match(type="HEARTBEAT", blocking=True, timeout=0.2):
             pass
         last = None
-        for pre, msg, fname, v in _cases(types, target):
+        for pre, msg, fname, v in cases(types, target, commands, bases, values):
             key = (msg.get_type(), getattr(msg, "command", None), fname)
             if last is not None and key != last:
                 if not alive():

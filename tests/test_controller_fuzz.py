@@ -1,13 +1,10 @@
 """Field-level fuzzing of the controller's --gcs endpoint (issue 24: any field of any message may
-hold NaN, +-inf or the extremes of its type): every message the controller takes from a ground
-station or forwards to the vehicle, one field at a time set to each special value, valid
-checksums, into a controller flying a real plant-server. Neither may crash; the controller
-carries on flying (its loop at 2 Hz, its status) and ends normally. The values are NaN, +-inf and
-+-1e38 for floats and the two ends of each integer type (a zero float is a genuine value: an
-ARM_DISARM with param1 = 0 is a disarm).
-
-The values come from hil/fuzz.py (`_SPECIAL_FLOATS`, `_RANGES`), the frame-level fuzzer's own;
-the field-by-field walk is here until the vehicle side's field fuzzer covers the controller."""
+hold NaN, +-inf or the extremes of its type), with the plant-server's fuzzer (hil/fuzz_fields.py):
+every message the controller reads from a ground station, one field at a time set to each special
+value of its type, valid checksums, into a controller flying a real plant-server; addressed to the
+controller and to the vehicle through it. Neither may crash; each field's cases are followed by a
+probe through the controller to the vehicle; the controller carries on flying (its loop at 2 Hz,
+its status) and ends normally."""
 from __future__ import annotations
 
 import json
@@ -15,7 +12,7 @@ import os
 import sys
 import time
 
-from mapless.hil.fuzz import _RANGES, _SPECIAL_FLOATS
+from mapless.hil.fuzz_fields import cases, fuzz_fields, specials
 from mapless.mavlink import link
 from mapless.mavlink.link import mavlink
 from mapless.mavlink.sitl import controller_command, plant_server_command, start_process, stop_process
@@ -25,87 +22,81 @@ from test_controller_support import save, steer_model  # noqa: E402
 from test_sitl import _scenario, _wait_for_line  # noqa: E402
 
 M = mavlink
-# (message, base fields): a base that is harmless when no field is spoilt (an ARM while armed, the
-# mode we fly in, continue, a read), so that what happens is the spoilt field's doing
-BASES = [
-    ("COMMAND_LONG", dict(command=M.MAV_CMD_COMPONENT_ARM_DISARM, param1=1.0)),
-    ("COMMAND_LONG", dict(command=M.MAV_CMD_DO_SET_MODE, param1=1.0, param2=19.0)),
-    ("COMMAND_LONG", dict(command=M.MAV_CMD_DO_PAUSE_CONTINUE, param1=1.0)),
-    ("COMMAND_LONG", dict(command=M.MAV_CMD_REQUEST_MESSAGE, param1=float(M.MAVLINK_MSG_ID_HOME_POSITION))),
-    ("COMMAND_LONG", dict(command=M.MAV_CMD_DO_REPOSITION, param5=float("nan"), param6=float("nan"))),
-    ("COMMAND_INT", dict(command=M.MAV_CMD_DO_REPOSITION, frame=M.MAV_FRAME_GLOBAL_INT)),
-    ("SET_MODE", dict(base_mode=M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom_mode=19)),
-    ("SET_POSITION_TARGET_LOCAL_NED", dict(coordinate_frame=M.MAV_FRAME_LOCAL_NED, type_mask=0x0FF8, x=90.0, y=300.0)),
-    ("SET_POSITION_TARGET_GLOBAL_INT", dict(coordinate_frame=M.MAV_FRAME_GLOBAL_INT, type_mask=0x0FF8)),
-    ("RC_CHANNELS_OVERRIDE", dict()),
-    ("MANUAL_CONTROL", dict(z=500)),
-    ("PARAM_SET", dict(param_id=b"FS_PILOT_TIMEOUT", param_value=1.5, param_type=M.MAV_PARAM_TYPE_REAL32)),
-    ("PARAM_REQUEST_READ", dict(param_id=b"SYSID_MYGCS", param_index=-1)),
-    ("MISSION_ITEM_INT", dict(seq=0, frame=M.MAV_FRAME_LOCAL_NED, command=M.MAV_CMD_NAV_WAYPOINT, current=2)),
-    ("MISSION_ITEM", dict(seq=0, frame=M.MAV_FRAME_LOCAL_NED, command=M.MAV_CMD_NAV_WAYPOINT, current=2)),
-    ("MISSION_SET_CURRENT", dict(seq=1)),
-    ("MISSION_REQUEST_INT", dict(seq=0)),
-]
-# fields kept as they are: who it is for (a field walk of those is the frame fuzzer's), the
-# command itself, and a name
-KEEP = {"target_system", "target_component", "target", "command", "param_id", "mission_type"}
+# the messages the controller reads (controller/ground_station.py, the SYSID_MYGCS check), each
+# with a base that is harmless when no field is spoilt (an ARM while armed, the mode we fly in,
+# continue, a read), so that what happens is the spoilt field's doing
+TYPES = ("COMMAND_LONG", "COMMAND_INT", "SET_MODE", "SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT",
+         "RC_CHANNELS_OVERRIDE", "MANUAL_CONTROL", "PARAM_SET", "PARAM_REQUEST_READ", "MISSION_ITEM_INT",
+         "MISSION_ITEM", "MISSION_SET_CURRENT", "MISSION_REQUEST_INT")
+COMMANDS = (M.MAV_CMD_COMPONENT_ARM_DISARM, M.MAV_CMD_DO_SET_MODE, M.MAV_CMD_DO_PAUSE_CONTINUE,
+            M.MAV_CMD_REQUEST_MESSAGE, M.MAV_CMD_DO_REPOSITION)
+BASES = {
+    ("COMMAND_LONG", M.MAV_CMD_COMPONENT_ARM_DISARM): dict(param1=1.0),
+    ("COMMAND_INT", M.MAV_CMD_COMPONENT_ARM_DISARM): dict(param1=1.0),
+    ("COMMAND_LONG", M.MAV_CMD_DO_SET_MODE): dict(param1=1.0, param2=19.0),
+    ("COMMAND_INT", M.MAV_CMD_DO_SET_MODE): dict(param1=1.0, param2=19.0),
+    ("COMMAND_LONG", M.MAV_CMD_DO_PAUSE_CONTINUE): dict(param1=1.0),
+    ("COMMAND_INT", M.MAV_CMD_DO_PAUSE_CONTINUE): dict(param1=1.0),
+    ("COMMAND_LONG", M.MAV_CMD_REQUEST_MESSAGE): dict(param1=float(M.MAVLINK_MSG_ID_HOME_POSITION)),
+    ("COMMAND_INT", M.MAV_CMD_REQUEST_MESSAGE): dict(param1=float(M.MAVLINK_MSG_ID_HOME_POSITION)),
+    ("COMMAND_LONG", M.MAV_CMD_DO_REPOSITION): dict(param5=float("nan"), param6=float("nan")),
+    ("COMMAND_INT", M.MAV_CMD_DO_REPOSITION): dict(frame=M.MAV_FRAME_GLOBAL_INT),
+    "SET_MODE": dict(base_mode=M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom_mode=19),
+    "SET_POSITION_TARGET_LOCAL_NED": dict(coordinate_frame=M.MAV_FRAME_LOCAL_NED, type_mask=0x0FF8, x=90.0, y=300.0),
+    "SET_POSITION_TARGET_GLOBAL_INT": dict(coordinate_frame=M.MAV_FRAME_GLOBAL_INT, type_mask=0x0FF8),
+    "PARAM_REQUEST_READ": dict(param_id=b"SYSID_MYGCS", param_index=-1),
+    "MISSION_ITEM_INT": dict(seq=0, current=2),  # a guided waypoint (MAVProxy's `guided`)
+    "MISSION_ITEM": dict(seq=0, current=2),
+    "MISSION_SET_CURRENT": dict(seq=1),
+}
 
 
-def spoilt_messages(target_component: int):
-    """Every BASES message with one field at a time set to each special value of its type."""
-    out = []
-    for name, base in BASES:
-        cls = getattr(M, f"MAVLink_{name.lower()}_message")
-        for field, ftype in zip(cls.fieldnames, cls.fieldtypes):
-            if field in KEEP or ftype == "char":
-                continue
-            if ftype in ("float", "double"):
-                values = [x for x in _SPECIAL_FLOATS if not -1.0 < x < 1.0]  # NaN, +-inf, +-1e38: 0 is a value
-            else:
-                lo, hi = _RANGES.get(ftype, (0, 255))
-                values = (lo, hi)
-            for value in values:
-                kw = {f: (base.get(f, 0) if t != "char" else base.get(f, b"")) for f, t in zip(cls.fieldnames, cls.fieldtypes)}
-                for tf in ("target_system", "target"):
-                    if tf in kw:
-                        kw[tf] = 1
-                if "target_component" in kw:
-                    kw["target_component"] = target_component
-                lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths))
-                for f, t in zip(cls.fieldnames, cls.fieldtypes):
-                    if lengths[f] and t != "char":
-                        kw[f] = [kw[f] or (65535 if name == "RC_CHANNELS_OVERRIDE" else 0)] * lengths[f]
-                v = [value] * lengths[field] if lengths[field] else value
-                kw[field] = v
-                out.append((name, field, value, cls(**kw)))
-    return out
+def hostile(ftype: str, length: int):
+    """The fuzzer's special values less the genuine zeros: a float 0 or -0 is a value (an
+    ARM_DISARM with param1 = 0 disarms, and the SITL ends), an integer gets its type's two ends."""
+    vals = specials(ftype, length)
+    if ftype in ("float", "double"):
+        return [v for v in vals if (v[0] if length else v) != 0]
+    return vals if ftype == "char" else vals[:2]
+
+
+def test_the_cases_are_the_shared_fuzzers_with_harmless_bases():
+    got = list(cases(TYPES, (1, 191), COMMANDS, BASES, hostile))
+    assert {m.get_type() for _, m, _, _ in got} == set(TYPES)
+    assert {m.command for _, m, _, _ in got if m.get_type() == "COMMAND_INT"} == set(COMMANDS)
+    arm = [m for _, m, f, _ in got if m.get_type() == "COMMAND_LONG" and m.command == 400 and f != "param1"]
+    assert arm and all(m.param1 == 1.0 for m in arm)  # an ARM while armed unless param1 is the spoilt field
+    nan_lat = [m for _, m, f, v in got if m.get_type() == "SET_POSITION_TARGET_GLOBAL_INT" and f == "lat_int"]
+    assert {m.lat_int for m in nan_lat} == {-2 ** 31, 2 ** 31 - 1}
+    zero = [m for _, m, f, _ in got if m.get_type() == "COMMAND_LONG" and m.command == 400 and f == "param1"]
+    assert [str(m.param1) for m in zero] == ["nan", "inf", "-inf", "3.4e+38", "-3.4e+38"]  # never a disarm
+    assert all(not pre for pre, m, _, _ in got if m.get_type().startswith("MISSION_ITEM"))  # guided: no upload
 
 
 def test_the_controller_carries_on_under_field_level_fuzzing_of_its_gcs_link(tmp_path):
     policy = save(steer_model(surge=0.7), tmp_path / "steer.onnx")
     scn = _scenario(tmp_path, [[90.0, 300.0]])
     port, gcs_port = link.free_udp_port(), link.free_udp_port()
-    gcs = link.connect(f"udpin:127.0.0.1:{gcs_port}", 250, 190)
     out = tmp_path / "out"
     out.mkdir()
     ctrl = start_process(controller_command(f"udpin:127.0.0.1:{port}", policy, lockstep=False,
                                             json_out=str(out / "c.json"), gcs=f"udpout:127.0.0.1:{gcs_port}",
-                                            extra=["--max-time", "16"]), out / "controller.log")
+                                            extra=["--max-time", "25"]), out / "controller.log")
     srv = start_process(plant_server_command(scn, f"udpout:127.0.0.1:{port}", realtime=True,
                                              result_json=str(out / "p.json")), out / "plant.log")
-    sent = 0
+    gcs = None
     try:
         assert _wait_for_line(out / "controller.log", "armed;", 30), (out / "controller.log").read_text()
-        assert gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=5) is not None  # udpin: learn the peer
-        frames = spoilt_messages(191) + spoilt_messages(1)  # to the controller, and to the vehicle through it
-        t_end = time.monotonic() + 6.0
-        for i, (_, _, _, msg) in enumerate(frames):
-            gcs.mav.send(msg)
-            sent += 1
-            if i % 20 == 19:
-                time.sleep(0.02)  # a ground station's pace, not a flood (the flood is the frame fuzzer's)
-            if time.monotonic() > t_end:
-                break
+        # to the controller, then to the vehicle through it; each field's cases probed at the vehicle
+        # through the controller (its COMMAND_ACK comes back over the --gcs link)
+        results = [fuzz_fields(f"udpin:127.0.0.1:{gcs_port}", target=target, source=(250, 190), types=TYPES,
+                               commands=COMMANDS, bases=BASES, probe_target=(1, 1), values=hostile)
+                   for target in ((1, 191), (1, 1))]
+        for r in results:
+            assert r.ok, (r.dead, (out / "controller.log").read_text()[-3000:])
+            assert set(r.by_type) == set(TYPES)
+        sent = sum(r.frames for r in results)
+        gcs = link.connect(f"udpin:127.0.0.1:{gcs_port}", 250, 190)
         # still flying: its status keeps coming after the last frame, the loop at 2 Hz (the last 20 ticks)
         t_last = time.monotonic()
         rates = []
@@ -119,7 +110,8 @@ def test_the_controller_carries_on_under_field_level_fuzzing_of_its_gcs_link(tmp
     finally:
         stop_process(ctrl)
         stop_process(srv)
-        gcs.close()
+        if gcs is not None:
+            gcs.close()
     log = (out / "controller.log").read_text()
     assert sent > 500, sent
     assert "Traceback" not in log, log[-3000:]
