@@ -1,7 +1,8 @@
 """The observation and action contract between the plant, the policy and the controller.
 
 Defined once, here, on the controller side (numpy only: it runs onboard), and used by the
-training environment, the ONNX export and the 2 Hz loop alike. Paper, Section 3.1 and Eq. (11):
+training environment, the ONNX export and the 2 Hz loop alike; the sensors and thrusters it
+is built on are the vehicle's (mapless/vehicle.py), which the plant and its MAVLink side share. Paper, Section 3.1 and Eq. (11):
 the observation is the ten sonar ranges, the target's position in the body frame and the
 vehicle's velocity; the action is the normalised surge force and yaw moment.
 
@@ -12,12 +13,9 @@ from __future__ import annotations
 
 import numpy as np
 
-N_SONARS = 10
-SONAR_RANGE_M = 20.0
-# sonar i's bearing from the bow, clockwise (deg): the plant's sonar_bearing_deg[i] defaults
-SONAR_BEARING_DEG = (-90.0, -70.0, -50.0, -30.0, -10.0, 10.0, 30.0, 50.0, 70.0, 90.0)
-SONAR_CONE_DEG = 20.0  # each sonar's full cone width (the plant's sonar_width_deg[i]): a range is the
-# distance to the nearest obstacle point anywhere inside the cone
+from mapless.vehicle import (N_SONARS, SONAR_BEARING_DEG, SONAR_CONE_DEG, SONAR_RANGE_M,  # noqa: F401 (the contract's)
+                             SURGE_CMD_RANGE, YAW_CMD_RANGE)
+
 CONTROL_PERIOD_S = 0.5  # the paper's step: "the planning system can output regularly at 0.5 s"
 
 OBSERVATION_NAMES = (
@@ -32,8 +30,8 @@ OBS_DIM = len(OBSERVATION_NAMES)  # 15
 
 ACTION_NAMES = ("surge_cmd", "yaw_cmd")
 ACTION_DIM = 2
-ACTION_LOW = np.array([-0.2, -1.0], dtype=np.float32)
-ACTION_HIGH = np.array([1.0, 1.0], dtype=np.float32)
+ACTION_LOW = np.array([SURGE_CMD_RANGE[0], YAW_CMD_RANGE[0]], dtype=np.float32)
+ACTION_HIGH = np.array([SURGE_CMD_RANGE[1], YAW_CMD_RANGE[1]], dtype=np.float32)
 
 # Physical bounds an observation must respect; the controller's failsafe refuses values
 # outside them (a broken sensor, not a manoeuvre).

@@ -193,12 +193,6 @@ class Mission:
                 "index": self.index, "abort_reason": self.abort_reason, "source": self.source}
 
 
-def load_mission_file(path) -> Mission:
-    """A mission from a file (controller/mission_files.py: JSON, .plan, .waypoints, a scenario)."""
-    from mapless.controller.mission_files import load_mission_file as load
-
-    return load(path)
-
 
 def scenario_fence(scn) -> tuple[float, float, float, float] | None:
     """A walled scenario's operating area: its boundary, which the route planner treats as a wall

@@ -36,7 +36,8 @@ from mapless.controller.contract import CONTROL_PERIOD_S, N_SONARS, observation_
 from mapless.controller.failsafe import Failsafe, FailsafeConfig, VehicleFailsafe, check_ages, ins_problems
 from mapless.controller.filter import NavFilter, NavFilterConfig
 from mapless.controller.loop import FixedRateLoop, LoopStats, TickRecord
-from mapless.controller.mission import Mission, load_mission_file
+from mapless.controller.mission import Mission
+from mapless.controller.mission_files import load_mission_file
 from mapless.controller.policy import load_policy
 from mapless.errors import UserError
 from mapless.signals import Stopped, StopSignals

@@ -20,11 +20,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from mapless.controller.contract import ACTION_HIGH, ACTION_LOW
+from mapless.vehicle import SURGE_CMD_RANGE, YAW_CMD_RANGE
 
-# the contract's action ranges as the FMU's modelDescription states them (float32 -0.2 is a hair
-# below -0.2, which the FMU refuses as an input)
-SURGE_LIMITS, YAW_LIMITS = ((round(float(lo), 6), round(float(hi), 6)) for lo, hi in zip(ACTION_LOW, ACTION_HIGH))
+# the thrusters' command ranges as the FMU's modelDescription states them (as Python floats: the
+# contract's float32 -0.2 is a hair below -0.2, which the FMU refuses as an input)
+SURGE_LIMITS, YAW_LIMITS = SURGE_CMD_RANGE, YAW_CMD_RANGE
 GUIDED_TIMEOUT_S = 3.0  # ArduSub (mode_guided.cpp, GUIDED_POSVEL_TIMEOUT_MS): no new velocity setpoint -> stop
 
 

@@ -35,12 +35,11 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-
-from mapless.controller.contract import N_SONARS
 from mapless.errors import UserError
 from mapless.mavlink import link, validate
 from mapless.mavlink.guided import GUIDED_TIMEOUT_S, SURGE_LIMITS, YAW_LIMITS, Setpoint, SpeedHeadingController
 from mapless.mavlink.link import LocalOrigin, mavlink
+from mapless.vehicle import N_SONARS
 
 logger = logging.getLogger(__name__)
 

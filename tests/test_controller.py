@@ -13,7 +13,8 @@ from mapless.controller.contract import ONNX_METADATA
 from mapless.controller.failsafe import Failsafe, FailsafeConfig, check_ages
 from mapless.controller.filter import NavFilter, NavFilterConfig, wrap_pi
 from mapless.controller.loop import FixedRateLoop
-from mapless.controller.mission import Mission, load_mission_file
+from mapless.controller.mission import Mission
+from mapless.controller.mission_files import load_mission_file
 from mapless.controller.policy import PolicyError, load_policy
 from mapless.errors import UserError
 

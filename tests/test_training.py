@@ -13,7 +13,8 @@ import torch  # noqa: E402
 
 from mapless.controller import contract  # noqa: E402
 from mapless.plant.scenario import load_scenario, parse_scenario  # noqa: E402
-from mapless.training.env import AUVEnv, VectorAUVEnv, evaluate  # noqa: E402
+from mapless.training.env import AUVEnv, VectorAUVEnv  # noqa: E402
+from mapless.training.evaluate import evaluate  # noqa: E402
 from mapless.training.ppo import PPOConfig, Trainer, compute_gae  # noqa: E402
 from mapless.training.reward import Curriculum, RewardScale, cos_heading_to_target, step_reward  # noqa: E402
 

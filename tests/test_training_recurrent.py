@@ -19,7 +19,7 @@ import torch  # noqa: E402
 
 from mapless.controller import contract  # noqa: E402
 from mapless.plant.scenario import parse_scenario  # noqa: E402
-from mapless.training.env import evaluate  # noqa: E402
+from mapless.training.evaluate import evaluate  # noqa: E402
 from mapless.controller.policy import load_policy  # noqa: E402
 from mapless.training.export import RecurrentDeterministicPolicy, export_onnx, load_agent, torch_policy  # noqa: E402
 from mapless.training.ppo import Agent, PPOConfig, RecurrentAgent, Trainer, make_agent  # noqa: E402
