@@ -43,6 +43,10 @@ def register(sub) -> None:
     p.add_argument("--route-set", metavar="NAME=VALUE", action="append", default=[],
                    help="with --route: one of the route planner's parameters (controller/routing.py RouteConfig, "
                         "docs/routing.md), e.g. shore_run_m=20; repeatable")
+    p.add_argument("--nav", choices=("routing", "stack"), default=None,
+                   help="the navigation layer in front of the controller: routing (the same as --route) or stack "
+                        "(controller/navigation/: occupancy grid, costmap, D* Lite, behaviours; docs/navigation.md); "
+                        "with --suite, stack adds a '+nav' column for every controller (beside '+route' with --route)")
     p.add_argument("--episodes", type=_positive_int, default=None, help="episodes (default 100; the paper uses 1000)")
     p.add_argument("--episodes-per-family", metavar="N", default=None,
                    help="--suite: episodes per world family and controller, spread over its worlds (default 200)")
@@ -185,10 +189,12 @@ def _eval(args) -> int:
         raise UserError(f"--json {args.json}: is a directory; give a file name")
     out_png = Path(args.plot) if args.plot else None
     record = max(args.record, 1 if out_png else 0)
+    route = route_settings(args)  # refuses --nav stack with --route
     spec = EvalSpec(
         scenario=scenario, policy=policy, planner=planner, episodes=args.episodes, seed=args.seed,
         jitter_m=args.jitter_m, jitter_deg=args.jitter_deg, sonar_noise_std=args.sonar_noise, record=record,
-        optimum=not args.no_optimum, route=route_settings(args),
+        optimum=not args.no_optimum, route={} if args.nav == "stack" else route,
+        navigation="stack" if args.nav == "stack" else "routing",
     )
     progress = not args.no_progress and sys.stderr.isatty()
     if args.ray is not None:
@@ -224,6 +230,10 @@ def route_settings(args) -> dict | None:
 
     if args.route_set and not args.route:
         raise UserError(f"--route-set {args.route_set[0]}: only with --route")
+    if getattr(args, "nav", None) == "routing":
+        args.route = True
+    if getattr(args, "nav", None) == "stack" and args.route and not getattr(args, "suite", None):
+        raise UserError("--nav stack: not with --route (one navigation layer per run; --suite takes both)")
     if not args.route:
         return None
     try:
@@ -251,7 +261,7 @@ def _eval_suite(args) -> int:
     if out_json is not None and out_json.is_dir():
         raise UserError(f"--json {args.json}: is a directory; give a file name")
     controllers = S.resolve_controllers(args.policy or [], args.planner, default_policy=not args.no_default_policy,
-                                        route=route_settings(args))
+                                        route=route_settings(args), nav_stack=args.nav == "stack")
     kwargs = dict(seed=args.seed, sonar_noise_std=args.sonar_noise, jitter_m=args.jitter_m, jitter_deg=args.jitter_deg,
                   optimum=not args.no_optimum, progress=not args.no_progress and sys.stderr.isatty(), suite=args.suite)
     if args.ray is not None:

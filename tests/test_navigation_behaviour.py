@@ -10,7 +10,7 @@ from mapless.controller.navigation.config import BehaviourConfig, NavigationConf
 from mapless.controller.navigation.stack import NavigationBackend, NavigationStack
 
 DT = CONTROL_PERIOD_S
-CFG = BehaviourConfig(stall_s=10.0, confirm_s=20.0, explore_s=60.0)
+CFG = BehaviourConfig(stall_s=10.0, verdict_s=20.0)
 
 
 def run(beh, ticks, t0=0.0, target=(1.0, 1.0), **kw):
@@ -57,7 +57,7 @@ def test_a_dead_end_found_restarts_the_progress_count():
     assert NavState.RECOVER not in states
 
 
-def test_cut_off_recovers_then_is_unreachable_after_confirm_s_until_a_new_target():
+def test_cut_off_recovers_then_is_unreachable_after_verdict_s_until_a_new_target():
     beh = Behaviour(CFG)
     states = run(beh, int(25 / DT), cost_to_go=math.inf)
     assert states[0] == NavState.RECOVER and beh.log[-1].new == NavState.UNREACHABLE
@@ -70,17 +70,17 @@ def test_cut_off_recovers_then_is_unreachable_after_confirm_s_until_a_new_target
     assert beh.log[-1].reason == "target in line of sight" or beh.log[-1].reason == "new target"
 
 
-def test_a_way_that_opens_before_confirm_s_is_followed():
+def test_a_way_that_opens_before_verdict_s_is_followed():
     beh = Behaviour(CFG)
     cost = lambda t: math.inf if t < 15.0 else 100.0 - t  # noqa: E731
     states = run(beh, int(40 / DT), cost_to_go=cost)
     assert NavState.UNREACHABLE not in states and states[-1] == NavState.FOLLOW_ROUTE
 
 
-def test_nothing_explored_and_no_progress_for_explore_s_is_unreachable():
+def test_nothing_explored_and_no_progress_for_verdict_s_is_unreachable():
     beh = Behaviour(CFG)
-    states = run(beh, int(70 / DT), new_cells=0)
-    assert states.index(NavState.UNREACHABLE) * DT == 60.0
+    states = run(beh, int(30 / DT), new_cells=0)
+    assert states.index(NavState.UNREACHABLE) * DT == 20.0
     assert "explored" in beh.log[-1].reason
     # exploring keeps it going
     beh = Behaviour(CFG)
@@ -110,9 +110,10 @@ def sealed_stack(cfg=None):
     return stack
 
 
-def test_a_sealed_target_is_unreachable_within_confirm_s():
+def test_a_sealed_target_is_unreachable_within_verdict_s():
     stack = sealed_stack()
-    confirm = stack.cfg.behaviour.confirm_s
+    confirm = stack.cfg.behaviour.verdict_s
+    assert confirm <= 300.0  # the bound: within 5 minutes of simulated time
     scan = np.full(10, SONAR_RANGE_M)
     for k in range(int(300 / DT)):
         stack.look([0], [scan], [20.0], [20.0 + 0.01 * k], [0.0], [[80.0, 80.0]])

@@ -7,22 +7,24 @@ States (the integer is what telemetry carries):
     0 FOLLOW_POLICY  the target is in line of sight on the costmap (the straight segment is no
                      costlier than the route): the policy gets the real target, as without the stack
     1 FOLLOW_ROUTE   otherwise: the policy gets the route's subgoal (planner.pull_subgoal)
-    2 RECOVER        (a) no progress along the route for stall_s: for stall_s the policy gets a
-                     goal abeam on the side with more sonar room (it leaves a fixed point of the
-                     reactive policy); (b) no way on the grid: the policy flies at the target and
-                     its sonars look again at what closes the way (a smeared arc is taken back)
+    2 RECOVER        (a) no progress along the route for stall_s: until stall_s pass without
+                     progress, the stack flies the vehicle itself along the route, slowly (stack.py, the adaptor: the wall-shy
+                     policy holds station short of a target near a wall, and turns back from a
+                     channel much narrower than its sonar range); (b) no way on the grid: the
+                     policy flies at the target and its sonars look again at what closes the
+                     way (a smeared arc is taken back)
     3 UNREACHABLE    the verdict, kept until the target changes: the target lies outside the
                      fence; or the grid and the fence have held it cut off from the vehicle
-                     (under the freespace assumption) for confirm_s; or for explore_s no new
+                     (under the freespace assumption) for verdict_s; or for verdict_s no new
                      water was seen and no progress made
 
 Transitions, checked in this order every tick (t the mission time, s):
 
     any              -> FOLLOW_POLICY   new target (the machine starts afresh)
     any              -> UNREACHABLE     target outside the fence
-    any              -> UNREACHABLE     cut off for confirm_s, or explored nothing and no progress for explore_s
-    any              -> RECOVER (b)     cut off (no route), not yet for confirm_s
-    RECOVER (a)      stays              until its stall_s are over
+    any              -> UNREACHABLE     cut off for verdict_s, or explored nothing and no progress for verdict_s
+    any              -> RECOVER (b)     cut off (no route), not yet for verdict_s
+    RECOVER (a)      stays              until stall_s pass without progress
     FOLLOW_*         -> RECOVER (a)     no progress for stall_s
     any              -> FOLLOW_POLICY / FOLLOW_ROUTE   by line of sight
 
@@ -53,7 +55,7 @@ class Transition:
     reason: str
 
     def to_dict(self) -> dict:
-        return {"t_s": self.t_s, "from": self.old.name, "to": self.new.name, "reason": self.reason}
+        return {"t_s": float(self.t_s), "from": self.old.name, "to": self.new.name, "reason": self.reason}
 
     def statustext(self) -> str:
         """One STATUSTEXT line (at most 50 characters, MAVLink's limit)."""
@@ -121,14 +123,16 @@ class Behaviour:
                 self._progress_t = self._stall_t = t_s
         elif self._cut_since is None:
             self._cut_since = t_s
-        if self._cut_since is not None and t_s - self._cut_since >= cfg.confirm_s:
-            return self._go(NavState.UNREACHABLE, t_s, f"cut off for {cfg.confirm_s:g} s")
-        if t_s - max(self._progress_t, self._explored_t) >= cfg.explore_s:
-            return self._go(NavState.UNREACHABLE, t_s, f"nothing explored, no progress {cfg.explore_s:g} s")
+        if self._cut_since is not None and t_s - self._cut_since >= cfg.verdict_s:
+            return self._go(NavState.UNREACHABLE, t_s, f"cut off for {cfg.verdict_s:g} s")
+        if t_s - max(self._progress_t, self._explored_t) >= cfg.verdict_s:
+            return self._go(NavState.UNREACHABLE, t_s, f"nothing explored, no progress {cfg.verdict_s:g} s")
         if not reachable:
             self._recover_until = None
             return self._go(NavState.RECOVER, t_s, "no way on the grid")
         if self._recover_until is not None:
+            if self._progress_t == t_s:
+                self._recover_until = t_s + cfg.stall_s  # it gets on: it flies on while it does
             if t_s < self._recover_until:
                 return self._go(NavState.RECOVER, t_s, f"no progress for {cfg.stall_s:g} s")
             self._recover_until = None

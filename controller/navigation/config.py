@@ -56,11 +56,11 @@ class PlannerConfig:
 @dataclass(frozen=True)
 class BehaviourConfig:
     stall_s: float = 15.0  # s: no progress along the route this long -> RECOVER, which lasts as long
-    confirm_s: float = 30.0  # s: the grid must hold the target cut off this long -> UNREACHABLE
-    explore_s: float = 150.0  # s: no new water seen and no progress this long -> UNREACHABLE
+    recover_speed_mps: float = 0.5  # m/s: speed through the water at which RECOVER flies the route itself
+    verdict_s: float = 120.0  # s: cut off this long, or nothing explored and no progress this long -> UNREACHABLE
 
     def __post_init__(self):
-        _check(self, positive=("stall_s",))
+        _check(self, positive=("stall_s", "verdict_s"))
 
 
 @dataclass(frozen=True)

@@ -22,6 +22,7 @@ costlier water would cut the route's corner; Theta* uses the same test on its pa
 """
 from __future__ import annotations
 
+import functools
 import heapq
 import math
 
@@ -54,7 +55,10 @@ class DStarLite:
         self.open: dict[int, tuple[float, float]] = {}
         self._push(self.goal, (self._h(self.start, self.goal), 0.0))
         self.expanded = 0  # vertices expanded by the last plan() (a measure of its work)
+        self.settled = False  # the last plan() finished: rhs(start) is the cost-to-go
         self._edges: dict[int, list] = {}
+        self._pending: set[int] = set()  # vertices whose edges changed, rhs not yet recomputed
+        self._nbr = _neighbour_table(self.h, self.w, self.cell_m)
 
     # -- the graph --------------------------------------------------------------------------
     def _h(self, a: int, b: int) -> float:
@@ -69,26 +73,14 @@ class DStarLite:
             edges = self._edges[u] = list(self._edges_of(u))
         return edges
 
-    def _edges_of(self, u: int):
-        w, cost = self.w, self.cost
-        i, j = divmod(u, w)
+    def _edges_of(self, u: int) -> list:
+        cost = self.cost
         cu = cost[u]
         if cu == _INF:
-            return
-        for di, dj in _MOVES:
-            a, b = i + di, j + dj
-            if not (0 <= a < self.h and 0 <= b < w):
-                continue
-            v = a * w + b
-            cv = cost[v]
-            if cv == _INF:
-                continue
-            if di and dj:
-                if cost[i * w + b] == _INF or cost[a * w + j] == _INF:
-                    continue
-                yield v, self.cell_m * _SQ2 * 0.5 * (cu + cv)
-            else:
-                yield v, self.cell_m * 0.5 * (cu + cv)
+            return []
+        # a diagonal's corner cells a, b are the cells it cuts between; an axis move's are its ends
+        return [(v, half * (cu + cost[v])) for v, half, a, b in self._nbr[u]
+                if cost[v] != _INF and cost[a] != _INF and cost[b] != _INF]
 
     def _around(self, u: int):
         """u and its 8 neighbours on the grid, passable or not."""
@@ -132,15 +124,18 @@ class DStarLite:
         return min((c + g[v] for v, c in self.neighbours(u)), default=_INF)
 
     # -- D* Lite ----------------------------------------------------------------------------
-    def _compute_shortest_path(self) -> None:
+    def _compute_shortest_path(self, max_expansions: int | None = None) -> None:
         g, rhs, start = self.g, self.rhs, self.start
         expanded = 0
-        while True:
+        self.settled = False
+        while max_expansions is None or expanded < max_expansions:
             k_old, u = self._top()
             if u < 0:
+                self.settled = True
                 break
             k_start = self._key(start)
             if not (k_old < k_start or rhs[start] > g[start]):
+                self.settled = True
                 break
             expanded += 1
             k_new = self._key(u)
@@ -162,31 +157,50 @@ class DStarLite:
                     self._update_vertex(s)
         self.expanded = expanded
 
-    def plan(self, start: tuple[int, int]) -> float:
-        """Move the start to `start` and bring the search up to date; the start's cost-to-go."""
+    def plan(self, start: tuple[int, int], max_work: int | None = None) -> float:
+        """Move the start to `start` and bring the search up to date; the start's cost-to-go.
+
+        With `max_work`, at most that many vertex updates and expansions are done (a bounded
+        tick) and `settled` says whether the search finished; the next plan() goes on from
+        where this one stopped. The cells' new costs are known at once (update_cells), the
+        rhs of the vertices they touch are brought up to date first, then the queue is worked
+        off; after every step the queue holds exactly the inconsistent vertices, so a search
+        stopped part way resumes after moves and further changes as D* Lite's main loop does."""
         s = start[0] * self.w + start[1]
         if s != self.start:
             self.start = s
             self.km += self._h(self.last, s)
             self.last = s
-        self._compute_shortest_path()
-        return self.rhs[self.start]
-
-    def update_cells(self, cells, cost: np.ndarray) -> None:
-        """The costs of `cells` (flat indices) are now those of `cost`: update the edges they
-        touch (their own, and the diagonals cutting their corners: all between them and their
-        neighbours) and the vertices whose rhs they enter."""
-        flat = cost.ravel()
-        touched = set()
-        for k in np.asarray(cells, dtype=np.int64).tolist():
-            self.cost[k] = float(flat[k])
-            touched.update(self._around(k))
-        for u in touched:  # every edge that depends on a changed cell joins two of these
-            self._edges.pop(u, None)
-        for u in touched:
+        work = 0
+        pending = self._pending
+        while pending and (max_work is None or work < max_work):
+            u = pending.pop()
             if u != self.goal:
                 self.rhs[u] = self._best_rhs(u)
             self._update_vertex(u)
+            work += 1
+        if pending:
+            self.settled = False
+            return self.rhs[self.start]
+        self._compute_shortest_path(None if max_work is None else max_work - work)
+        return self.rhs[self.start]
+
+    def update_cells(self, cells, cost: np.ndarray) -> None:
+        """The costs of `cells` (flat indices) are now those of `cost`. The edges they touch (their
+        own, and the diagonals cutting their corners: all between them and their neighbours) are
+        dropped from the cache, and the vertices whose rhs they enter wait for the next plan()."""
+        flat = cost.ravel()
+        pending = self._pending
+        for k in np.asarray(cells, dtype=np.int64).tolist():
+            value = float(flat[k])
+            if value == self.cost[k]:
+                continue
+            self.cost[k] = value
+            for u in self._around(k):
+                self._edges.pop(u, None)
+                pending.add(u)
+        if pending:
+            self.settled = False
 
     def cost_to_go(self, cell: tuple[int, int]) -> float:
         return self.g[cell[0] * self.w + cell[1]]
@@ -245,6 +259,16 @@ def segment_cells(a: tuple[float, float], b: tuple[float, float]) -> tuple[np.nd
     return (np.floor(a[0] + t * (b[0] - a[0])).astype(np.int64), np.floor(a[1] + t * (b[1] - a[1])).astype(np.int64))
 
 
+def segment_cost(cost: np.ndarray, a, b, cell_m: float) -> float:
+    """The straight segment a -> b (cell units) priced as the route is: its length times the mean
+    cost per metre of the cells it crosses (inf: through a lethal cell or off the grid)."""
+    i, j = segment_cells(a, b)
+    h, w = cost.shape
+    if i.min() < 0 or j.min() < 0 or i.max() >= h or j.max() >= w:
+        return math.inf
+    return float(cell_m * math.hypot(b[0] - a[0], b[1] - a[1]) * np.mean(cost[i, j]))
+
+
 def line_of_sight(cost: np.ndarray, a, b, ceiling: float) -> bool:
     """The straight segment a -> b (cell units) crosses no cell costlier than `ceiling` (nor off the grid)."""
     i, j = segment_cells(a, b)
@@ -271,3 +295,112 @@ def pull_subgoal(cost: np.ndarray, here: tuple[float, float], route: list[tuple[
         if line_of_sight(cost, here, centre, ceiling):
             best = k
     return best
+
+
+@functools.lru_cache(maxsize=4)
+def _neighbour_table(h: int, w: int, cell_m: float) -> tuple:
+    """Per vertex, its grid neighbours as (v, half the edge's length, corner cell a, corner cell b):
+    built once per grid shape (it is the same for every target)."""
+    table = []
+    for u in range(h * w):
+        i, j = divmod(u, w)
+        row = []
+        for di, dj in _MOVES:
+            a, b = i + di, j + dj
+            if 0 <= a < h and 0 <= b < w:
+                v = a * w + b
+                if di and dj:
+                    row.append((v, 0.5 * cell_m * _SQ2, i * w + b, a * w + j))
+                else:
+                    row.append((v, 0.5 * cell_m, u, v))
+        table.append(tuple(row))
+    return tuple(table)
+
+
+class GoalDijkstra:
+    """The same search as DStarLite, answered by a fresh Dijkstra from the goal over the whole
+    grid (scipy.sparse.csgraph, compiled) whenever cells changed: the "measured equivalent" of
+    docs/navigation.md. Its cost-to-go field serves every start, so moving costs nothing; the
+    graph's structure (8-neighbour pairs, the corner cells of each diagonal) is built once."""
+
+    def __init__(self, cost: np.ndarray, goal: tuple[int, int], cell_m: float, start: tuple[int, int] | None = None):
+        self.h, self.w = cost.shape
+        self.cell_m = float(cell_m)
+        self.goal = goal[0] * self.w + goal[1]
+        self._structure = _graph_structure(self.h, self.w, self.cell_m)
+        self._cost = np.array(cost, dtype=np.float64).ravel()
+        self._dirty = True
+        self.to_go = None
+        self.next = None
+        self.expanded = 0
+
+    def update_cells(self, cells, cost: np.ndarray) -> None:
+        flat = np.asarray(cost, dtype=np.float64).ravel()
+        cells = np.asarray(cells, dtype=np.int64)
+        if cells.size and not np.array_equal(self._cost[cells], flat[cells]):
+            self._cost[cells] = flat[cells]
+            self._dirty = True
+
+    def _solve(self) -> None:
+        from scipy.sparse import csr_matrix
+        from scipy.sparse.csgraph import dijkstra
+
+        src, dst, c1, c2, length, indptr = self._structure
+        f = self._cost
+        wt = length * 0.5 * (f[src] + f[dst])
+        closed = ~(np.isfinite(wt) & np.isfinite(f[c1]) & np.isfinite(f[c2]))
+        # a closed edge: weight far beyond any route (csgraph needs finite weights), read back as inf
+        wt[closed] = _CLOSED
+        graph = csr_matrix((wt, dst, indptr), shape=(self.h * self.w, self.h * self.w))
+        to_go, pred = dijkstra(graph, directed=False, indices=self.goal, return_predecessors=True)
+        to_go[to_go >= _CLOSED] = np.inf
+        self.to_go, self.next = to_go, pred
+        self._dirty = False
+        self.expanded = self.h * self.w
+
+    def plan(self, start: tuple[int, int], max_work: int | None = None) -> float:
+        if self._dirty:
+            self._solve()
+        return float(self.to_go[start[0] * self.w + start[1]])
+
+    settled = True  # a Dijkstra always finishes
+
+    def cost_to_go(self, cell: tuple[int, int]) -> float:
+        return float(self.to_go[cell[0] * self.w + cell[1]])
+
+    def route(self, start: tuple[int, int], max_cells: int | None = None) -> list[tuple[int, int]]:
+        s = start[0] * self.w + start[1]
+        if not np.isfinite(self.to_go[s]):
+            return []
+        out = [divmod(s, self.w)]
+        limit = max_cells or self.h * self.w
+        nxt = self.next
+        while s != self.goal and len(out) < limit:
+            s = int(nxt[s])
+            if s < 0:
+                break
+            out.append(divmod(s, self.w))
+        return out
+
+
+_CLOSED = 1e15
+
+
+def _graph_structure(h: int, w: int, cell_m: float):
+    """The 8-connected grid's edges in CSR order: (src, dst, corner cell 1, corner cell 2, length,
+    indptr); an axis-aligned edge's corner cells are its own ends."""
+    idx = np.arange(h * w).reshape(h, w)
+    parts = []
+    for di, dj in _MOVES:
+        a = (slice(max(0, -di), h - max(0, di)), slice(max(0, -dj), w - max(0, dj)))
+        b = (slice(max(0, di), h - max(0, -di)), slice(max(0, dj), w - max(0, -dj)))
+        src, dst = idx[a].ravel(), idx[b].ravel()
+        if di and dj:
+            c1, c2 = idx[a[0], b[1]].ravel(), idx[b[0], a[1]].ravel()
+        else:
+            c1, c2 = src, dst
+        parts.append((src, dst, c1, c2, np.full(src.size, cell_m * (_SQ2 if di and dj else 1.0))))
+    src, dst, c1, c2, length = (np.concatenate(p) for p in zip(*parts))
+    order = np.lexsort((dst, src))
+    src, dst, c1, c2, length = src[order], dst[order], c1[order], c2[order], length[order]
+    return src, dst, c1, c2, length, np.searchsorted(src, np.arange(h * w + 1))

@@ -19,15 +19,15 @@ import time
 
 import numpy as np
 
-from mapless.controller.contract import CONTROL_PERIOD_S, SONAR_BEARING_DEG
+from mapless.controller.contract import CONTROL_PERIOD_S, SONAR_BEARING_DEG, velocity_to_action
 from mapless.controller.navigation.behaviour import Behaviour, NavState
 from mapless.controller.navigation.config import NavigationConfig
 from mapless.controller.navigation.costmap import LETHAL, Costmaps
 from mapless.controller.navigation.grid import OccupancyGrids
-from mapless.controller.navigation.planner import DStarLite, line_of_sight, pull_subgoal
+from mapless.controller.navigation.planner import DStarLite, GoalDijkstra, pull_subgoal, segment_cost
 from mapless.controller.navigation.safety import filter_actions
 
-_STARBOARD = np.asarray(SONAR_BEARING_DEG) > 0
+_FORWARD = np.abs(np.asarray(SONAR_BEARING_DEG)) <= 30.0  # the sonars within 30 deg of the bow
 
 
 def grid_shape_for(fence, cell_m: float):
@@ -40,9 +40,19 @@ def grid_shape_for(fence, cell_m: float):
             (n0 - cell_m, e0 - cell_m))
 
 
+SEARCHES = {"dstar": DStarLite, "dijkstra": GoalDijkstra}
+# D* Lite's vertex updates and expansions per tick: a bound on the tick's work (a count, not a
+# clock, so that a seed gives the same episode on any machine); a search that needs more goes on
+# next tick, and the tick keeps the last goal (docs/navigation.md, "Tick time")
+WORK_PER_TICK = 500
+DEFAULT_SEARCH = "dstar"  # the measured choice (docs/navigation.md, "Tick time"): the same cost-to-go
+
+
 class NavigationStack:
-    def __init__(self, n: int, config: NavigationConfig | None = None, fence=None, current=(0.0, 0.0)):
+    def __init__(self, n: int, config: NavigationConfig | None = None, fence=None, current=(0.0, 0.0),
+                 search: str = DEFAULT_SEARCH):
         self.cfg = config or NavigationConfig()
+        self.search = SEARCHES[search]
         self.n = int(n)
         c = self.cfg.grid.cell_m
         shape, self._fence_origin = grid_shape_for(fence, c)
@@ -51,13 +61,19 @@ class NavigationStack:
         self.costs = Costmaps(self.grids, self.cfg.costmap)
         self.current = np.zeros((self.n, 2))
         self.current[:] = current
-        self.planners: list[DStarLite | None] = [None] * self.n
+        self.planners: list[DStarLite | GoalDijkstra | None] = [None] * self.n
         self.behaviours = [Behaviour(self.cfg.behaviour, c) for _ in range(self.n)]
         self.ticks = np.zeros(self.n, dtype=np.int64)
         self.states = np.zeros(self.n, dtype=np.int8)
         self.safety_acts = np.zeros(self.n, dtype=np.int64)  # ticks on which a filter changed the action
         self.routes: list[list | None] = [None] * self.n
+        self.unsettled_ticks = np.zeros(self.n, dtype=np.int64)  # ticks whose search ran out of expansions
+        self._last_goal: list[tuple | None] = [None] * self.n  # (target north, east, goal north, east) of the last tick
+        self._pending = [[False, 0] for _ in range(self.n)]  # map changes and new cells not yet seen by the behaviour
+        self._aim: list[tuple[float, float] | None] = [None] * self.n  # RECOVER flies at this point this tick
+        self.flown_ticks = np.zeros(self.n, dtype=np.int64)  # ticks the stack flew the vehicle itself
         self.tick_s: list[float] = []  # wall time of each look() + command() pair, per lane share
+        self.tick_cpu_s: list[float] = []  # and the CPU time of this thread (less at the mercy of a loaded machine)
         self._t0 = None
         self.reset(range(self.n))
 
@@ -75,6 +91,11 @@ class NavigationStack:
             self.states[k] = NavState.FOLLOW_POLICY
             self.safety_acts[k] = 0
             self.routes[k] = None
+            self.unsettled_ticks[k] = 0
+            self._last_goal[k] = None
+            self._pending[k] = [False, 0]
+            self._aim[k] = None
+            self.flown_ticks[k] = 0
             if current is not None:
                 self.current[k] = current
             self.costs.reset(int(k), self.fence)  # all unknown (without a fence, independent of the origin)
@@ -82,7 +103,7 @@ class NavigationStack:
     # -- one tick ---------------------------------------------------------------------------
     def look(self, lanes, sonar, north, east, psi, targets) -> np.ndarray:
         """The goals (L, 2) the policy is to fly to this tick (the target or a subgoal)."""
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         lanes = np.atleast_1d(np.asarray(lanes, dtype=np.int64))
         sonar = np.atleast_2d(np.asarray(sonar, dtype=np.float64))
         north, east, psi = (np.atleast_1d(np.asarray(x, dtype=np.float64)) for x in (north, east, psi))
@@ -92,9 +113,11 @@ class NavigationStack:
         goals = targets.copy()
         for row, k in enumerate(lanes.tolist()):
             self.ticks[k] += 1
+            self._aim[k] = None
             goals[row] = self._lane(k, sonar[row], north[row], east[row], psi[row],
                                     (float(targets[row, 0]), float(targets[row, 1])), changed[row], int(new_cells[row]))
-        self._t_look = (time.perf_counter() - t0) / max(1, len(lanes))
+            self._last_goal[k] = (float(targets[row, 0]), float(targets[row, 1]), float(goals[row, 0]), float(goals[row, 1]))
+        self._t_look = ((time.perf_counter() - t0) / max(1, len(lanes)), (time.thread_time() - c0) / max(1, len(lanes)))
         return goals
 
     def _lane(self, k, sonar, north, east, psi, target, changed, new_cells):
@@ -112,32 +135,51 @@ class NavigationStack:
                                                   and self.fence[2] <= target[1] <= self.fence[3])
         on_grid = 0 <= here[0] < h and 0 <= here[1] < w and 0 <= goal[0] < h and 0 <= goal[1] < w
         cost = self.costs.cost[k]
+        pending = self._pending[k]
+        pending[0] |= len(changed) > 0
+        pending[1] += new_cells
         to_go, route = math.inf, []
         if on_grid and not outside:
             planner = self.planners[k]
             if planner is None or planner.goal != goal[0] * w + goal[1]:
-                planner = self.planners[k] = DStarLite(self._planning_cost(cost, goal), goal, c, here)
+                planner = self.planners[k] = self.search(self._planning_cost(cost, goal), goal, c, here)
             elif len(changed):
                 planner.update_cells(changed, self._planning_cost(cost, goal))
-            to_go = planner.plan(here)
+            to_go = planner.plan(here, WORK_PER_TICK)
+            if not planner.settled:
+                # the search goes on next tick: this tick keeps the last one's goal and verdicts
+                self.unsettled_ticks[k] += 1
+                last = self._last_goal[k]
+                return last[2:] if last is not None and last[:2] == target else target
             route = planner.route(here, max_cells=int(math.ceil(2 * cfg.planner.lookahead_m / c)) + 8) if to_go < math.inf else []
-        in_sight = on_grid and bool(route) and self._target_in_sight(cost, here_f, goal_f, route, planner)
+            cost = self._planning_cost(cost, goal)
+        # Theta*'s test: the target is in sight when the straight segment is no dearer than the route
+        in_sight = bool(route) and segment_cost(cost, here_f, goal_f, c) <= to_go + 1e-9
         if not on_grid and not outside:
             to_go, in_sight = 0.0, True  # off the grid: the policy flies at the target
-        state = beh.step(t_s, target, outside_fence=outside, cost_to_go=to_go, map_changed=len(changed) > 0,
-                         new_cells=new_cells, in_sight=in_sight)
+        state = beh.step(t_s, target, outside_fence=outside, cost_to_go=to_go, map_changed=pending[0],
+                         new_cells=pending[1], in_sight=in_sight)
+        self._pending[k] = [False, 0]
         self.states[k] = state
         self.routes[k] = route or None
         if state == NavState.FOLLOW_ROUTE:
             i = pull_subgoal(cost, here_f, route, cfg.planner.lookahead_m / c)
             pi, pj = route[i]
+            if (pi, pj) == goal:
+                return target  # the route's end in sight: the target itself, not a point beyond it
             point = (g.origin[k, 0] + (pi + 0.5) * c, g.origin[k, 1] + (pj + 0.5) * c)
             return self._pushed(north, east, point, target)
-        if state == NavState.RECOVER and beh.stalled:
-            # leave a fixed point of the reactive policy: a goal abeam on the side with more room
-            side = 1.0 if sonar[_STARBOARD].sum() >= sonar[~_STARBOARD].sum() else -1.0
-            a = psi + side * math.pi / 2
-            return north + cfg.planner.subgoal_m * math.cos(a), east + cfg.planner.subgoal_m * math.sin(a)
+        if state == NavState.RECOVER and beh.stalled and route:
+            # the adaptor (docs/navigation.md): the stack flies the route itself this tick
+            if in_sight:
+                aim = target
+            else:
+                pi, pj = route[pull_subgoal(cost, here_f, route, cfg.planner.lookahead_m / c)]
+                aim = target if (pi, pj) == goal else (g.origin[k, 0] + (pi + 0.5) * c, g.origin[k, 1] + (pj + 0.5) * c)
+            front = float(np.min(sonar[_FORWARD]))
+            if front >= cfg.costmap.vehicle_radius_m + c:  # nothing close ahead: else the policy, which avoids it
+                self._aim[k] = aim
+            return aim
         return target
 
     def _planning_cost(self, cost, goal):
@@ -147,16 +189,6 @@ class NavigationStack:
             cost = cost.copy()
             cost[goal] = 1.0 + self.cfg.costmap.wall_cost
         return cost
-
-    def _target_in_sight(self, cost, here_f, goal_f, route, planner) -> bool:
-        """The straight segment to the target is no costlier than the route: its dearest cell is
-        no dearer than the route's dearest (on the part of the route traced)."""
-        if len(route) <= 2:
-            return True
-        ceiling = max(float(cost[cell]) for cell in route)
-        full = planner.route(route[0])  # the whole route, for its dearest cell
-        ceiling = max(ceiling, max(float(cost[cell]) for cell in full[:-1])) if len(full) > 1 else ceiling
-        return line_of_sight(cost, here_f, goal_f, ceiling)
 
     def _pushed(self, north, east, point, target):
         """The subgoal pushed out to subgoal_m along its bearing (the policy slows for a target
@@ -170,17 +202,36 @@ class NavigationStack:
 
     def command(self, lanes, action, north, east, psi, u=None) -> np.ndarray:
         """The policy's actions, filtered (safety.py)."""
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         lanes = np.atleast_1d(np.asarray(lanes, dtype=np.int64))
+        action = np.array(action, dtype=np.float64).reshape(-1, 2)
+        for row, k in enumerate(lanes.tolist()):
+            if self._aim[k] is not None:
+                action[row] = self._pursue(self._aim[k], float(np.atleast_1d(north)[row]), float(np.atleast_1d(east)[row]),
+                                           float(np.atleast_1d(psi)[row]))
+                self.flown_ticks[k] += 1
         out, acted = filter_actions(action, self.grids, self.costs.fence, lanes, north, east, psi,
                                     self.current[lanes], self.cfg.safety)
         self.safety_acts[lanes] += acted > 0
-        self.tick_s.append(getattr(self, "_t_look", 0.0) + (time.perf_counter() - t0) / max(1, len(lanes)))
+        wall, cpu = getattr(self, "_t_look", (0.0, 0.0))
+        self.tick_s.append(wall + (time.perf_counter() - t0) / max(1, len(lanes)))
+        self.tick_cpu_s.append(cpu + (time.thread_time() - c0) / max(1, len(lanes)))
         return out
+
+    def _pursue(self, aim, north: float, east: float, psi: float) -> np.ndarray:
+        """Pure pursuit of `aim` at recover_speed_mps: turn on the spot while it lies more than
+        60 deg off the bow, else surge scaled by the cosine of the error; yaw saturates at 20 deg
+        of error (the policy's own full-rate turn)."""
+        err = math.atan2(aim[1] - east, aim[0] - north) - psi
+        err = (err + math.pi) % (2 * math.pi) - math.pi
+        surge, _ = velocity_to_action(self.cfg.behaviour.recover_speed_mps, 0.0)
+        yaw = max(-1.0, min(1.0, err / math.radians(20.0)))
+        return np.array([surge * math.cos(err) if abs(err) < math.radians(60.0) else 0.0, yaw])
 
     def summary(self, lane: int) -> dict:
         """Per episode: the behaviour's states and transitions, and the safety filter's count."""
-        return {**self.behaviours[lane].summary(), "safety_ticks": int(self.safety_acts[lane])}
+        return {**self.behaviours[lane].summary(), "safety_ticks": int(self.safety_acts[lane]),
+                "unsettled_ticks": int(self.unsettled_ticks[lane]), "flown_ticks": int(self.flown_ticks[lane])}
 
 
 class NavigationBackend:
@@ -228,7 +279,10 @@ class NavigationBackend:
     def using_route(self) -> bool:
         return self.state == NavState.FOLLOW_ROUTE
 
-    tracking = False  # the stack never flies the vehicle itself: the policy does
+    @property
+    def tracking(self) -> bool:
+        """The stack flies the vehicle this tick (RECOVER's adaptor), not the policy."""
+        return self.stack._aim[0] is not None
 
     def look(self, sonar, north, east, psi, target):
         """(the goal to fly to, the ranges to show): the ranges are the sonar's, unaltered."""

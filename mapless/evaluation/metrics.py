@@ -45,6 +45,7 @@ class EpisodeResult:
     optimum_m: float | None = None  # map-aware optimum of this episode's route, when computed
     trajectory: np.ndarray | None = None  # (steps + 1, 2) north, east, when recorded
     tracked_steps: int | None = None  # steps the route planner's tracker flew, not the controller (None: no tracker)
+    navigation: dict | None = None  # the navigation stack's last state, ticks per state and transitions (None: not flown through it)
 
     def to_dict(self, with_trajectory: bool = False) -> dict:
         d = {
@@ -64,6 +65,8 @@ class EpisodeResult:
             d["optimum_m"] = self.optimum_m
         if self.tracked_steps is not None:
             d["tracked_steps"] = self.tracked_steps
+        if self.navigation is not None:
+            d["navigation"] = self.navigation
         if with_trajectory and self.trajectory is not None:
             d["trajectory"] = np.round(self.trajectory, 3).tolist()
         return d

@@ -70,13 +70,14 @@ class EvalSpec:
     clearance_m: float | None = None  # optimum clearance (default: the shell radius)
     controller: object | None = None  # a ready Controller object (in-process runs only: tests, tuning)
     route: dict | None = None  # run controller.routing's planner in front of the controller (its overrides; {} = defaults)
+    navigation: str = "routing"  # with route: "routing" (controller/routing.py) or "stack" (controller/navigation/)
 
     def controller_name(self) -> str:
         if self.controller is not None:
             name = getattr(self.controller, "name", type(self.controller).__name__)
         else:
             name = f"planner:{self.planner}" if self.planner else f"policy:{self.policy}"
-        return name + ("+route" if self.route is not None else "")
+        return name + ("" if self.route is None else "+nav" if self.navigation == "stack" else "+route")
 
 
 # ------------------------------------------------------------------------------ setups ---
@@ -165,6 +166,7 @@ class _Lane:
     leg_dist: list = field(default_factory=list)
     traj: list | None = None
     tracked: int | None = None  # steps the route planner's tracker flew (None: no planner)
+    navigation: dict | None = None  # the navigation stack's states and transitions (None: not flown through it)
 
 
 # ---------------------------------------------------------------------------- one block ---
@@ -188,8 +190,16 @@ def run_block(spec: EvalSpec, setups: list[Setup], progress: Callable[[int], Non
     state: list[_Lane | None] = [None] * lanes
     results: list[EpisodeResult] = []
     max_steps = int(scn.max_steps_per_target)
-    settings = AutonomySettings.from_overrides(spec.route)
-    autonomy = Autonomy(settings, lanes, fence=scenario_fence(scn))
+    stack = spec.route is not None and spec.navigation == "stack"  # controller/navigation/ instead of routing.py
+    settings = AutonomySettings.from_overrides(None if stack else spec.route)
+    navigators = None
+    if stack:
+        from mapless.controller.navigation.config import config_from as nav_config
+        from mapless.controller.navigation.stack import NavigationBackend
+
+        navigators = [NavigationBackend(nav_config(spec.route), fence=scenario_fence(scn),
+                                        current=(scn.current_north, scn.current_east)) for _ in range(lanes)]
+    autonomy = Autonomy(settings, lanes, fence=scenario_fence(scn), navigators=navigators)
     tracker = settings.route is not None and settings.route.track_after_ticks > 0  # count the steps it flies
 
     def start(idx: list[int]) -> None:
@@ -255,6 +265,8 @@ def run_block(spec: EvalSpec, setups: list[Setup], progress: Callable[[int], Non
             if outcome is None and s.steps_on_target >= max_steps:
                 outcome = "timeout"
             if outcome is not None:
+                if stack:
+                    s.navigation = autonomy.navigators[i].summary()
                 results.append(_result(spec, s, outcome, float(out[i, c_minc])))
                 ended.append(i)
         if ended:
@@ -292,6 +304,7 @@ def _result(spec: EvalSpec, s: _Lane, outcome: str, min_clearance: float) -> Epi
         seed=setup.seed,
         trajectory=np.asarray(s.traj) if s.traj is not None else None,
         tracked_steps=s.tracked,
+        navigation=s.navigation,
     )
     return res
 

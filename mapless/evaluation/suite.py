@@ -103,15 +103,17 @@ class SuiteController:
     what: str  # the .onnx path or the planner name
     info: dict = field(default_factory=dict)
     route: dict | None = None  # flown through the onboard route planner (controller/routing.py), with these overrides
+    navigation: str = "routing"  # with route: "stack" flies through controller/navigation/ instead
 
     def spec_kwargs(self) -> dict:
         kw = {"policy": self.what, "planner": None} if self.kind == "policy" else {"policy": None, "planner": self.what}
         kw["route"] = dict(self.route) if self.route is not None else None
+        kw["navigation"] = self.navigation
         return kw
 
 
 def resolve_controllers(policies=(), planners: str | None = "vfh", default_policy: bool = True,
-                        route: dict | None = None) -> list[SuiteController]:
+                        route: dict | None = None, nav_stack: bool = False) -> list[SuiteController]:
     """The suite's columns: the shipped policy (unless `default_policy` is False), every file of
     `policies` (--policy, repeatable), then the planners (--planner, comma-separated; 'none'
     for none); with `route` (the planner's overrides, {} for its defaults), each followed by the
@@ -159,15 +161,20 @@ def resolve_controllers(policies=(), planners: str | None = "vfh", default_polic
         out.append(SuiteController(unique(pl), "planner", pl, {"planner": pl, "tuned": True}))
     if not out:
         raise UserError("--planner none with --no-default-policy and no --policy: nothing to evaluate")
-    if route is not None:
+    if route is not None or nav_stack:
+        from mapless.controller.navigation.config import NavigationConfig
         from mapless.controller.routing import config_from
 
-        overrides = dict(route)
+        overrides = dict(route or {})
         routed = []
         for c in out:
             routed.append(c)
-            info = dict(c.info, route=config_from(overrides).to_dict())
-            routed.append(SuiteController(unique(c.name + "+route"), c.kind, c.what, info, route=overrides))
+            if route is not None:
+                info = dict(c.info, route=config_from(overrides).to_dict())
+                routed.append(SuiteController(unique(c.name + "+route"), c.kind, c.what, info, route=overrides))
+            if nav_stack:
+                info = dict(c.info, navigation=NavigationConfig().to_dict())
+                routed.append(SuiteController(unique(c.name + "+nav"), c.kind, c.what, info, route={}, navigation="stack"))
         out = routed
     return out
 
@@ -329,7 +336,8 @@ def run_suite(controllers: list[SuiteController], episodes_per_family: int = DEF
                     episodes_doc.append({"controller": c.name, "family": f, "world_seed": ws, "index": r.index,
                                          "seed": r.seed, "outcome": r.outcome, "steps": r.steps,
                                          "targets_reached": r.targets_reached, "distance_m": r.distance_m,
-                                         "min_clearance_m": r.min_clearance_m})
+                                         "min_clearance_m": r.min_clearance_m,
+                                         **({"navigation": r.navigation} if r.navigation is not None else {})})
                 fam_results += res
             s = summarize(fam_results)
             entry = {k: s.get(k) for k in SUMMARY_KEYS}
