@@ -96,3 +96,42 @@ def test_the_subgoal_never_cuts_a_corner():
 def test_segment_cells_cover_the_line():
     i, j = segment_cells((0.5, 0.5), (3.5, 0.5))
     assert list(dict.fromkeys(zip(i.tolist(), j.tolist()))) == [(0, 0), (1, 0), (2, 0), (3, 0)]
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_a_search_bounded_per_tick_resumes_to_the_fresh_answer(seed):
+    """plan(max_work=...) stops part way; ticks later, with moves and changes between them, the
+    finished search agrees with a fresh one (the stack bounds each tick's work this way)."""
+    rng = np.random.default_rng(100 + seed)
+    cost = random_costs(rng, (30, 40), lethal=0.15)
+    goal, start = (25, 35), (2, 3)
+    cost[goal] = cost[start] = 1.0
+    planner = DStarLite(cost, goal, 2.0, start)
+    planner.plan(start, max_work=20)
+    assert not planner.settled
+    cells = rng.choice(cost.size, size=30, replace=False)
+    cost.ravel()[cells] = random_costs(rng, (30,), lethal=0.2)
+    cost[goal] = cost[start] = 1.0
+    planner.update_cells(np.concatenate([cells, [goal[0] * 40 + goal[1], start[0] * 40 + start[1]]]), cost)
+    ticks = 0
+    while True:
+        g0 = planner.plan(start, max_work=50)
+        ticks += 1
+        if planner.settled:
+            break
+    fresh = fresh_cost_to_go(cost, goal, 2.0)[start]
+    assert ticks > 1
+    assert g0 == pytest.approx(fresh) if math.isfinite(fresh) else g0 == math.inf
+
+
+def test_the_compiled_equivalent_gives_the_same_cost_to_go_and_a_route_of_that_cost():
+    from mapless.controller.navigation.planner import GoalDijkstra
+
+    rng = np.random.default_rng(7)
+    cost = random_costs(rng, (30, 40))
+    goal, start = (25, 35), (2, 3)
+    cost[goal] = cost[start] = 1.0
+    a, b = DStarLite(cost, goal, 2.0, start), GoalDijkstra(cost, goal, 2.0)
+    assert a.plan(start) == pytest.approx(b.plan(start))
+    route = b.route(start)
+    assert route_cost(cost, route, 2.0) == pytest.approx(b.plan(start))
