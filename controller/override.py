@@ -26,7 +26,7 @@ RELEASE, IGNORE = 0, 65535  # RC_CHANNELS_OVERRIDE chan1..8: 0 releases the chan
 RC_OVERRIDE_TIME_S = 3.0  # ArduPilot's RC_OVERRIDE_TIME default
 
 
-def _stick(pwm: int) -> float:
+def stick(pwm: int) -> float:
     """A PWM value as -1..1 around 1500."""
     return max(-1.0, min(1.0, (pwm - PWM_NEUTRAL) / PWM_HALF_RANGE))
 
@@ -95,9 +95,9 @@ class PilotOverride:
             forward, yaw, throttle = self.joystick
             z = int(round(throttle * 1000))
         else:
-            forward = _stick(self.channels.get(FORWARD, PWM_NEUTRAL))
-            yaw = _stick(self.channels.get(YAW, PWM_NEUTRAL))
-            z = int(round(500 + 500 * _stick(self.channels.get(THROTTLE, PWM_NEUTRAL))))
+            forward = stick(self.channels.get(FORWARD, PWM_NEUTRAL))
+            yaw = stick(self.channels.get(YAW, PWM_NEUTRAL))
+            z = int(round(500 + 500 * stick(self.channels.get(THROTTLE, PWM_NEUTRAL))))
         surge = float(min(max(forward, ACTION_LOW[0]), ACTION_HIGH[0]))
         yaw = float(min(max(yaw, ACTION_LOW[1]), ACTION_HIGH[1]))
         return (surge if math.isfinite(surge) else 0.0), (yaw if math.isfinite(yaw) else 0.0), z

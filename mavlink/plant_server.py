@@ -36,6 +36,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from mapless.errors import UserError
+from mapless.controller import override
 from mapless.mavlink import link, validate
 from mapless.mavlink.guided import GUIDED_TIMEOUT_S, SURGE_LIMITS, YAW_LIMITS, Setpoint, SpeedHeadingController
 from mapless.mavlink.link import LocalOrigin, mavlink
@@ -170,6 +171,7 @@ class PlantServer:
         self.area = validate.OperatingArea.of(scenario, config.origin)
         self.param_specs = PARAMS
         self._handlers = {"MANUAL_CONTROL": self.handle_manual, "NAMED_VALUE_INT": self.handle_named_value,
+                          "RC_CHANNELS_OVERRIDE": self.handle_rc_override,
                           "COMMAND_LONG": self.handle_command, "COMMAND_INT": self.handle_command,
                           "SET_MODE": self.handle_set_mode,
                           "SET_POSITION_TARGET_LOCAL_NED": self.handle_setpoint,
@@ -202,6 +204,7 @@ class PlantServer:
         self.last_manual_t = None  # simulated time of the last MANUAL_CONTROL
         self.manual_count = 0
         self.manual_ignored = 0
+        self.rc_overrides = 0  # RC_CHANNELS_OVERRIDE taken from SYSID_MYGCS
         self.pilot_failsafe = False
         self.pilot_failsafes = 0  # how often it tripped
         self.guided = SpeedHeadingController()
@@ -293,7 +296,7 @@ class PlantServer:
     # -- output ---------------------------------------------------------------------------
     def log(self, text):
         if not self.cfg.quiet:
-            print(f"[plant-server t={self.t:8.1f}s] {text}", flush=True)
+            logger.info("[plant-server t=%8.1fs] %s", self.t, text)
 
     def status(self, text, severity=mavlink.MAV_SEVERITY_INFO):
         self.log(text)
@@ -441,8 +444,8 @@ class PlantServer:
             except UserError as exc:
                 self.log(f"refused {msg.get_type()}: {exc}")
             except Exception:  # noqa: BLE001 - the last line of defence: one message never ends the vehicle
-                self.handler_errors += 1
                 logger.exception("plant-server: error while handling %s", msg)
+                self.handler_errors += 1  # after the log record: a watcher of the count finds the record
         return len(msgs)
 
     def _for_me(self, msg, field_sys="target_system", field_comp="target_component") -> bool:
@@ -506,6 +509,28 @@ class PlantServer:
         # lockstep: the command counts for this frame only when the controller tagged it with
         # the frame's time (NAMED_VALUE_INT "lockstep" just before); untagged senders are taken as is
         if self._tag_ms is None or self._tag_ms == self._ms():
+            self.pending_command = True
+
+    def handle_rc_override(self, msg):
+        """RC_CHANNELS_OVERRIDE as ArduSub takes it: only from SYSID_MYGCS, pilot input for the
+        failsafe as MANUAL_CONTROL is, and both set the same RC overrides, the last one in wins
+        (ArduSub turns MANUAL_CONTROL into RC overrides): channel 5 forward, 4 yaw (RCMAP,
+        controller/override.py). 0 releases a channel (neutral: there is no RC receiver behind
+        it), UINT16_MAX leaves it as it is."""
+        if msg.get_srcSystem() != self.cfg.gcs_sysid:
+            self.manual_ignored += 1
+            return
+        self.rc_overrides += 1
+        self._manual_wall = time.monotonic()
+        if self.pilot_failsafe:
+            self.pilot_failsafe = False
+            self.status("pilot input restored")
+        for channel, axis, limits in ((override.FORWARD, "surge", SURGE_LIMITS), (override.YAW, "yaw", YAW_LIMITS)):
+            pwm = getattr(msg, f"chan{channel}_raw")
+            if pwm != override.IGNORE:
+                v = 0.0 if pwm == override.RELEASE or not self.armed else override.stick(pwm)
+                setattr(self, axis, min(max(v, limits[0]), limits[1]))
+        if self._tag_ms is None or self._tag_ms == self._ms():  # lockstep: the frame's command, as MANUAL_CONTROL
             self.pending_command = True
 
     def handle_named_value(self, msg):
@@ -608,8 +633,8 @@ class PlantServer:
         self.conn.mav.command_ack_send(msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
 
     def handle_command(self, msg):
-        """COMMAND_LONG and COMMAND_INT alike (their params 1..4 are the same; none of the commands
-        handled here reads x, y or z)."""
+        """COMMAND_LONG and COMMAND_INT alike (their params 1..4 are the same; only DO_REPOSITION
+        reads x and y, its position)."""
         cmd = msg.command
         self.commands[cmd] = self.commands.get(cmd, 0) + 1
         R = mavlink
@@ -666,6 +691,21 @@ class PlantServer:
             self.ack(msg, R.MAV_RESULT_ACCEPTED)
             self.send_heartbeat()
             self.status(f"mission started at waypoint {self.mission_current + 1}")
+        elif cmd == R.MAV_CMD_DO_REPOSITION:
+            # ArduSub (handle_command_int_do_reposition): in GUIDED, or with the change-mode flag;
+            # the point (checked in mavlink/validate.py) becomes GUIDED's position target
+            if self.mode != GUIDED and not int(msg.param2) & R.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE:
+                self.ack(msg, R.MAV_RESULT_DENIED)
+                return
+            lat, lon = (msg.x / 1e7, msg.y / 1e7) if msg.get_type() == "COMMAND_INT" else (msg.param5, msg.param6)
+            self.setpoint = Setpoint(point=self.cfg.origin.to_local(lat, lon), speed=self.cfg.guided_speed,
+                                     expires=False)
+            self.setpoint.t = self.t
+            self.setpoints += 1
+            changed, self.mode = self.mode != GUIDED, GUIDED
+            self.ack(msg, R.MAV_RESULT_ACCEPTED)
+            if changed:
+                self.send_heartbeat()
         elif cmd == R.MAV_CMD_DO_PAUSE_CONTINUE:
             if not self.mission:
                 self.ack(msg, R.MAV_RESULT_DENIED)
@@ -1006,6 +1046,7 @@ class PlantServer:
             "manual_control": self.manual_count,
             "receive_errors": self.conn.mav.total_receive_errors,
             "manual_control_ignored": self.manual_ignored,
+            "rc_overrides": self.rc_overrides,
             "pilot_failsafes": self.pilot_failsafes,
             "refused": dict(self.refused),
             "handler_errors": self.handler_errors,

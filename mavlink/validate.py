@@ -62,6 +62,7 @@ def whole(lo, hi) -> Rule:
 FINITE = Rule()
 AXIS_UNUSED = 32767  # INT16_MAX: "this axis is not used" (MANUAL_CONTROL)
 AXIS = Rule(-1000, 1000, special=(AXIS_UNUSED,))
+PWM = Rule(800, 2200, whole=True, special=(0, 65535))  # a servo pulse, us; 0 release, UINT16_MAX ignore
 
 
 @dataclass(frozen=True)
@@ -111,6 +112,7 @@ COMMANDS: dict[int, dict[int, Rule]] = {
     R.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: {},
     R.MAV_CMD_REQUEST_PROTOCOL_VERSION: {},
     R.MAV_CMD_GET_HOME_POSITION: {},
+    R.MAV_CMD_DO_REPOSITION: {2: whole(0, 2 ** 24)},  # flags (1: change to GUIDED); the position below
 }
 
 # Mission items: MAV_CMD_NAV_WAYPOINT's parameters (x, y, z checked by frame below)
@@ -120,10 +122,14 @@ WAYPOINT = {1: Rule(0, 3600),  # hold time, s
             4: Rule(-360, 360, nan=True)}  # yaw, deg (NaN: keep the heading)
 
 
-def _command(msg, name):
+def _command(msg, name, area: OperatingArea | None = None):
     rules = COMMANDS.get(msg.command)
     if rules is None:
         return None
+    if msg.command == R.MAV_CMD_DO_REPOSITION:
+        why = _reposition(msg, name, area)
+        if why:
+            return why
     if name == "COMMAND_INT":
         values = (msg.param1, msg.param2, msg.param3, msg.param4, msg.x, msg.y, msg.z)
     else:
@@ -132,6 +138,27 @@ def _command(msg, name):
         why = rule.problem(values[n - 1])
         if why:
             return Refusal(name, f"param{n}", values[n - 1], why, n)
+    return None
+
+
+def _reposition(msg, name, area: OperatingArea | None):
+    """DO_REPOSITION's point: WGS84 degrees in COMMAND_LONG param5/6 (ArduPilot takes it as
+    COMMAND_INT in MAV_FRAME_GLOBAL), degrees x 1e7 in COMMAND_INT x/y of a global frame; then in
+    the operating area. NaN ("keep the current position") is refused, as ArduSub's check_latlng does."""
+    if name == "COMMAND_INT":
+        if msg.frame not in GLOBAL_FRAMES:
+            return Refusal(name, "frame", msg.frame, "is not a global frame", 5)
+        lat, lon, scale = msg.x, msg.y, 1e7
+    else:
+        lat, lon, scale = msg.param5, msg.param6, 1.0
+    for n, v, limit, what in ((5, lat, 90.0, "latitude"), (6, lon, 180.0, "longitude")):
+        why = Rule(-limit * scale, limit * scale).problem(v)
+        if why:
+            return Refusal(name, f"param{n}", v, f"{why} (WGS84 {what})", n)
+    if area is not None:
+        why = area.problem(*area.origin.to_local(lat / scale, lon / scale))
+        if why:
+            return Refusal(name, "param5/6", (lat, lon), why, 5)
     return None
 
 
@@ -224,8 +251,10 @@ def _fields(rules: dict, mission_result: int = R.MAV_MISSION_INVALID):
 # its fields are ids and sequence numbers the handler compares with its own state)
 MESSAGES = {
     "MANUAL_CONTROL": _fields({"x": AXIS, "r": AXIS}),
-    "COMMAND_LONG": lambda m, n, a: _command(m, n),
-    "COMMAND_INT": lambda m, n, a: _command(m, n),
+    "COMMAND_LONG": _command,
+    "COMMAND_INT": _command,
+    # ArduSub's RCMAP: channel 4 yaw, 5 forward (controller/override.py); 0 releases, UINT16_MAX keeps
+    "RC_CHANNELS_OVERRIDE": _fields({"chan4_raw": PWM, "chan5_raw": PWM}),
     "SET_MODE": _fields({}),
     "PARAM_SET": _fields({"param_value": FINITE}),  # then the parameter's own range (ArduSub's @Range)
     "PARAM_REQUEST_READ": _fields({}),

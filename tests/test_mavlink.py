@@ -499,3 +499,87 @@ def test_guided_velocity_setpoints_as_ardusub_takes_them(vehicle):
         frame_after(lambda: gcs.mav.manual_control_send(1, 0, 0, 500, 0, 0))
     assert srv.setpoint is None and srv._last_out["ins_u"] < 0.5  # stopped after 3 s
     assert _recv(gcs, "STATUSTEXT", cond=lambda m: "no setpoint for 3 s" in m.text) is not None
+
+
+def _until(cond, timeout=3.0) -> bool:
+    end = time.monotonic() + timeout
+    while not cond() and time.monotonic() < end:
+        time.sleep(0.005)
+    return cond()
+
+
+def _rc(gcs, forward=65535, yaw=65535):
+    ch = [65535] * 18
+    ch[3], ch[4] = yaw, forward  # ArduSub's RCMAP: channel 4 yaw, 5 forward
+    gcs.mav.rc_channels_override_send(1, 1, *ch)
+
+
+def test_rc_channels_override_from_the_ground_station_flies_the_vehicle(vehicle):
+    """A ground station on the vehicle without the controller: RC_CHANNELS_OVERRIDE from
+    SYSID_MYGCS is pilot input as in ArduSub (channel 5 forward, 4 yaw; it feeds the pilot-input
+    failsafe; 0 releases a channel to neutral); from another system it is ignored."""
+    srv, gcs = vehicle
+    C = mavlink
+    assert _recv(gcs, "HEARTBEAT") is not None
+    assert _command(gcs, C.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == C.MAV_RESULT_ACCEPTED
+    before = srv.frames
+    for _ in range(16):  # lockstep: each override is the frame's command, 0.5 s each
+        n = srv.frames
+        _rc(gcs, forward=1900, yaw=1540)
+        end = time.monotonic() + 2
+        while srv.frames == n and time.monotonic() < end:
+            time.sleep(0.005)
+    assert srv.frames - before >= 15 and srv.rc_overrides == 16
+    assert srv.surge == pytest.approx(1.0) and srv.yaw == pytest.approx(0.1)
+    assert srv._last_out["ins_u"] > 0.5 and not srv.pilot_failsafe
+    _rc(gcs, forward=0)  # released: neutral, the yaw channel kept
+    assert _until(lambda: srv.rc_overrides == 17)
+    assert srv.surge == 0.0 and srv.yaw == pytest.approx(0.1)
+    _rc(gcs, forward=2500)  # not a servo pulse: the frame is dropped and counted
+    assert _until(lambda: srv.refused.get("RC_CHANNELS_OVERRIDE") == 1)
+    assert srv.surge == 0.0 and srv.rc_overrides == 17
+    other = mavlink.MAVLink(None, srcSystem=42, srcComponent=190)
+    msg = other.rc_channels_override_encode(1, 1, *([65535] * 4 + [1900] + [65535] * 13))
+    msg.pack(other)
+    ignored = srv.manual_ignored
+    srv.handle(msg)
+    assert srv.manual_ignored == ignored + 1 and srv.surge == 0.0
+
+
+def test_do_reposition_in_guided_as_ardusub(vehicle):
+    """DO_REPOSITION sent to the vehicle: denied outside GUIDED unless param2 has the change-mode
+    flag (ArduSub's handle_command_int_do_reposition); then the point is GUIDED's target and the
+    vehicle's own controller flies to it. A point off the globe or outside the world is denied."""
+    srv, gcs = vehicle
+    C = mavlink
+    assert _recv(gcs, "HEARTBEAT") is not None
+    origin = srv.cfg.origin
+    n0, e0 = srv._last_out["ins_north"], srv._last_out["ins_east"]
+    lat, lon = origin.to_global(n0 + 20.0, e0)
+
+    def reposition(flags, la, lo, long=False):
+        if long:
+            return _command(gcs, C.MAV_CMD_DO_REPOSITION, -1, flags, 0, math.nan, la, lo, 0)
+        gcs.mav.command_int_send(1, 1, C.MAV_FRAME_GLOBAL_INT, C.MAV_CMD_DO_REPOSITION, 0, 0, -1, flags, 0, math.nan,
+                                 int(la * 1e7), int(lo * 1e7), 0)
+        return _recv(gcs, "COMMAND_ACK", 3, lambda m: m.command == C.MAV_CMD_DO_REPOSITION)
+
+    assert reposition(0, lat, lon).result == C.MAV_RESULT_DENIED and srv.mode != 4  # MANUAL, no flag
+    assert reposition(C.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, 21.4, lon).result == C.MAV_RESULT_DENIED  # off the world
+    assert _command(gcs, C.MAV_CMD_DO_REPOSITION, -1, 1, 0, math.nan, 214.0, lon, 0).result == C.MAV_RESULT_DENIED
+    assert reposition(C.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, lat, lon).result == C.MAV_RESULT_ACCEPTED
+    assert _recv(gcs, "HEARTBEAT", cond=lambda m: m.custom_mode == 4) is not None  # GUIDED
+    assert srv.setpoint.point == pytest.approx((n0 + 20.0, e0), abs=0.05)
+    assert _command(gcs, C.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == C.MAV_RESULT_ACCEPTED
+    for _ in range(80):  # lockstep: 40 s, stepped by the (ignored in GUIDED) pilot stream
+        n = srv.frames
+        gcs.mav.manual_control_send(1, 0, 0, 500, 0, 0)
+        end = time.monotonic() + 2
+        while srv.frames == n and time.monotonic() < end:
+            time.sleep(0.005)
+    out = srv._last_out
+    assert math.hypot(out["north"] - (n0 + 20.0), out["east"] - e0) < 5.0, (out["north"], out["east"], n0, e0)
+    # in GUIDED already, COMMAND_LONG (degrees in param5/6) without the flag is taken
+    lat2, lon2 = origin.to_global(n0 + 10.0, e0 - 10.0)
+    assert reposition(0, lat2, lon2, long=True).result == C.MAV_RESULT_ACCEPTED, (srv.mode, srv.refused)
+    assert srv.setpoint.point == pytest.approx((n0 + 10.0, e0 - 10.0), abs=1.0)  # float32 degrees: ~0.5 m
