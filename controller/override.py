@@ -19,16 +19,13 @@ from __future__ import annotations
 import math
 
 from mapless.controller.contract import ACTION_HIGH, ACTION_LOW
+# ArduSub's channel mapping, one copy for the controller and the plant-server
+from mapless.mavlink.link import PWM_NEUTRAL
+from mapless.mavlink.link import RC_FORWARD as FORWARD, RC_IGNORE as IGNORE, RC_RELEASE as RELEASE
+from mapless.mavlink.link import RC_THROTTLE as THROTTLE, RC_YAW as YAW, rc_stick as stick
 
-THROTTLE, YAW, FORWARD = 3, 4, 5  # ArduSub's RCMAP_THROTTLE, RCMAP_YAW, RCMAP_FORWARD
-PWM_NEUTRAL, PWM_HALF_RANGE = 1500, 400  # ArduSub's RC input: 1100..1900 us
-RELEASE, IGNORE = 0, 65535  # RC_CHANNELS_OVERRIDE chan1..8: 0 releases the channel, UINT16_MAX leaves it as is
 RC_OVERRIDE_TIME_S = 3.0  # ArduPilot's RC_OVERRIDE_TIME default
 
-
-def stick(pwm: int) -> float:
-    """A PWM value as -1..1 around 1500."""
-    return max(-1.0, min(1.0, (pwm - PWM_NEUTRAL) / PWM_HALF_RANGE))
 
 
 class PilotOverride:

@@ -45,6 +45,17 @@ CONTROLLER_COMPID = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
 ARDUSUB_MODES = {"STABILIZE": 0, "ACRO": 1, "ALT_HOLD": 2, "AUTO": 3, "GUIDED": 4, "CIRCLE": 7, "SURFACE": 9,
                  "POSHOLD": 16, "MANUAL": 19, "MOTOR_DETECT": 20, "SURFTRAK": 21}
 MODE_NAMES = {v: k for k, v in ARDUSUB_MODES.items()}
+# ArduSub's RC input (RCMAP defaults: channel 3 throttle, 4 yaw, 5 forward; 1100..1900 us around
+# 1500); RC_CHANNELS_OVERRIDE chan1..8: 0 releases the channel, UINT16_MAX leaves it as it is
+RC_THROTTLE, RC_YAW, RC_FORWARD = 3, 4, 5
+PWM_NEUTRAL, PWM_HALF_RANGE = 1500, 400
+RC_RELEASE, RC_IGNORE = 0, 65535
+
+
+def rc_stick(pwm: int) -> float:
+    """A PWM value as -1..1 around 1500."""
+    return max(-1.0, min(1.0, (pwm - PWM_NEUTRAL) / PWM_HALF_RANGE))
+
 
 _SERIAL_RE = re.compile(r"^(?:serial:)?(/dev/[^:,]+|COM\d+)(?:[:,](\d+))?$")
 

@@ -36,7 +36,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from mapless.errors import UserError
-from mapless.controller import override
 from mapless.mavlink import link, validate
 from mapless.mavlink.guided import GUIDED_TIMEOUT_S, SURGE_LIMITS, YAW_LIMITS, Setpoint, SpeedHeadingController
 from mapless.mavlink.link import LocalOrigin, mavlink
@@ -515,7 +514,7 @@ class PlantServer:
         """RC_CHANNELS_OVERRIDE as ArduSub takes it: only from SYSID_MYGCS, pilot input for the
         failsafe as MANUAL_CONTROL is, and both set the same RC overrides, the last one in wins
         (ArduSub turns MANUAL_CONTROL into RC overrides): channel 5 forward, 4 yaw (RCMAP,
-        controller/override.py). 0 releases a channel (neutral: there is no RC receiver behind
+        mavlink/link.py). 0 releases a channel (neutral: there is no RC receiver behind
         it), UINT16_MAX leaves it as it is."""
         if msg.get_srcSystem() != self.cfg.gcs_sysid:
             self.manual_ignored += 1
@@ -525,10 +524,10 @@ class PlantServer:
         if self.pilot_failsafe:
             self.pilot_failsafe = False
             self.status("pilot input restored")
-        for channel, axis, limits in ((override.FORWARD, "surge", SURGE_LIMITS), (override.YAW, "yaw", YAW_LIMITS)):
+        for channel, axis, limits in ((link.RC_FORWARD, "surge", SURGE_LIMITS), (link.RC_YAW, "yaw", YAW_LIMITS)):
             pwm = getattr(msg, f"chan{channel}_raw")
-            if pwm != override.IGNORE:
-                v = 0.0 if pwm == override.RELEASE or not self.armed else override.stick(pwm)
+            if pwm != link.RC_IGNORE:
+                v = 0.0 if pwm == link.RC_RELEASE or not self.armed else link.rc_stick(pwm)
                 setattr(self, axis, min(max(v, limits[0]), limits[1]))
         if self._tag_ms is None or self._tag_ms == self._ms():  # lockstep: the frame's command, as MANUAL_CONTROL
             self.pending_command = True

@@ -253,7 +253,7 @@ MESSAGES = {
     "MANUAL_CONTROL": _fields({"x": AXIS, "r": AXIS}),
     "COMMAND_LONG": _command,
     "COMMAND_INT": _command,
-    # ArduSub's RCMAP: channel 4 yaw, 5 forward (controller/override.py); 0 releases, UINT16_MAX keeps
+    # ArduSub's RCMAP: channel 4 yaw, 5 forward (mavlink/link.py); 0 releases, UINT16_MAX keeps
     "RC_CHANNELS_OVERRIDE": _fields({"chan4_raw": PWM, "chan5_raw": PWM}),
     "SET_MODE": _fields({}),
     "PARAM_SET": _fields({"param_value": FINITE}),  # then the parameter's own range (ArduSub's @Range)
