@@ -3,6 +3,7 @@ UNREACHABLE verdict on a sealed target and on a target outside the fence."""
 import math
 
 import numpy as np
+import pytest
 
 from mapless.controller.contract import CONTROL_PERIOD_S, SONAR_RANGE_M
 from mapless.controller.navigation.behaviour import Behaviour, NavState
@@ -14,7 +15,7 @@ CFG = BehaviourConfig(stall_s=10.0, verdict_s=20.0)
 
 
 def run(beh, ticks, t0=0.0, target=(1.0, 1.0), **kw):
-    args = dict(outside_fence=False, cost_to_go=100.0, map_changed=False, new_cells=5, in_sight=False)
+    args = dict(outside_fence=False, cost_to_go=100.0, headway_m=0.0, new_cells=5, in_sight=False)
     args.update(kw)
     states = []
     for k in range(ticks):
@@ -26,10 +27,9 @@ def run(beh, ticks, t0=0.0, target=(1.0, 1.0), **kw):
 
 def test_line_of_sight_chooses_between_policy_and_route():
     beh = Behaviour(CFG)
-    flying = lambda t: 100.0 - t  # noqa: E731  (a metre of progress a second)
-    assert run(beh, 1, cost_to_go=flying, in_sight=True) == [NavState.FOLLOW_POLICY]
-    assert run(beh, 1, t0=DT, cost_to_go=flying) == [NavState.FOLLOW_ROUTE]
-    assert run(beh, 1, t0=2 * DT, cost_to_go=flying, in_sight=True) == [NavState.FOLLOW_POLICY]
+    assert run(beh, 1, headway_m=0.5, in_sight=True) == [NavState.FOLLOW_POLICY]
+    assert run(beh, 1, t0=DT, headway_m=0.5) == [NavState.FOLLOW_ROUTE]
+    assert run(beh, 1, t0=2 * DT, headway_m=0.5, in_sight=True) == [NavState.FOLLOW_POLICY]
     assert [(t.old, t.new) for t in beh.log] == [(NavState.FOLLOW_POLICY, NavState.FOLLOW_ROUTE),
                                                 (NavState.FOLLOW_ROUTE, NavState.FOLLOW_POLICY)]
     assert beh.log[0].reason == "route round an obstacle"
@@ -47,14 +47,27 @@ def test_no_progress_recovers_for_stall_s_then_follows_again():
     assert beh.stalled
 
 
-def test_a_dead_end_found_restarts_the_progress_count():
+def test_headway_is_progress_and_hovering_is_not():
     beh = Behaviour(CFG)
-    # flying at a metre a second, then at 6 s a wall closes the way: the cost-to-go jumps to 300 and
-    # falls again as the vehicle flies out; no RECOVER, since that is progress
-    cost = lambda t: 100.0 - t if t < 6.0 else 300.0 - (t - 6.0)  # noqa: E731
-    changed = lambda t: abs(t - 6.0) < 1e-9  # noqa: E731
-    states = run(beh, int(30 / DT), cost_to_go=cost, map_changed=changed)
-    assert NavState.RECOVER not in states
+    # a metre a second along the route (a dead end found on the way costs no credit: headway is
+    # measured on the map as it is now)
+    assert NavState.RECOVER not in run(beh, int(30 / DT), headway_m=0.5)
+    # hovering: as much lost as gained, the cost-to-go moving up and down with the map
+    beh = Behaviour(CFG)
+    sway = lambda t: 0.8 if int(t / DT) % 2 else -0.8  # noqa: E731
+    states = run(beh, int(15 / DT), headway_m=sway, cost_to_go=lambda t: 100.0 + 10 * math.sin(t))
+    assert states.index(NavState.RECOVER) * DT == 10.0
+
+
+def test_recover_goes_on_while_it_gets_on_up_to_a_lookahead():
+    beh = Behaviour(CFG, handback_m=12.0)
+    head = lambda t: 0.0 if t < 10.0 else 0.25  # noqa: E731  (RECOVER at 10 s, then half a metre a second)
+    states = run(beh, int(60 / DT), headway_m=head)
+    start = states.index(NavState.RECOVER)
+    end = states.index(NavState.FOLLOW_ROUTE, start)
+    assert start * DT == 10.0
+    assert (end - start) * DT > 10.0  # longer than stall_s: it got on
+    assert (end - start) * DT == pytest.approx(24.0, abs=1.0)  # 12 m at 0.5 m/s, then the policy
 
 
 def test_cut_off_recovers_then_is_unreachable_after_verdict_s_until_a_new_target():
@@ -64,7 +77,7 @@ def test_cut_off_recovers_then_is_unreachable_after_verdict_s_until_a_new_target
     assert states.index(NavState.UNREACHABLE) * DT == 20.0
     assert beh.log[-1].reason == "cut off for 20 s"
     # the verdict holds for this target even if a way seems to open
-    assert run(beh, 1, t0=30.0, cost_to_go=50.0, in_sight=True) == [NavState.UNREACHABLE]
+    assert run(beh, 1, t0=30.0, cost_to_go=50.0, headway_m=1.0, in_sight=True) == [NavState.UNREACHABLE]
     # a new target starts afresh
     assert run(beh, 1, t0=31.0, target=(5.0, 5.0), in_sight=True) == [NavState.FOLLOW_POLICY]
     assert beh.log[-1].reason == "target in line of sight" or beh.log[-1].reason == "new target"
@@ -73,7 +86,7 @@ def test_cut_off_recovers_then_is_unreachable_after_verdict_s_until_a_new_target
 def test_a_way_that_opens_before_verdict_s_is_followed():
     beh = Behaviour(CFG)
     cost = lambda t: math.inf if t < 15.0 else 100.0 - t  # noqa: E731
-    states = run(beh, int(40 / DT), cost_to_go=cost)
+    states = run(beh, int(40 / DT), cost_to_go=cost, headway_m=lambda t: 0.0 if t < 15.0 else 0.5)
     assert NavState.UNREACHABLE not in states and states[-1] == NavState.FOLLOW_ROUTE
 
 

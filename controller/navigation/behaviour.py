@@ -8,7 +8,8 @@ States (the integer is what telemetry carries):
                      costlier than the route): the policy gets the real target, as without the stack
     1 FOLLOW_ROUTE   otherwise: the policy gets the route's subgoal (planner.pull_subgoal)
     2 RECOVER        (a) no progress along the route for stall_s: until stall_s pass without
-                     progress, the stack flies the vehicle itself along the route, slowly (stack.py, the adaptor: the wall-shy
+                     progress, or it has made lookahead_m of headway, the stack flies the vehicle
+                     itself along the route, slowly (stack.py, the adaptor: the wall-shy
                      policy holds station short of a target near a wall, and turns back from a
                      channel much narrower than its sonar range); (b) no way on the grid: the
                      policy flies at the target and its sonars look again at what closes the
@@ -24,16 +25,18 @@ Transitions, checked in this order every tick (t the mission time, s):
     any              -> UNREACHABLE     target outside the fence
     any              -> UNREACHABLE     cut off for verdict_s, or explored nothing and no progress for verdict_s
     any              -> RECOVER (b)     cut off (no route), not yet for verdict_s
-    RECOVER (a)      stays              until stall_s pass without progress
+    RECOVER (a)      stays              until stall_s pass without progress, or lookahead_m of headway
     FOLLOW_*         -> RECOVER (a)     no progress for stall_s
     any              -> FOLLOW_POLICY / FOLLOW_ROUTE   by line of sight
 
-Progress is a new least cost-to-go of the vehicle's cell (planner), by at least a cell; when the
-map changes and the cost-to-go rises above that least value (a dead end found), the least value
-is taken afresh from there, so flying back out of a dead end is progress.
+Progress is headway along the route: each tick is credited with the fall of the cost-to-go from
+the last tick's cell to this one's, both on the map as it is now (so a dead end found costs no
+credit, and flying back out of it under the new map is headway). Credit of at least a cell since
+the last progress is progress.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from enum import IntEnum
 
@@ -65,9 +68,10 @@ class Transition:
 class Behaviour:
     """One vehicle's state machine. step() once per tick with what the grid, costmap and planner found."""
 
-    def __init__(self, config: BehaviourConfig | None = None, cell_m: float = 2.0):
+    def __init__(self, config: BehaviourConfig | None = None, cell_m: float = 2.0, handback_m: float = 12.0):
         self.cfg = config or BehaviourConfig()
         self.cell_m = cell_m
+        self.handback_m = handback_m  # RECOVER hands back after this much headway (the planner's lookahead_m)
         self.reset()
 
     def reset(self) -> None:
@@ -79,12 +83,13 @@ class Behaviour:
 
     def _new_target(self, target, t_s: float) -> None:
         self.target = target
-        self._best = None  # least cost-to-go of this target's since the last rise
+        self._credit = 0.0  # headway (m of cost-to-go) since the last progress
         self._progress_t = t_s  # the last progress
         self._stall_t = t_s  # the stall window's start: the last progress or the end of a recovery
         self._explored_t = t_s
         self._cut_since = None
         self._recover_until = None
+        self._recovered_m = 0.0  # headway made by this recovery
         self.reason = ""
 
     def _go(self, new: NavState, t_s: float, reason: str) -> NavState:
@@ -94,18 +99,20 @@ class Behaviour:
         self.reason = reason
         return new
 
-    def step(self, t_s: float, target, *, outside_fence: bool, cost_to_go: float, map_changed: bool,
+    def step(self, t_s: float, target, *, outside_fence: bool, cost_to_go: float, headway_m: float,
              new_cells: int, in_sight: bool) -> NavState:
-        """The state for this tick. cost_to_go: the vehicle cell's (inf: cut off)."""
+        """The state for this tick. cost_to_go: the vehicle cell's (inf: cut off); headway_m: the
+        fall of the cost-to-go since the last tick, on the present map; new_cells: cells seen for
+        the first time."""
         cfg = self.cfg
         if target != self.target:
             self._new_target(target, t_s)
             self._go(NavState.FOLLOW_POLICY, t_s, "new target")
-        state = self._decide(t_s, outside_fence, cost_to_go, map_changed, new_cells, in_sight, cfg)
+        state = self._decide(t_s, outside_fence, cost_to_go, headway_m, new_cells, in_sight, cfg)
         self.counts[state.name] += 1
         return state
 
-    def _decide(self, t_s, outside_fence, cost_to_go, map_changed, new_cells, in_sight, cfg) -> NavState:
+    def _decide(self, t_s, outside_fence, cost_to_go, headway_m, new_cells, in_sight, cfg) -> NavState:
         if self.state == NavState.UNREACHABLE:
             return self.state
         if outside_fence:
@@ -115,11 +122,10 @@ class Behaviour:
         reachable = cost_to_go < float("inf")
         if reachable:
             self._cut_since = None
-            if self._best is None or cost_to_go < self._best - self.cell_m:
-                self._best = cost_to_go
-                self._progress_t = self._stall_t = t_s
-            elif map_changed and cost_to_go > self._best:
-                self._best = cost_to_go  # a dead end found: progress counts from here
+            if math.isfinite(headway_m):
+                self._credit += headway_m
+            if self._credit >= self.cell_m:
+                self._credit = 0.0
                 self._progress_t = self._stall_t = t_s
         elif self._cut_since is None:
             self._cut_since = t_s
@@ -129,20 +135,30 @@ class Behaviour:
             return self._go(NavState.UNREACHABLE, t_s, f"nothing explored, no progress {cfg.verdict_s:g} s")
         if not reachable:
             self._recover_until = None
+            self._stall_t = t_s  # the stall clock runs only while there is a way to make headway on
             return self._go(NavState.RECOVER, t_s, "no way on the grid")
         if self._recover_until is not None:
             if self._progress_t == t_s:
-                self._recover_until = t_s + cfg.stall_s  # it gets on: it flies on while it does
-            if t_s < self._recover_until:
+                self._recover_until = t_s + cfg.stall_s  # it gets on: it flies on while it does ...
+                self._recovered_m += self.cell_m
+            if t_s < self._recover_until and self._recovered_m < self.handback_m:  # ... for a lookahead's worth
                 return self._go(NavState.RECOVER, t_s, f"no progress for {cfg.stall_s:g} s")
             self._recover_until = None
             self._stall_t = t_s  # a whole window before the next recovery
+            self._credit = 0.0
         elif t_s - self._stall_t >= cfg.stall_s:
             self._recover_until = t_s + cfg.stall_s
+            self._recovered_m = 0.0
             return self._go(NavState.RECOVER, t_s, f"no progress for {cfg.stall_s:g} s")
         if in_sight:
             return self._go(NavState.FOLLOW_POLICY, t_s, "target in line of sight")
         return self._go(NavState.FOLLOW_ROUTE, t_s, "route round an obstacle")
+
+    def turning(self, dt_s: float) -> None:
+        """RECOVER's flight is still turning the vehicle towards its aim (at 0.18 rad/s at most, a
+        turn astern takes 17 s): the time spent turning does not count against it."""
+        if self._recover_until is not None:
+            self._recover_until += dt_s
 
     @property
     def stalled(self) -> bool:

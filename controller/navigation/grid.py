@@ -2,7 +2,7 @@
 
 Occupancy grid mapping (Moravec & Elfes 1985; Thrun, Burgard & Fox, *Probabilistic Robotics*,
 ch. 9). Each cell m holds the log odds of being occupied given the scans z_1..t and poses
-x_1..t, updated per scan by Eq. (9.7)/Table 9.1:
+x_1..t, updated per scan as in the occupancy grid algorithm (Table 9.1):
 
     l_t(m) = l_{t-1}(m) + inverse_sensor_model(m, x_t, z_t) - l_0,        l_0 = 0 (p = 0.5)
 
@@ -49,7 +49,7 @@ def logit(p: float) -> float:
 
 
 def occupancy_probability(logodds) -> np.ndarray:
-    """p(m) = 1 - 1 / (1 + exp(l)), Eq. (9.8)."""
+    """p(m) = 1 - 1 / (1 + exp(l)): the log odds turned back into a probability (ch. 9)."""
     return 1.0 - 1.0 / (1.0 + np.exp(np.asarray(logodds, dtype=np.float64)))
 
 
@@ -125,7 +125,7 @@ class OccupancyGrids:
         return out
 
     def update(self, lanes, sonar, north, east, psi) -> tuple[np.ndarray, np.ndarray]:
-        """Add one scan per lane (Eq. 9.7 with saturation). Returns, per lane, the box
+        """Add one scan per lane (Table 9.1, with saturation). Returns, per lane, the box
         (i0, i1, j0, j1) of cells whose occupied state (p > 0.5) or seen state changed
         (i0 == i1: none), for the costmap's incremental update, and the number of cells seen
         for the first time (the explored area's growth)."""

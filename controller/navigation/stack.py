@@ -30,6 +30,15 @@ from mapless.controller.navigation.safety import filter_actions
 _FORWARD = np.abs(np.asarray(SONAR_BEARING_DEG)) <= 30.0  # the sonars within 30 deg of the bow
 
 
+_TURN_ON_SPOT = math.radians(60.0)  # RECOVER turns on the spot while its aim lies further off the bow
+
+
+def _bearing_error(aim, north: float, east: float, psi: float) -> float:
+    """The aim's bearing off the bow (rad, -pi..pi, positive to starboard)."""
+    err = math.atan2(aim[1] - east, aim[0] - north) - psi
+    return (err + math.pi) % (2 * math.pi) - math.pi
+
+
 def grid_shape_for(fence, cell_m: float):
     """The grid's shape and origin for a fence (one cell beyond it on every side: the fence's own
     cells are walls); (None, None) without one (the open grid, placed at the first pose)."""
@@ -62,15 +71,16 @@ class NavigationStack:
         self.current = np.zeros((self.n, 2))
         self.current[:] = current
         self.planners: list[DStarLite | GoalDijkstra | None] = [None] * self.n
-        self.behaviours = [Behaviour(self.cfg.behaviour, c) for _ in range(self.n)]
+        self.behaviours = [Behaviour(self.cfg.behaviour, c, self.cfg.planner.lookahead_m) for _ in range(self.n)]
         self.ticks = np.zeros(self.n, dtype=np.int64)
         self.states = np.zeros(self.n, dtype=np.int8)
         self.safety_acts = np.zeros(self.n, dtype=np.int64)  # ticks on which a filter changed the action
         self.routes: list[list | None] = [None] * self.n
         self.unsettled_ticks = np.zeros(self.n, dtype=np.int64)  # ticks whose search ran out of expansions
         self._last_goal: list[tuple | None] = [None] * self.n  # (target north, east, goal north, east) of the last tick
-        self._pending = [[False, 0] for _ in range(self.n)]  # map changes and new cells not yet seen by the behaviour
+        self._new_cells = [0] * self.n  # cells first seen since the behaviour last stepped
         self._aim: list[tuple[float, float] | None] = [None] * self.n  # RECOVER flies at this point this tick
+        self._prev_cell: list[tuple[int, int] | None] = [None] * self.n  # the vehicle's cell at the last settled tick
         self.flown_ticks = np.zeros(self.n, dtype=np.int64)  # ticks the stack flew the vehicle itself
         self.tick_s: list[float] = []  # wall time of each look() + command() pair, per lane share
         self.tick_cpu_s: list[float] = []  # and the CPU time of this thread (less at the mercy of a loaded machine)
@@ -93,8 +103,9 @@ class NavigationStack:
             self.routes[k] = None
             self.unsettled_ticks[k] = 0
             self._last_goal[k] = None
-            self._pending[k] = [False, 0]
+            self._new_cells[k] = 0
             self._aim[k] = None
+            self._prev_cell[k] = None
             self.flown_ticks[k] = 0
             if current is not None:
                 self.current[k] = current
@@ -135,9 +146,7 @@ class NavigationStack:
                                                   and self.fence[2] <= target[1] <= self.fence[3])
         on_grid = 0 <= here[0] < h and 0 <= here[1] < w and 0 <= goal[0] < h and 0 <= goal[1] < w
         cost = self.costs.cost[k]
-        pending = self._pending[k]
-        pending[0] |= len(changed) > 0
-        pending[1] += new_cells
+        self._new_cells[k] += new_cells
         to_go, route = math.inf, []
         if on_grid and not outside:
             planner = self.planners[k]
@@ -157,9 +166,15 @@ class NavigationStack:
         in_sight = bool(route) and segment_cost(cost, here_f, goal_f, c) <= to_go + 1e-9
         if not on_grid and not outside:
             to_go, in_sight = 0.0, True  # off the grid: the policy flies at the target
-        state = beh.step(t_s, target, outside_fence=outside, cost_to_go=to_go, map_changed=pending[0],
-                         new_cells=pending[1], in_sight=in_sight)
-        self._pending[k] = [False, 0]
+        prev = self._prev_cell[k]
+        headway = 0.0
+        if prev is not None and on_grid and not outside and math.isfinite(to_go) and prev != here:
+            then = planner.cost_to_go(prev)  # on the map as it is now
+            headway = then - to_go if math.isfinite(then) else 0.0
+        self._prev_cell[k] = here
+        state = beh.step(t_s, target, outside_fence=outside, cost_to_go=to_go, headway_m=headway,
+                         new_cells=self._new_cells[k], in_sight=in_sight)
+        self._new_cells[k] = 0
         self.states[k] = state
         self.routes[k] = route or None
         if state == NavState.FOLLOW_ROUTE:
@@ -179,6 +194,8 @@ class NavigationStack:
             front = float(np.min(sonar[_FORWARD]))
             if front >= cfg.costmap.vehicle_radius_m + c:  # nothing close ahead: else the policy, which avoids it
                 self._aim[k] = aim
+                if abs(_bearing_error(aim, north, east, psi)) > _TURN_ON_SPOT:
+                    beh.turning(CONTROL_PERIOD_S)
             return aim
         return target
 
@@ -222,11 +239,10 @@ class NavigationStack:
         """Pure pursuit of `aim` at recover_speed_mps: turn on the spot while it lies more than
         60 deg off the bow, else surge scaled by the cosine of the error; yaw saturates at 20 deg
         of error (the policy's own full-rate turn)."""
-        err = math.atan2(aim[1] - east, aim[0] - north) - psi
-        err = (err + math.pi) % (2 * math.pi) - math.pi
+        err = _bearing_error(aim, north, east, psi)
         surge, _ = velocity_to_action(self.cfg.behaviour.recover_speed_mps, 0.0)
         yaw = max(-1.0, min(1.0, err / math.radians(20.0)))
-        return np.array([surge * math.cos(err) if abs(err) < math.radians(60.0) else 0.0, yaw])
+        return np.array([surge * math.cos(err) if abs(err) < _TURN_ON_SPOT else 0.0, yaw])
 
     def summary(self, lane: int) -> dict:
         """Per episode: the behaviour's states and transitions, and the safety filter's count."""
