@@ -18,7 +18,10 @@ install: $(STAMP)
 demo: $(STAMP)
 	$(VENV)/bin/mapless demo --out out/demo
 
+# ruff: the lint rules of pyproject.toml's [tool.ruff.lint]; `ruff format` is not run (the code's
+# aligned continuation lines are not its style)
 test: $(STAMP)
+	$(VENV)/bin/ruff check .
 	$(PY) -m pytest -q
 
 bench: $(STAMP)

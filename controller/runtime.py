@@ -24,6 +24,7 @@ clock: the vehicle advances one control step per command, so the run is as fast 
 from __future__ import annotations
 
 import json
+import logging
 import math
 import time
 from dataclasses import dataclass, field
@@ -41,6 +42,8 @@ from mapless.controller.mission_files import load_mission_file
 from mapless.controller.policy import load_policy
 from mapless.errors import UserError
 from mapless.signals import Stopped, StopSignals
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -209,7 +212,7 @@ class Controller:
         t = self.clock_since_start()
         self.events.append({"t": round(t, 3), "wall": time.time(), "text": text})
         if not self.cfg.quiet:
-            print(f"[controller t={t:8.1f}s] {text}", flush=True)
+            log.info("[controller t=%8.1fs] %s", t, text)
         if status and self.conn is not None:
             from mapless.mavlink.link import mavlink, statustext
 
@@ -823,7 +826,6 @@ class Controller:
 
     def _run_loop(self) -> None:
         cfg = self.cfg
-        period = 1.0 / cfg.rate
         loop = FixedRateLoop(cfg.rate)
         loop.stats = self.loop_stats
         self._loop = loop

@@ -11,6 +11,7 @@ part of the benchmark too. Numbers depend on the machine; nothing here is assert
 """
 from __future__ import annotations
 
+import logging
 import os
 import platform
 import subprocess
@@ -18,6 +19,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+log = logging.getLogger(__name__)
 
 DEFAULT_IMPAIR = "loss=0.05,delay=0.02,jitter=0.01,corrupt=0.0002"
 
@@ -115,7 +118,7 @@ def bench_hil(args) -> dict:
                 name = f"{link}_{label}_{'load' if loaded else 'idle'}"
                 cfg = HilConfig(scenario=str(scen), link=link, baud=args.baud, impair=LinkImpairment.parse(spec, seed=1),
                                 duration=args.duration, policy=policy, out_dir=str(out / name), quiet=True)
-                print(f"bench hil: {name} ({args.duration:.0f} s) ...", flush=True)
+                log.info(f"bench hil: {name} ({args.duration:.0f} s) ...")
                 t0 = time.monotonic()
                 if loaded:
                     with CpuLoad() as load:
@@ -132,19 +135,18 @@ def bench_hil(args) -> dict:
                 for k in ("loop_rate_hz", "wire_loop_rate_hz", "jitter_p99_ms", "jitter_max_ms", "latency_p50_ms",
                           "latency_p99_ms", "overruns", "missed_ticks"):
                     result[f"{name}_{k}"] = s.get(k)
-                print(f"bench hil: {name}: loop {_f(s.get('wire_loop_rate_hz'), '.4f')} Hz, jitter p50/p99/max "
-                      f"{_f(s.get('jitter_p50_ms'), '.2f')}/{_f(s.get('jitter_p99_ms'), '.2f')}/"
-                      f"{_f(s.get('jitter_max_ms'), '.2f')} ms, latency p50/p99 {_f(s.get('latency_p50_ms'))}/"
-                      f"{_f(s.get('latency_p99_ms'))} ms, {s.get('overruns')} overruns, {s.get('missed_ticks')} missed",
-                      flush=True)
+                log.info(f"bench hil: {name}: loop {_f(s.get('wire_loop_rate_hz'), '.4f')} Hz, jitter p50/p99/max "
+                         f"{_f(s.get('jitter_p50_ms'), '.2f')}/{_f(s.get('jitter_p99_ms'), '.2f')}/"
+                         f"{_f(s.get('jitter_max_ms'), '.2f')} ms, latency p50/p99 {_f(s.get('latency_p50_ms'))}/"
+                         f"{_f(s.get('latency_p99_ms'))} ms, {s.get('overruns')} overruns, {s.get('missed_ticks')} missed")
     result["runs"] = runs
     if args.soak and args.soak > 0:
         from mapless.hil.soak import format_soak, run_soak
 
-        print(f"bench hil: soak, {args.soak:.0f} s simulated in lockstep ...", flush=True)
+        log.info(f"bench hil: soak, {args.soak:.0f} s simulated in lockstep ...")
         with tempfile.TemporaryDirectory() as tmp:
             soak = run_soak(args.soak, policy=policy, out_dir=str(out / "soak") if out else tmp)
-        print(format_soak(soak), flush=True)
+        log.info(format_soak(soak))
         result["soak"] = soak
         for name in ("controller", "plant"):
             result[f"soak_{name}_rss_growth_mb"] = soak[name].get("rss_growth_mb")
@@ -153,10 +155,10 @@ def bench_hil(args) -> dict:
     if args.fuzz and args.fuzz > 0:
         from mapless.hil.fuzz import format_fuzz, fuzz, signing_lockout_check
 
-        print(f"bench hil: fuzz, {args.fuzz} frames ...", flush=True)
+        log.info(f"bench hil: fuzz, {args.fuzz} frames ...")
         f = fuzz(args.fuzz, seed=0)
         f["signing_lockout"] = signing_lockout_check()
-        print(format_fuzz(f), flush=True)
+        log.info(format_fuzz(f))
         result["fuzz"] = f
         for k in ("frames", "bad_frames", "counted", "uncounted", "crashes", "hangs", "desyncs", "frames_per_s",
                   "max_case_ms"):

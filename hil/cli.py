@@ -8,7 +8,11 @@
 """
 from __future__ import annotations
 
+import logging
+
 from mapless.cli_types import positive_float, positive_int, seed
+
+log = logging.getLogger(__name__)
 
 
 def add_arguments(p) -> None:
@@ -46,7 +50,7 @@ def _main(args) -> int:
         from mapless.hil.budget import budget, format_budget
 
         b = budget(args.baud, signed=args.signing, telemetry_period=args.telemetry_period, control_rate=args.rate)
-        print(format_budget(b))
+        log.info(format_budget(b))
         if args.json_out:
             Path(args.json_out).parent.mkdir(parents=True, exist_ok=True)
             Path(args.json_out).write_text(json.dumps(b, indent=1))
@@ -56,10 +60,10 @@ def _main(args) -> int:
 
         r = fuzz(args.fuzz, seed=args.seed)
         r["signing_lockout"] = signing_lockout_check()
-        print(format_fuzz(r))
+        log.info(format_fuzz(r))
         if r["signing_lockout"]["locked_out"]:
-            print("fuzz: note: one signed frame with a forged timestamp locks its stream out (pymavlink stores the "
-                  "timestamp before checking the signature)")
+            log.info("fuzz: note: one signed frame with a forged timestamp locks its stream out (pymavlink stores the "
+                     "timestamp before checking the signature)")
         if args.json_out:
             Path(args.json_out).parent.mkdir(parents=True, exist_ok=True)
             Path(args.json_out).write_text(json.dumps(r, indent=1, default=str))

@@ -30,6 +30,7 @@ from __future__ import annotations
 import bisect
 import csv
 import json
+import logging
 import math
 import os
 import time
@@ -39,6 +40,8 @@ from pathlib import Path
 from mapless.errors import UserError
 from mapless.hil.impair import LinkImpairment, SerialImpairRelay, UdpImpairProxy
 from mapless.signals import Stopped, StopSignals
+
+log = logging.getLogger(__name__)
 
 os.environ.setdefault("MAVLINK20", "1")
 
@@ -347,8 +350,8 @@ def run_hil(cfg: HilConfig) -> dict:
         timeout = scenario.n_targets * scenario.max_steps_per_target * period * 1.2 + 90.0
     link_text = f"serial {cfg.baud} baud (pty)" if cfg.link == "serial" else "UDP loopback"
     if not cfg.quiet:
-        print(f"hil: {scenario.name}, {scenario.n_targets} targets, real time, {link_text}, impairment "
-              f"{cfg.impair.describe()}" + (f", {cfg.duration:g} s" if cfg.duration else ""), flush=True)
+        log.info(f"hil: {scenario.name}, {scenario.n_targets} targets, real time, {link_text}, impairment "
+                 f"{cfg.impair.describe()}" + (f", {cfg.duration:g} s" if cfg.duration else ""))
     relay.start()
     t0 = relay.t0
     t_wall0 = time.monotonic()
@@ -363,7 +366,7 @@ def run_hil(cfg: HilConfig) -> dict:
                 if time.monotonic() - t_wall0 > timeout:
                     timed_out = True
                     if not cfg.quiet:
-                        print(f"hil: timed out after {timeout:.0f} s", flush=True)
+                        log.info(f"hil: timed out after {timeout:.0f} s")
                     ctrl.terminate()
                     break
                 if srv.poll() is not None:
@@ -382,7 +385,7 @@ def run_hil(cfg: HilConfig) -> dict:
                 srv.terminate()
         except Stopped as exc:
             if not cfg.quiet:
-                print(f"hil: {exc.name}: stopping the controller (thrust zero, disarm), then the vehicle", flush=True)
+                log.info(f"hil: {exc.name}: stopping the controller (thrust zero, disarm), then the vehicle")
         finally:
             stop_children(ctrl, srv)
             if cfg.link == "serial":
@@ -470,7 +473,7 @@ def run_hil(cfg: HilConfig) -> dict:
     if cfg.json_out:
         (out / "hil.json").write_text(json.dumps(summary, indent=1, default=str))
     if not cfg.quiet:
-        print(format_summary(summary), flush=True)
+        log.info(format_summary(summary))
     return summary
 
 

@@ -15,11 +15,14 @@ expected growth per hour so a leak stands out from them.
 from __future__ import annotations
 
 import json
+import logging
 import os
 import statistics
 import tempfile
 import time
 from pathlib import Path
+
+log = logging.getLogger(__name__)
 
 _SQUARE = [[150.0, 150.0], [150.0, 250.0], [250.0, 250.0], [250.0, 150.0]]
 SOAK_SCENARIO = """
@@ -127,7 +130,7 @@ def run_soak(sim_seconds: float = 3600.0, policy: str | None = None, out_dir: st
     else:
         (out / "soak.json").write_text(json.dumps({**result, "series": samples}, indent=1))
     if not quiet:
-        print(format_soak(result))
+        log.info(format_soak(result))
     return result
 
 
@@ -174,4 +177,7 @@ if __name__ == "__main__":
     import sys
 
     os.environ.setdefault("MAVLINK20", "1")
-    print(format_soak(run_soak(float(sys.argv[1]) if len(sys.argv) > 1 else 3600.0, quiet=True)))
+    from mapless import logs
+
+    logs.configure()
+    log.info(format_soak(run_soak(float(sys.argv[1]) if len(sys.argv) > 1 else 3600.0, quiet=True)))

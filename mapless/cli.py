@@ -4,10 +4,14 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import logging
 import sys
 
+from mapless import logs
 from mapless.cli_types import OneLineParser
 from mapless.errors import UserError
+
+log = logging.getLogger("mapless")
 
 # Modules that define register(subparsers); each adds its subcommands.
 COMMAND_MODULES = (
@@ -28,6 +32,11 @@ COMMAND_MODULES = (
 
 def build_parser() -> argparse.ArgumentParser:
     parser = OneLineParser(prog="mapless", description="Mapless motion planning for an underactuated AUV.")
+    # own dests: a subcommand's --quiet (controller, plant-server, hil) is that command's own
+    parser.add_argument("-v", "--verbose", dest="log_verbose", action="count", default=0,
+                        help="more log lines (debug), before the command: mapless -v eval ...")
+    parser.add_argument("-q", "--quiet", dest="log_quiet", action="count", default=0,
+                        help="fewer log lines: -q warnings and errors only, -qq errors only")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMAND_MODULES:
         try:
@@ -46,13 +55,14 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
+    logs.configure(args.log_verbose - args.log_quiet)
     try:
         return int(args.func(args) or 0)
     except UserError as exc:
-        print(f"mapless {args.command}: error: {exc}", file=sys.stderr)
+        log.error("mapless %s: error: %s", args.command, exc)
         return 2
     except KeyboardInterrupt:
-        print(f"mapless {args.command}: interrupted", file=sys.stderr)
+        log.error("mapless %s: interrupted", args.command)
         return 130
 
 

@@ -6,9 +6,12 @@ real time; writes the summary JSON, the trajectory PNG and the .tlog under --out
 """
 from __future__ import annotations
 
+import logging
 import os
 
 from mapless.errors import UserError
+
+log = logging.getLogger(__name__)
 
 
 def run(args) -> int:
@@ -27,7 +30,7 @@ def run(args) -> int:
     summary = run_sitl(scenario, policy, realtime=False, gcs=args.gcs,
                        json_out=os.path.join(args.out, "summary.json"), out_dir=args.out)
     ok = summary.get("targets_reached") == summary.get("targets_total") and not summary.get("collided")
-    print(f"demo: {'mission complete' if ok else 'mission NOT complete'}; outputs in {args.out}")
+    log.info(f"demo: {'mission complete' if ok else 'mission NOT complete'}; outputs in {args.out}")
     return 0 if ok else 1
 
 

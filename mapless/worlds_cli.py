@@ -2,6 +2,9 @@
 from __future__ import annotations
 
 import argparse
+import logging
+
+log = logging.getLogger(__name__)
 
 
 def _nonneg_int(text: str) -> int:
@@ -40,7 +43,7 @@ def _generate(args) -> int:
         from mapless.plant.plot import plot_scenario
 
         plot_scenario(scn, args.png)
-    print(f"{path}: {scn.description}")
+    log.info(f"{path}: {scn.description}")
     return 0
 
 

@@ -1,8 +1,12 @@
 """`mapless plant-server` (the FMU plant as a MAVLink vehicle) and `mapless sitl`."""
 from __future__ import annotations
 
+import logging
+
 from mapless.cli_types import (accept_negative_pairs, current_pair, float_in, mavlink_id, nonnegative_float,
                                 positive_float, seed)
+
+log = logging.getLogger(__name__)
 
 # ArduSub's FS_PILOT_TIMEOUT range (s)
 _pilot_timeout = float_in(0.1, 3.0, unit="s")
@@ -32,9 +36,9 @@ def _plant_server(args) -> int:
         result_json=args.result_json, exit_on_disarm=args.exit_on_disarm, max_time=args.max_time,
         idle_timeout=args.idle_timeout, quiet=args.quiet)
     result = PlantServer(scenario, cfg).run()
-    print(f"plant-server: {result['time_s']:.1f} s simulated in {result['wall_s']:.1f} s, "
-          f"{result['targets_reached']}/{result['targets_total']} waypoints, "
-          f"{'COLLIDED' if result['collided'] else 'no collision'}", flush=True)
+    log.info(f"plant-server: {result['time_s']:.1f} s simulated in {result['wall_s']:.1f} s, "
+             f"{result['targets_reached']}/{result['targets_total']} waypoints, "
+             f"{'COLLIDED' if result['collided'] else 'no collision'}")
     return 0
 
 

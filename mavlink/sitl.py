@@ -15,6 +15,7 @@ writes its summary), then the vehicle; the summary's `stopped_by` names the sign
 from __future__ import annotations
 
 import json
+import logging
 import os
 import subprocess
 import sys
@@ -24,6 +25,8 @@ from pathlib import Path
 
 from mapless.errors import UserError
 from mapless.signals import Stopped, StopSignals
+
+log = logging.getLogger(__name__)
 
 PROGRESS_WORDS = ("target", "mission", "FAILSAFE", "failsafe", "armed", "COLLISION", "refused", "error", "Error")
 DEFAULT_INS_NOISE = {"ins_pos_std": 0.5, "ins_psi_std": 0.01, "ins_vel_std": 0.05, "ins_r_std": 0.005}
@@ -96,7 +99,7 @@ def _pipe(proc, log_path: Path, show, prefix: str):
                 f.write(line)
                 f.flush()
                 if show and any(w in line for w in PROGRESS_WORDS):
-                    print(f"{prefix}{line.rstrip()}", flush=True)
+                    log.info(f"{prefix}{line.rstrip()}")
 
     t = threading.Thread(target=run, daemon=True)
     t.start()
@@ -163,9 +166,8 @@ def run_sitl(scenario, policy_path=None, realtime: bool = False, gcs: str | list
                                    result_json=str(plant_json), signing_key=signing_key, ins_noise=noise,
                                    extra=server_extra)
     if show_progress:
-        print(f"sitl: {name}, {scenario.n_targets} targets, {'real time' if realtime else 'lockstep'}, "
-              f"UDP 127.0.0.1:{port}{', gcs ' + ' '.join([gcs] if isinstance(gcs, str) else gcs) if gcs else ''}",
-              flush=True)
+        log.info(f"sitl: {name}, {scenario.n_targets} targets, {'real time' if realtime else 'lockstep'}, "
+                 f"UDP 127.0.0.1:{port}{', gcs ' + ' '.join([gcs] if isinstance(gcs, str) else gcs) if gcs else ''}")
     t0 = time.monotonic()
     ctrl = srv = None
     with StopSignals() as stop:  # SIGTERM / SIGINT: stop the controller (it disarms), then the vehicle
@@ -175,7 +177,7 @@ def run_sitl(scenario, policy_path=None, realtime: bool = False, gcs: str | list
             while ctrl.poll() is None:
                 if time.monotonic() - t0 > timeout:
                     if show_progress:
-                        print(f"sitl: timed out after {timeout:.0f} s", flush=True)
+                        log.info(f"sitl: timed out after {timeout:.0f} s")
                     ctrl.terminate()
                     break
                 if srv.poll() is not None and ctrl.poll() is None:
@@ -195,7 +197,7 @@ def run_sitl(scenario, policy_path=None, realtime: bool = False, gcs: str | list
                 srv.terminate()
         except Stopped as exc:
             if show_progress:
-                print(f"sitl: {exc.name}: stopping the controller (thrust zero, disarm), then the vehicle", flush=True)
+                log.info(f"sitl: {exc.name}: stopping the controller (thrust zero, disarm), then the vehicle")
         finally:
             stop_children(ctrl, srv)
     wall = time.monotonic() - t0
@@ -250,10 +252,10 @@ def run_sitl(scenario, policy_path=None, realtime: bool = False, gcs: str | list
         Path(json_out).write_text(json.dumps(summary, indent=1))
     if show_progress:
         d = summary["distance_m"]
-        print(f"sitl: {summary['targets_reached']}/{summary['targets_total']} targets, "
-              f"{'COLLIDED' if summary['collided'] else 'no collision'}, "
-              f"{(d or 0):.0f} m in {(summary['time_s'] or 0):.0f} s simulated ({wall:.1f} s wall, "
-              f"{(summary['realtime_factor'] or 0):.0f}x real time); loop {(summary['loop_rate_hz'] or 0):.2f} Hz, "
-              f"{summary['overruns']} overruns, inference p99 {(summary['inference_p99_ms'] or 0):.3f} ms", flush=True)
-        print(f"sitl: {summary['tlog']}" + (f", {summary['png']}" if summary["png"] else ""), flush=True)
+        log.info(f"sitl: {summary['targets_reached']}/{summary['targets_total']} targets, "
+                 f"{'COLLIDED' if summary['collided'] else 'no collision'}, "
+                 f"{(d or 0):.0f} m in {(summary['time_s'] or 0):.0f} s simulated ({wall:.1f} s wall, "
+                 f"{(summary['realtime_factor'] or 0):.0f}x real time); loop {(summary['loop_rate_hz'] or 0):.2f} Hz, "
+                 f"{summary['overruns']} overruns, inference p99 {(summary['inference_p99_ms'] or 0):.3f} ms")
+        log.info(f"sitl: {summary['tlog']}" + (f", {summary['png']}" if summary["png"] else ""))
     return summary

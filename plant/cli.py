@@ -1,6 +1,10 @@
 """Subcommands of the plant area. Handlers import heavy modules lazily."""
 from __future__ import annotations
 
+import logging
+
+log = logging.getLogger(__name__)
+
 
 def _plot(args) -> int:
     from mapless.plant.plot import plot_scenario
@@ -9,7 +13,7 @@ def _plot(args) -> int:
     scenario = load_scenario(args.scenario)
     out = args.out if args.out else f"{scenario.name}.png"
     path = plot_scenario(scenario, out)
-    print(path)
+    log.info(path)
     return 0
 
 
@@ -25,7 +29,7 @@ def _fmu(args) -> int:
     platforms = parse_platforms(args.platforms) if args.platforms else available_platforms()
     scenario = load_scenario(args.scenario) if args.scenario else None
     path = build_fmu(args.out, scenario, platforms=platforms)
-    print(path)
+    log.info(path)
     return 0
 
 

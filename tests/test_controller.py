@@ -80,8 +80,6 @@ def test_recurrent_policy_carries_its_state_and_resets(tmp_path):
     p.reset_state()
     assert float(p.act(obs)[0]) == pytest.approx(0.0)
     with pytest.raises(PolicyError, match="no output carries it back"):
-        import onnx
-
         m = recurrent_model()
         m.graph.output.pop()  # drop h_out from the outputs
         load_policy(save(m, tmp_path / "broken.onnx"))

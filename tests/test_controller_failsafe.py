@@ -3,7 +3,6 @@ NaN and out-of-range INS values and stale INS data zero the thrust, say so, and 
 from __future__ import annotations
 
 import json
-import math
 import os
 import sys
 import threading

@@ -67,7 +67,7 @@ def _ep(i, outcome, dist, time, reached, legs=None):
     legs = legs or []
     return EpisodeResult(index=i, outcome=outcome, steps=int(time / 0.5), time_s=time, distance_m=dist,
                          targets_reached=reached, n_targets=2, min_clearance_m=1.0 + i,
-                         leg_time_s=[l[1] for l in legs], leg_distance_m=[l[0] for l in legs],
+                         leg_time_s=[leg[1] for leg in legs], leg_distance_m=[leg[0] for leg in legs],
                          targets=[(10.0, 10.0), (20.0, 20.0)])
 
 

@@ -1,10 +1,8 @@
 """controller/navigation/safety.py: the reverse guard and the drift hazard under a current."""
-import math
 
-import numpy as np
 import pytest
 
-from mapless.controller.contract import SONAR_RANGE_M, velocity_to_action
+from mapless.controller.contract import velocity_to_action
 from mapless.controller.navigation.config import SafetyConfig
 from mapless.controller.navigation.safety import filter_actions
 from mapless.controller.navigation.stack import NavigationStack

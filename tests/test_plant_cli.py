@@ -2,7 +2,6 @@
 import zipfile
 import xml.etree.ElementTree as ET
 
-import pytest
 
 from mapless.cli import main
 from mapless.plant.scenario import load_scenario

@@ -9,7 +9,6 @@ import os
 import signal
 import subprocess
 import sys
-import textwrap
 import time
 from pathlib import Path
 
@@ -88,7 +87,7 @@ def test_eval_ray_refuses_workers_and_an_unreachable_address(cluster, capsys):
 def test_without_ray_installed_one_line_says_what_to_install(tmp_path):
     # `import ray` fails as it does where Ray is not installed
     code = ("import sys; sys.modules['ray'] = None; from mapless.cli import main; "
-            f"sys.exit(main(sys.argv[1:]))")
+            "sys.exit(main(sys.argv[1:]))")
     for argv in (["eval", "--scenario", "training", "--episodes", "2", "--ray"],
                  ["sweep", str(tmp_path / "any.toml")]):
         r = subprocess.run([sys.executable, "-c", code, *argv], capture_output=True, text=True, timeout=120)

@@ -25,7 +25,7 @@ from mapless.errors import UserError
 from mapless.mavlink.link import Tlog, free_udp_port, mavlink
 from mapless.view.replay import replay_frames
 from mapless.view.server import FrameStore, ViewServer
-from mapless.view.source import LiveSource, open_live, read_tlog
+from mapless.view.source import LiveSource, read_tlog
 from mapless.view.state import ViewState
 
 REPO = Path(__file__).resolve().parent.parent

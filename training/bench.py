@@ -10,9 +10,12 @@ also as the shares of the simulator and of the networks.
 from __future__ import annotations
 
 import json
+import logging
 import os
 import time
 from pathlib import Path
+
+log = logging.getLogger(__name__)
 
 
 def add_arguments(parser) -> None:
@@ -104,7 +107,7 @@ def main(args) -> int:
     """Handler for `mapless bench train` (printing and --json)."""
     result = bench_train(args)
     for k, v in result.items():
-        print(f"{k:28s} {v}")
+        log.info(f"{k:28s} {v}")
     if getattr(args, "json", None):
         p = Path(args.json)
         p.parent.mkdir(parents=True, exist_ok=True)

@@ -1,10 +1,14 @@
 """`mapless train` and `mapless export`. PyTorch is imported inside the handlers only."""
 from __future__ import annotations
 
+import logging
+
 from pathlib import Path
 
 from mapless.cli_types import float_in, positive_float, positive_int, seed
 from mapless.errors import UserError
+
+log = logging.getLogger(__name__)
 
 CURRICULA = ("model1", "model2", "model3", "model4")
 
@@ -76,7 +80,7 @@ def _train(args) -> int:
         check_archive(ckpt, f"--resume {ckpt}")
 
         trainer = train(out_dir=out, resume=ckpt, total_steps=args.steps, progress=not args.no_progress)
-        print(f"resumed to {trainer.global_step} steps in {trainer.wall_s:.0f} s; checkpoints in {out / 'checkpoints'}")
+        log.info(f"resumed to {trainer.global_step} steps in {trainer.wall_s:.0f} s; checkpoints in {out / 'checkpoints'}")
         return 0
     load_scenario(args.scenario)  # a bad name or file fails here with one line
     if not 0.0 <= args.random_current <= 2.0:
@@ -118,7 +122,7 @@ def _train(args) -> int:
     if cfg.batch_size % cfg.num_minibatches:
         raise UserError(f"--minibatches {cfg.num_minibatches} must divide envs x rollout = {cfg.batch_size}")
     trainer = train(cfg, out_dir=out)
-    print(f"trained {trainer.global_step} steps in {trainer.wall_s:.0f} s; checkpoints in {out / 'checkpoints'}")
+    log.info(f"trained {trainer.global_step} steps in {trainer.wall_s:.0f} s; checkpoints in {out / 'checkpoints'}")
     return 0
 
 
@@ -127,5 +131,5 @@ def _export(args) -> int:
 
     ckpt = resolve_checkpoint(args.source)
     path = export_onnx(ckpt, args.out)
-    print(f"wrote {path} (from {ckpt})")
+    log.info(f"wrote {path} (from {ckpt})")
     return 0

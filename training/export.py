@@ -28,7 +28,7 @@ import torch.nn as nn
 
 from mapless.controller import contract
 from mapless.errors import UserError
-from mapless.training.ppo import PPOConfig, load_checkpoint, make_agent
+from mapless.training.ppo import Agent, PPOConfig, load_checkpoint, make_agent
 
 OPSET = 17
 

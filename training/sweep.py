@@ -416,16 +416,16 @@ def _sweep(args: argparse.Namespace) -> int:
         raise UserError(f"--out {args.out}: a filesystem path (local, or one every node mounts), not a URI")
     sweep = load_sweep(args.file)
     doc = run_sweep(sweep, Path(args.out), resume=args.resume, address=args.ray)
-    print(format_results(doc))
+    log.info(format_results(doc))
     exp_dir = Path(args.out) / sweep.name
     failed = [t for t in doc["trials"] if t["state"] == "failed"]
     unfinished = [t for t in doc["trials"] if t["state"] == "unfinished"]
     if doc["best"]:
-        print(f"best by {doc['metric']} ({doc['mode']}): {doc['best']}\n"
-              f"export it with: mapless export {doc['best']} --out best.onnx")
-    print(f"wrote {exp_dir / RESULTS_FILE}")
+        log.info(f"best by {doc['metric']} ({doc['mode']}): {doc['best']}\n"
+                 f"export it with: mapless export {doc['best']} --out best.onnx")
+    log.info(f"wrote {exp_dir / RESULTS_FILE}")
     if unfinished or failed:
-        print(f"{len(unfinished)} trial(s) unfinished, {len(failed)} failed: continue with "
-              f"mapless sweep {args.file} --out {args.out} --resume")
+        log.info(f"{len(unfinished)} trial(s) unfinished, {len(failed)} failed: continue with "
+                 f"mapless sweep {args.file} --out {args.out} --resume")
         return 130 if unfinished and not failed else 1
     return 0

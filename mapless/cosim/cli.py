@@ -5,7 +5,10 @@
 """
 from __future__ import annotations
 
+import logging
 import math
+
+log = logging.getLogger(__name__)
 
 
 def _build(args) -> int:
@@ -21,7 +24,7 @@ def _build(args) -> int:
     platforms = parse_platforms(args.platforms) if args.platforms else ("linux64",)
     folder = build_system(args.out, load_scenario(args.scenario), step=args.step, tide=tide,
                           commands=Commands(surge=args.surge, yaw=args.yaw), platforms=platforms)
-    print(folder)
+    log.info(folder)
     if args.run is not None:
         return _report(folder, args.run, None)
     return 0
@@ -43,16 +46,16 @@ def _report(folder, duration: float, output_dir) -> int:
     if auv is not None and {"north", "east", "psi"} <= auv.keys():
         travelled = float(np.sum(np.hypot(np.diff(auv["north"]), np.diff(auv["east"]))))
         flags = result.final_flags.get(AUV, {})
-        print(f"{AUV}: t = {result.time[-1]:g} s: north {auv['north'][-1]:.2f} m, east {auv['east'][-1]:.2f} m, "
-              f"heading {math.degrees(auv['psi'][-1]) % 360:.1f} deg; {travelled:.1f} m travelled"
-              + (f"; min clearance {auv['min_clearance'][-1]:.2f} m" if "min_clearance" in auv else "")
-              + "".join(f"; {name.replace('_', ' ')} {'yes' if v else 'no'}" for name, v in flags.items()))
+        log.info(f"{AUV}: t = {result.time[-1]:g} s: north {auv['north'][-1]:.2f} m, east {auv['east'][-1]:.2f} m, "
+                 f"heading {math.degrees(auv['psi'][-1]) % 360:.1f} deg; {travelled:.1f} m travelled"
+                 + (f"; min clearance {auv['min_clearance'][-1]:.2f} m" if "min_clearance" in auv else "")
+                 + "".join(f"; {name.replace('_', ' ')} {'yes' if v else 'no'}" for name, v in flags.items()))
     tide = result.outputs.get(TIDE)
     if tide is not None and {"current_speed", "current_direction_deg"} <= tide.keys():
-        print(f"{TIDE}: current {tide['current_speed'][-1]:.3f} m/s towards {tide['current_direction_deg'][-1]:.1f} deg "
-              f"at the end ({tide['current_speed'].min():.3f}..{tide['current_speed'].max():.3f} m/s over the run)")
-    print("csv: " + ", ".join(str(p) for p in result.csv_files))
-    print(f"libcosim: {steps} steps in {result.wall_s:.3f} s wall")
+        log.info(f"{TIDE}: current {tide['current_speed'][-1]:.3f} m/s towards {tide['current_direction_deg'][-1]:.1f} deg "
+                 f"at the end ({tide['current_speed'].min():.3f}..{tide['current_speed'].max():.3f} m/s over the run)")
+    log.info("csv: " + ", ".join(str(p) for p in result.csv_files))
+    log.info(f"libcosim: {steps} steps in {result.wall_s:.3f} s wall")
     return 0
 
 

@@ -35,8 +35,18 @@ def _mission(scn):
                    seqs=list(range(1, len(scn.target_points) + 1)))
 
 
+def _view_log() -> None:
+    """The view's lines on stderr as `view: ...`, whatever `mapless -v/-q` set for the rest."""
+    if not log.handlers:
+        handler = logging.StreamHandler()
+        handler.setFormatter(logging.Formatter("view: %(message)s"))
+        log.addHandler(handler)
+        log.setLevel(logging.INFO)
+        log.propagate = False
+
+
 def run(args) -> int:
-    logging.basicConfig(level=logging.INFO, format="view: %(message)s")
+    _view_log()
     from mapless.view.scene import meta
     from mapless.view.server import FrameStore, ViewServer
     from mapless.view.state import ViewState
