@@ -229,10 +229,11 @@ def test_onboard_venv_has_only_the_onboard_commands_and_they_work(onboard_venv, 
 
     help_text = subprocess.run([python, "-m", "mapless.cli", "--help"], capture_output=True, text=True,
                                check=True, cwd="/").stdout
-    for command in ("controller", "check-policy", "controller-health", "bench"):
-        assert f"    {command} " in help_text or f"    {command}\n" in help_text, command
-    for plant_command in ("sitl", "plant-server", "fmu", "train", "eval", "world"):
-        assert f"    {plant_command} " not in help_text, plant_command
+    # the commands are the first word of each line under COMMAND (option help may mention them too)
+    listed = help_text.split("COMMAND\n", 1)[1].split("\n\n", 1)[0]
+    commands = {line.split()[0] for line in listed.splitlines() if line.startswith("    ") and line[4] != " "}
+    assert {"controller", "check-policy", "controller-health", "bench"} <= commands, commands
+    assert not commands & {"sitl", "plant-server", "fmu", "train", "eval", "world"}, commands
 
     # every module of the wheel imports without the plant (none reaches for what is not there)
     with zipfile.ZipFile(onboard_wheel) as z:
