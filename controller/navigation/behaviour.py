@@ -16,14 +16,16 @@ States (the integer is what telemetry carries):
                      way (a smeared arc is taken back)
     3 UNREACHABLE    the verdict, kept until the target changes: the target lies outside the
                      fence; or the grid and the fence have held it cut off from the vehicle
-                     (under the freespace assumption) for verdict_s; or for verdict_s no new
+                     (under the freespace assumption) for verdict_s in all since the last
+                     progress; or for verdict_s no new
                      water was seen and no progress made
 
 Transitions, checked in this order every tick (t the mission time, s):
 
     any              -> FOLLOW_POLICY   new target (the machine starts afresh)
     any              -> UNREACHABLE     target outside the fence
-    any              -> UNREACHABLE     cut off for verdict_s, or explored nothing and no progress for verdict_s
+    any              -> UNREACHABLE     cut off for verdict_s in all since the last progress, or explored
+                                        nothing and made no progress for verdict_s
     any              -> RECOVER (b)     cut off (no route), not yet for verdict_s
     RECOVER (a)      stays              until stall_s pass without progress, or lookahead_m of headway
     FOLLOW_*         -> RECOVER (a)     no progress for stall_s
@@ -87,10 +89,14 @@ class Behaviour:
         self._progress_t = t_s  # the last progress
         self._stall_t = t_s  # the stall window's start: the last progress or the end of a recovery
         self._explored_t = t_s
-        self._cut_since = None
+        self._cut_s = 0.0  # time cut off since the last progress
+        self._last_t = None
         self._recover_until = None
         self._recovered_m = 0.0  # headway made by this recovery
         self.reason = ""
+
+    def _dt(self, t_s: float) -> float:
+        return 0.0 if self._last_t is None else t_s - self._last_t
 
     def _go(self, new: NavState, t_s: float, reason: str) -> NavState:
         if new != self.state:
@@ -121,16 +127,19 @@ class Behaviour:
             self._explored_t = t_s
         reachable = cost_to_go < float("inf")
         if reachable:
-            self._cut_since = None
             if math.isfinite(headway_m):
                 self._credit += headway_m
             if self._credit >= self.cell_m:
                 self._credit = 0.0
                 self._progress_t = self._stall_t = t_s
-        elif self._cut_since is None:
-            self._cut_since = t_s
-        if self._cut_since is not None and t_s - self._cut_since >= cfg.verdict_s:
-            return self._go(NavState.UNREACHABLE, t_s, f"cut off for {cfg.verdict_s:g} s")
+                self._cut_s = 0.0  # a way that was flown: the cut-off time counts afresh
+        else:
+            # the time cut off adds up until progress is made: a way that seems to open for a tick
+            # (a cell of the sealing wall seen clear through a cone's edge) proves nothing
+            self._cut_s += self._dt(t_s)
+        self._last_t = t_s
+        if self._cut_s >= cfg.verdict_s:
+            return self._go(NavState.UNREACHABLE, t_s, f"cut off for {cfg.verdict_s:g} s")  # in all, since progress
         if t_s - max(self._progress_t, self._explored_t) >= cfg.verdict_s:
             return self._go(NavState.UNREACHABLE, t_s, f"nothing explored, no progress {cfg.verdict_s:g} s")
         if not reachable:

@@ -57,7 +57,7 @@ class PlannerConfig:
 class BehaviourConfig:
     stall_s: float = 15.0  # s: no progress along the route this long -> RECOVER, which lasts as long
     recover_speed_mps: float = 0.5  # m/s: speed through the water at which RECOVER flies the route itself
-    verdict_s: float = 120.0  # s: cut off this long, or nothing explored and no progress this long -> UNREACHABLE
+    verdict_s: float = 60.0  # s: cut off this long, or nothing explored and no progress this long -> UNREACHABLE
 
     def __post_init__(self):
         _check(self, positive=("stall_s", "verdict_s"))
