@@ -84,6 +84,26 @@ def test_eval_ray_refuses_workers_and_an_unreachable_address(cluster, capsys):
     assert "ray start --head" in r.stderr
 
 
+def test_a_port_that_is_not_a_ray_cluster_is_one_line_at_once(cluster):
+    """A web server where the GCS should be (the dashboard's port, a typo): ray.init hung there,
+    printing a warning a second; the check asks for the cluster id with a deadline instead."""
+    import http.server
+    import threading
+
+    web = http.server.HTTPServer(("127.0.0.1", 0), http.server.SimpleHTTPRequestHandler)
+    threading.Thread(target=web.serve_forever, daemon=True).start()
+    address = f"127.0.0.1:{web.server_address[1]}"
+    try:
+        t0 = time.monotonic()
+        with pytest.raises(UserError, match=rf"^--ray {address}: something answers there but not a Ray cluster's GCS"):
+            ray_backend._resolve(address, "--ray")
+        assert time.monotonic() - t0 < 60
+    finally:
+        web.shutdown()
+        web.server_close()
+    assert ray_backend._resolve(cluster, "--ray") == cluster  # the real GCS passes the check
+
+
 def test_without_ray_installed_one_line_says_what_to_install(tmp_path):
     # `import ray` fails as it does where Ray is not installed
     code = ("import sys; sys.modules['ray'] = None; from mapless.cli import main; "

@@ -35,6 +35,7 @@ from mapless.errors import UserError
 log = logging.getLogger(__name__)
 
 INSTALL_HINT = "Ray is not installed here: pip install 'mapless[ray]' (docs/ray.md)"
+GCS_CHECK_TIMEOUT_S = 10.0  # a GCS answers its cluster id at once; on a WAN allow a few round trips
 NODE_CHECK_TIMEOUT_S = 120.0  # a node's first task starts a worker process and imports mapless
 _IMPORT_FAILED = "failed to import on the worker"  # Ray's words when a task's code cannot be unpickled
 
@@ -127,6 +128,32 @@ def _check_reachable(address: str, what: str) -> None:
     except OSError as exc:
         raise UserError(f"{what}: no Ray cluster answers there ({exc.strerror or exc}); start one with "
                         "`ray start --head` and pass the address it prints") from None
+    if not address.strip().startswith("ray://"):
+        _check_gcs(f"{host}:{port}", what)
+
+
+def _check_gcs(address: str, what: str) -> None:
+    """Ask the port for its cluster id, the GCS's first answer to a driver, with a deadline: on a
+    port where something else listens (the dashboard's 8265, any web server) ray.init retries
+    for minutes, or for ever, and prints a warning a second."""
+    try:
+        import grpc
+        from ray.core.generated import gcs_service_pb2, gcs_service_pb2_grpc
+    except ImportError:
+        return  # a Ray without its generated stubs: ray.init finds out itself
+    # no HTTP/2 there, no such gRPC service (a proxy's 404, the Ray Client port without ray://), no answer
+    not_a_gcs = {grpc.StatusCode.UNAVAILABLE, grpc.StatusCode.UNIMPLEMENTED, grpc.StatusCode.DEADLINE_EXCEEDED}
+    with grpc.insecure_channel(address) as channel:
+        try:
+            gcs_service_pb2_grpc.NodeInfoGcsServiceStub(channel).GetClusterId(
+                gcs_service_pb2.GetClusterIdRequest(), timeout=GCS_CHECK_TIMEOUT_S)
+        except grpc.RpcError as exc:
+            code = exc.code() if hasattr(exc, "code") else None
+            if code not in not_a_gcs:
+                return  # a GCS that answered, if only to ask for its token (ray.init brings it)
+            detail = (exc.details() or str(code)).splitlines()[0]
+            raise UserError(f"{what}: something answers there but not a Ray cluster's GCS ({detail}); pass the "
+                            "address `ray start --head` prints (port 6379 by default, not the dashboard's)") from None
 
 
 # ----------------------------------------------------------------------- the nodes ---
