@@ -162,3 +162,26 @@ def test_the_backend_reports_state_and_transitions_and_keeps_the_sonar():
     nav.fence = (0.0, 200.0, 0.0, 200.0)
     nav.reset()
     assert nav.stack.grids.shape == (102, 102)
+
+
+def test_a_target_sealed_inside_walls_is_unreachable_within_five_minutes_on_the_plant():
+    """Flown on the plant through `mapless eval`'s runner: a target inside a closed square of walls
+    gets the verdict within 5 minutes of simulated time (issue 22), after the vehicle has looked."""
+    import dataclasses
+
+    from mapless.controller.policy import DEFAULT_POLICY
+    from mapless.evaluation.runner import EvalSpec, episode_setups, run_block
+    from mapless.plant.scenario import Obstacle, load_scenario
+
+    base = load_scenario("single-target")
+    ring = tuple(Obstacle("box", c, s, 0.0) for c, s in (
+        ((101.0, 180.0), (2.0, 24.0)), ((79.0, 180.0), (2.0, 24.0)), ((90.0, 169.0), (24.0, 2.0)), ((90.0, 191.0), (24.0, 2.0))))
+    # the file's check refuses a sealed target; built here on purpose
+    scn = dataclasses.replace(base, obstacles=ring, target_points=((90.0, 180.0),), start_north=120.0, start_east=260.0)
+    spec = EvalSpec(scn, policy=str(DEFAULT_POLICY), episodes=1, seed=0, route={}, navigation="stack", optimum=False)
+    result = run_block(spec, episode_setups(spec))[0]
+    assert result.outcome == "timeout"
+    verdicts = [t for t in result.navigation["transitions"] if t["to"] == "UNREACHABLE"]
+    assert verdicts and verdicts[0]["t_s"] <= 300.0
+    assert verdicts[0]["t_s"] >= 60.0  # it looked first: at least verdict_s cut off
+    assert result.navigation["state"] == "UNREACHABLE"
