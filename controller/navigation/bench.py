@@ -1,0 +1,75 @@
+"""Navigation-stack benchmark: the work of one vehicle's tick, on the plant, per search.
+
+    mapless bench navigation [--episodes-per-family 1] [--families piers,mixed,...] [--json OUT.json]
+
+One episode per development world (seeds 700000+, the suite's `mapless eval` episodes), flown
+by the shipped policy through a one-vehicle stack (the onboard case), once with each search:
+D* Lite with its per-tick bound (the default), D* Lite unbounded, and the compiled Dijkstra of
+planner.GoalDijkstra. Per tick, look() + command(): the wall time and this thread's CPU time
+(the CPU time is the steadier figure on a shared machine), p50/p90/p99/max in ms, and the share
+of ticks whose bounded search went on into the next tick. Goal (issue 22): p99 <= 5 ms.
+"""
+from __future__ import annotations
+
+import platform
+
+import numpy as np
+
+
+def add_arguments(p) -> None:
+    p.add_argument("--families", default="bars,rocks,piers,slalom,traps,mixed")
+    p.add_argument("--episodes-per-family", type=int, default=1, help="worlds per family, one episode each")
+
+
+def _run(search: str, bound, families, per_family: int) -> dict:
+    from mapless.controller.navigation import stack as st
+    from mapless.controller.policy import DEFAULT_POLICY
+    from mapless.evaluation import suite as S
+    from mapless.evaluation.runner import EvalSpec, episode_setups, run_block
+
+    made = []
+    original, original_bound = st.NavigationStack.__init__, st.WORK_PER_TICK
+
+    def init(self, *a, **k):
+        k["search"] = search
+        original(self, *a, **k)
+        made.append(self)
+
+    st.NavigationStack.__init__, st.WORK_PER_TICK = init, bound
+    wall, cpu, unsettled, steps, outcomes = [], [], 0, 0, []
+    try:
+        for fam in families:
+            for j in range(per_family):
+                made.clear()
+                scn = S.suite_world(fam, S.SUITE_WORLDS["development"][0] + j)
+                spec = EvalSpec(scn, policy=str(DEFAULT_POLICY), episodes=1, seed=S.episode_seed(0, fam, j), route={},
+                                navigation="stack", optimum=False)
+                r = run_block(spec, episode_setups(spec))[0]
+                wall += made[0].tick_s
+                cpu += made[0].tick_cpu_s
+                unsettled += r.navigation["unsettled_ticks"]
+                steps += r.steps
+                outcomes.append(r.outcome)
+    finally:
+        st.NavigationStack.__init__, st.WORK_PER_TICK = original, original_bound
+    w, c = np.asarray(wall) * 1e3, np.asarray(cpu) * 1e3
+    out = {"ticks": len(c), "successes": outcomes.count("success"), "episodes": len(outcomes),
+           "unsettled_share": unsettled / max(1, steps)}
+    for name, x in (("wall", w), ("cpu", c)):
+        for q in (50, 90, 99):
+            out[f"{name}_p{q}_ms"] = float(np.percentile(x, q))
+        out[f"{name}_max_ms"] = float(x.max())
+    return out
+
+
+def bench_navigation(args) -> dict:
+    from mapless.controller.navigation import stack as st
+
+    families = [f.strip() for f in args.families.split(",") if f.strip()]
+    result = {"machine": platform.machine(), "python": platform.python_version(), "families": families,
+              "episodes_per_family": args.episodes_per_family, "work_per_tick": st.WORK_PER_TICK}
+    for label, search, bound in (("dstar_bounded", "dstar", st.WORK_PER_TICK), ("dstar", "dstar", None),
+                                 ("dijkstra", "dijkstra", None)):
+        for key, value in _run(search, bound, families, args.episodes_per_family).items():
+            result[f"{label}_{key}"] = value
+    return result
