@@ -4,10 +4,14 @@ Never imports torch: the vehicle install is `pip install mapless` (no [train] ex
 """
 from __future__ import annotations
 
+import logging
+
 from mapless.cli_types import int_in, mavlink_id, positive_float, positive_int
 
 # DISTANCE_SENSOR.id is a uint8 and the ten sonars take ten consecutive ids from the base
 _sonar_id_base = int_in(0, 255 - 9, what="a DISTANCE_SENSOR id")
+
+log = logging.getLogger(__name__)
 
 
 def add_controller_arguments(p) -> None:
@@ -139,17 +143,17 @@ def _check(args) -> int:
 
     policy = load_policy(args.policy)
     batch = "batch fixed at 1 (run one observation at a time, as onboard)" if policy.batch_one else "any batch size"
-    print(f"ok: {policy.describe()}")
-    print(f"actions inside the contract's ranges on {len(probe_observations())} probe observations; {batch}")
+    log.info(f"ok: {policy.describe()}")
+    log.info(f"actions inside the contract's ranges on {len(probe_observations())} probe observations; {batch}")
     speed = 0.5
     situations = probe_situations(speed)
     actions = policy.act_batch([obs for _, obs in situations])
     width = max(len(name) for name, _ in situations)
     (s_lo, y_lo), (s_hi, y_hi) = ACTION_LOW, ACTION_HIGH
-    print(f"its action, moving ahead at {speed:g} m/s (surge {s_lo:g}..{s_hi:g}, yaw {y_lo:g}..{y_hi:g}, "
-          "+ to starboard):")
+    log.info(f"its action, moving ahead at {speed:g} m/s (surge {s_lo:g}..{s_hi:g}, yaw {y_lo:g}..{y_hi:g}, "
+             "+ to starboard):")
     for (name, _), (surge, yaw) in zip(situations, actions):
-        print(f"  {name:<{width}}  surge {surge:+.2f}  yaw {yaw:+.2f}  {_reading(float(surge), float(yaw))}")
+        log.info(f"  {name:<{width}}  surge {surge:+.2f}  yaw {yaw:+.2f}  {_reading(float(surge), float(yaw))}")
     return 0
 
 
@@ -196,7 +200,7 @@ def _health(args) -> int:
     if hb.system_status == mavlink.MAV_STATE_CRITICAL:
         problems.append("controller state CRITICAL")
     shown = ", ".join(f"{k}={v:.3g}" for k, v in sorted(values.items()))
-    print(f"{'healthy' if not problems else 'UNHEALTHY: ' + '; '.join(problems)} ({shown})")
+    log.info(f"{'healthy' if not problems else 'UNHEALTHY: ' + '; '.join(problems)} ({shown})")
     return 0 if not problems else 1
 
 

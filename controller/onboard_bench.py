@@ -96,6 +96,7 @@ def _check_policy_once(python: str) -> float:
 
 
 def _prefix_size_mb(python: str) -> tuple[str, float]:
+    # the child Python answers on its stdout, read here: print there, not the log
     prefix = subprocess.run([python, "-c", "import sys; print(sys.prefix)"], capture_output=True, text=True,
                             check=True, cwd=NEUTRAL_CWD).stdout.strip()
     total = 0
@@ -109,6 +110,7 @@ def _prefix_size_mb(python: str) -> tuple[str, float]:
 
 def _imported(python: str) -> list[str]:
     """Top-level non-stdlib modules the controller has loaded by "waiting for the vehicle"."""
+    # the child prints its module list on its stdout, read here: print there, not the log
     code = ("import sys; from mapless.cli import main; "
             "main(['controller', '--connect', 'udpin:127.0.0.1:0', '--tlog', 'none', '--heartbeat-wait', '0.2', "
             "'--quiet']); "

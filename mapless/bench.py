@@ -13,11 +13,13 @@ from __future__ import annotations
 import importlib
 import importlib.util
 import json
+import logging
 import os
 import platform
 import statistics
 import time
 
+log = logging.getLogger(__name__)
 
 # sub-benchmarks living with the code they measure: name -> (module, run function, add_arguments)
 EXTERNAL = {
@@ -25,6 +27,7 @@ EXTERNAL = {
     "controller": ("mapless.controller.bench", "bench_controller"),
     "hil": ("mapless.hil.bench", "bench_hil"),
     "onboard": ("mapless.controller.onboard_bench", "bench_onboard"),
+    "navigation": ("mapless.controller.navigation.bench", "bench_navigation"),
 }
 
 
@@ -98,23 +101,23 @@ def bench_plant(args) -> dict:
     }
 
 
-def _print(result: dict) -> None:
+def _report(result: dict) -> None:
     for key, value in result.items():
         if isinstance(value, float):
-            print(f"{key:28s} {value:,.4g}")
+            log.info(f"{key:28s} {value:,.4g}")
         elif not isinstance(value, (list, dict)):
-            print(f"{key:28s} {value}")
+            log.info(f"{key:28s} {value}")
 
 
 def _runner(fn):
     def run(args):
         result = fn(args)
-        _print(result)
+        _report(result)
         if args.json:
             os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
             with open(args.json, "w") as f:
                 json.dump(result, f, indent=2)
-            print(f"wrote {args.json}")
+            log.info(f"wrote {args.json}")
         return 0
 
     return run

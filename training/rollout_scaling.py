@@ -27,7 +27,10 @@ import sys
 import time
 from dataclasses import asdict
 
-log = logging.getLogger(__name__)
+from mapless import logs
+
+# named, not __name__: run as `python -m`, __name__ is "__main__", outside the project's log (mapless/logs.py)
+log = logging.getLogger("mapless.training.rollout_scaling")
 
 
 class RolloutWorker:
@@ -101,14 +104,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", metavar="OUT.json", help="write the figures as JSON")
     args = p.parse_args(argv)
     res = measure(args.repeats, args.envs, args.rollout, args.ray)
-    print(f"rollout of {res['batch']} env-steps ({res['num_envs']} vehicles x {res['num_steps']}), median of "
-          f"{res['repeats']}:")
+    log.info(f"rollout of {res['batch']} env-steps ({res['num_envs']} vehicles x {res['num_steps']}), median of "
+             f"{res['repeats']}:")
     for key, name in (("local_env_steps_per_s", "local (one Trainer)"), ("ray_x1_env_steps_per_s", "Ray, 1 actor"),
                       ("ray_x2_env_steps_per_s", "Ray, 2 actors")):
-        print(f"  {name:<22} {res[key]:>9,.0f} env-steps/s")
-    print(f"one update's gradient steps: {res['learn_s']:.2f} s; rollout share of an update "
-          f"{100 * res['rollout_share_of_update']:.1f} %; no number of rollout workers speeds an update up by more "
-          f"than x{res['update_speedup_bound']:.2f}")
+        log.info(f"  {name:<22} {res[key]:>9,.0f} env-steps/s")
+    log.info(f"one update's gradient steps: {res['learn_s']:.2f} s; rollout share of an update "
+             f"{100 * res['rollout_share_of_update']:.1f} %; no number of rollout workers speeds an update up by "
+             f"more than x{res['update_speedup_bound']:.2f}")
     if args.json:
         with open(args.json, "w") as f:
             json.dump(res, f, indent=1)
@@ -116,4 +119,5 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
+    logs.configure()  # the `mapless` command's console log; run alone, this module sets it up
     sys.exit(main())

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import math
 import time
 from dataclasses import fields
@@ -22,8 +23,12 @@ from pathlib import Path
 
 import numpy as np
 
+from mapless import logs
 from mapless.evaluation.planners import ReactiveParams, tuned_params
 from mapless.evaluation.runner import EvalSpec, evaluate
+
+# named, not __name__: run as `python -m`, __name__ is "__main__", outside the project's log (mapless/logs.py)
+log = logging.getLogger("mapless.evaluation.tuning")
 
 TUNE_SEED0 = 2000
 SPACE = {  # (low, high); ints where the default is an int
@@ -99,8 +104,8 @@ def main(argv=None) -> int:
         s = score(a.planner, params, worlds, a.episodes)
         trials.append({"params": params.to_dict(), **s})
         best = max(trials, key=lambda t: (t["score"], -t["ratio"]))
-        print(f"[{time.time() - t0:6.0f} s] config {k:3d}: score {s['score']:.3f} ratio {s['ratio']:.3f}   "
-              f"best {best['score']:.3f} / {best['ratio']:.3f}", flush=True)
+        log.info(f"[{time.time() - t0:6.0f} s] config {k:3d}: score {s['score']:.3f} ratio {s['ratio']:.3f}   "
+                 f"best {best['score']:.3f} / {best['ratio']:.3f}")
         if a.out:
             Path(a.out).parent.mkdir(parents=True, exist_ok=True)
             from mapless.worlds import GENERATOR_VERSION
@@ -108,9 +113,11 @@ def main(argv=None) -> int:
             Path(a.out).write_text(json.dumps({"planner": a.planner, "generator_version": GENERATOR_VERSION,
                                                "worlds": [w.name for w in worlds],
                                                "best": best, "trials": trials}, indent=1))
+    # the run's result, machine-readable on stdout whatever the verbosity: print, not the log
     print(json.dumps(best["params"], indent=1))
     return 0
 
 
 if __name__ == "__main__":
+    logs.configure()  # the `mapless` command's console log; run alone, this module sets it up
     raise SystemExit(main())
