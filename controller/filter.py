@@ -44,6 +44,22 @@ def wrap_pi(a: float) -> float:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
+def ins_measurement(pos, att) -> list[float] | None:
+    """One INS sample z = [north, east, psi, u, v, r] from LOCAL_POSITION_NED `pos` = (time_boot_ms,
+    x, y, vx, vy) and ATTITUDE `att` = (time_boot_ms, yaw, yawspeed), or None when they are more
+    than 250 ms apart. The plant-server sends both with the same timestamp; ArduSub streams them
+    separately, so the heading is carried over to the position's time with the yaw rate, and the
+    velocity over ground is turned into the body frame."""
+    ms, x, y, vx, vy = pos
+    att_ms, yaw, r = att
+    gap = (ms - att_ms) / 1000.0
+    if abs(gap) > 0.25:
+        return None
+    yaw = yaw + r * gap
+    c, s = math.cos(yaw), math.sin(yaw)
+    return [x, y, yaw, vx * c + vy * s, -vx * s + vy * c, r]
+
+
 @dataclass
 class NavFilterConfig:
     pos_std: float = 0.5

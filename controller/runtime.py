@@ -35,7 +35,7 @@ import numpy as np
 from mapless.controller.autonomy import Autonomy, AutonomySettings
 from mapless.controller.contract import CONTROL_PERIOD_S, N_SONARS, observation_problems
 from mapless.controller.failsafe import Failsafe, FailsafeConfig, VehicleFailsafe, check_ages, ins_problems
-from mapless.controller.filter import NavFilter, NavFilterConfig
+from mapless.controller.filter import NavFilter, NavFilterConfig, ins_measurement
 from mapless.controller.loop import FixedRateLoop, LoopStats, TickRecord
 from mapless.controller.mission import Mission
 from mapless.controller.mission_files import load_mission_file
@@ -470,21 +470,14 @@ class Controller:
                 self._mission_rx.append(msg)
 
     def _ins_sample(self, wall: float) -> None:
-        """One INS sample per LOCAL_POSITION_NED, with the latest ATTITUDE (the plant-server sends
-        both with the same timestamp; ArduSub streams them separately: the heading is carried
-        over to the position's time with the yaw rate when they are up to 250 ms apart)."""
+        """One INS sample per LOCAL_POSITION_NED, with the latest ATTITUDE (filter.ins_measurement)."""
         v = self.v
         if v.att is None or v.pos is None or v.pos[0] == v.last_ins_ms:
             return
-        ms, x, y, vx, vy = v.pos
-        att_ms, yaw, r = v.att
-        gap = (ms - att_ms) / 1000.0
-        if abs(gap) > 0.25:
+        z = ins_measurement(v.pos, v.att)
+        if z is None:
             return
-        yaw = yaw + r * gap
-        c, s = math.cos(yaw), math.sin(yaw)
-        u, vv = vx * c + vy * s, -vx * s + vy * c
-        z = [x, y, yaw, u, vv, r]
+        ms = v.pos[0]
         v.last_ins_ms = ms
         problem = ins_problems(z)
         if problem:

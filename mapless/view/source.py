@@ -99,18 +99,12 @@ class _ReadOnly:
 
 def open_live(url: str, sysid: int = 255, compid: int = 190):
     """A mavutil connection to `url` that cannot send (see the module doc)."""
-    from mapless.mavlink.link import parse_url
-    from pymavlink import mavutil
+    from mapless.mavlink.link import connect
 
-    device, baud = parse_url(url)
-    kwargs = dict(source_system=sysid, source_component=compid, autoreconnect=True)
-    if baud:
-        kwargs["baud"] = baud
     try:
-        conn = mavutil.mavlink_connection(device, **kwargs)
-    except (OSError, ValueError) as exc:
-        raise UserError(f"--connect {url}: {exc}") from None
-    conn.mav.robust_parsing = True
+        conn = connect(url, sysid, compid)
+    except UserError as exc:
+        raise UserError(f"--connect: {exc}") from None
     guard = _ReadOnly(url)
     conn.write = guard
     conn.mav.send = guard

@@ -23,7 +23,7 @@ from collections import deque
 import numpy as np
 
 from mapless.controller.contract import CONTROL_PERIOD_S, N_SONARS, SONAR_RANGE_M
-from mapless.controller.filter import NavFilter
+from mapless.controller.filter import NavFilter, ins_measurement
 from mapless.controller.mission import Home, Mission
 from mapless.controller.routing import RoutePlanner
 
@@ -158,22 +158,14 @@ class ViewState:
         self._ins_sample()
 
     def _ins_sample(self) -> None:
-        """One INS sample, as runtime.Controller._ins_sample makes it (heading carried over to the
-        position's time with the yaw rate when they are up to 250 ms apart)."""
+        """One INS sample, made as the controller makes it (filter.ins_measurement)."""
         if self.att is None or self.pos is None:
             return
-        ms, x, y, vx, vy = self.pos
-        att_ms, yaw, r = self.att
-        gap = (ms - att_ms) / 1000.0
-        if abs(gap) > 0.25:
-            return
-        yaw = yaw + r * gap
-        c, s = math.cos(yaw), math.sin(yaw)
-        z = [x, y, yaw, vx * c + vy * s, -vx * s + vy * c, r]
-        if not all(math.isfinite(v) for v in z):
+        z = ins_measurement(self.pos, self.att)
+        if z is None or not all(math.isfinite(v) for v in z):
             return
         self.pose = z
-        self.ins_t = ms / 1000.0
+        self.ins_t = self.pos[0] / 1000.0
         self.filter.update(self.ins_t, z)
 
     def _on_DISTANCE_SENSOR(self, msg):
