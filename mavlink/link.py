@@ -11,7 +11,10 @@
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
+import io
+import logging
 import math
 import os
 import re
@@ -30,6 +33,8 @@ from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
 from mapless.errors import UserError  # noqa: E402
+
+log = logging.getLogger(__name__)
 
 # Ids used by default. ArduSub: the autopilot is 1:1 and obeys MANUAL_CONTROL only from
 # SYSID_MYGCS, 255 out of the box (the ground station's id). The controller is a companion
@@ -80,10 +85,16 @@ def connect(url: str, source_system: int, source_component: int, baud: int | Non
     kwargs = dict(source_system=source_system, source_component=source_component, autoreconnect=True)
     if baud:
         kwargs["baud"] = baud
+    # pymavlink prints each refused TCP attempt ("... sleeping") to stdout: a refusal is the one
+    # line below, and retries that ended in a connection go to the log
+    retries = io.StringIO()
     try:
-        conn = mavutil.mavlink_connection(device, **kwargs)
+        with contextlib.redirect_stdout(retries):
+            conn = mavutil.mavlink_connection(device, **kwargs)
     except (OSError, ValueError) as exc:
         raise UserError(f"connection '{url}': {exc}") from None
+    for line in retries.getvalue().splitlines():
+        log.info("connection '%s': %s", url, line)
     conn.mav.robust_parsing = True
     return conn
 

@@ -234,6 +234,19 @@ def test_malformed_url_is_refused(capsys):
     assert "udpin:localhost" in err and "KIND:HOST:PORT" in err
 
 
+def test_a_tcp_vehicle_that_refuses_is_one_line_and_nothing_on_stdout():
+    """pymavlink printed '[Errno 111] Connection refused sleeping' for each of its retries."""
+    closed = socket.socket()
+    closed.bind(("127.0.0.1", 0))
+    port = closed.getsockname()[1]
+    closed.close()  # nothing listens there now
+    r = subprocess.run([sys.executable, "-m", "mapless.cli", "view", "--connect", f"tcp:127.0.0.1:{port}", "--port", "0"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and r.stdout == "", r.stdout
+    assert r.stderr.strip().splitlines() == [
+        f"mapless view: error: --connect: connection 'tcp:127.0.0.1:{port}': [Errno 111] Connection refused"]
+
+
 def test_a_taken_port_is_refused(tmp_path, capsys):
     tlog = _write_tlog(tmp_path / "run.tlog", _telemetry(4))
     busy = socket.socket()
