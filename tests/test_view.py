@@ -320,7 +320,9 @@ def _browser():
 
 @pytest.mark.skipif(not SHIPPED.exists(), reason="controller/policies/default.onnx is not there yet")
 def test_browser_follows_a_sitl_run_live(tmp_path):
-    """The page during `mapless sitl --gcs udpout:...`: the marker moves, the cones change, the grid appears.
+    """The page during a real-time (2 Hz) `mapless sitl --gcs udpout:...`: the marker moves, the cones change,
+    the grid appears. Real time, not lockstep: a lockstep run is over in about a second, before a loaded
+    machine's browser has drawn much of it, and live is what this test is about.
     MAPLESS_VIEW_SCREENSHOT=docs/img/view.png keeps the last screenshot there (the README's)."""
     from mapless.mavlink.sitl import run_sitl
     from mapless.plant.scenario import load_scenario
@@ -340,8 +342,8 @@ def test_browser_follows_a_sitl_run_live(tmp_path):
         browser.get(url)
         result = {}
         sitl = threading.Thread(target=lambda: result.update(run_sitl(
-            load_scenario("multi-target"), str(SHIPPED), gcs=f"udpout:127.0.0.1:{port}", out_dir=str(tmp_path / "sitl"),
-            show_progress=False, controller_extra=["--max-time", "90"])), daemon=True)
+            load_scenario("multi-target"), str(SHIPPED), realtime=True, gcs=f"udpout:127.0.0.1:{port}",
+            out_dir=str(tmp_path / "sitl"), show_progress=False, controller_extra=["--max-time", "15"])), daemon=True)
         sitl.start()
         samples = []
         end = time.monotonic() + 240
@@ -371,7 +373,7 @@ def test_browser_follows_a_sitl_run_live(tmp_path):
     assert spread > 10.0, positions
     assert len({tuple(s["sonar"]) for s in seen}) >= 2  # the cones changed
     assert final["grid"] > 0 and int(final["attr"]) == final["grid"]  # the grid layer is there
-    assert final["n"] >= 0.8 * 2 * min(90.0, result["time_s"] or 0)  # it kept up: a frame per 0.5 s of the run
+    assert final["n"] >= 0.8 * 2 * min(15.0, result["time_s"] or 0)  # it kept up: a frame per 0.5 s of the run
 
 
 def test_browser_replay_plays_pauses_and_seeks(tmp_path):
