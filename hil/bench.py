@@ -20,33 +20,12 @@ import tempfile
 import time
 from pathlib import Path
 
+from mapless.plant.scenario import open_water_toml
+
 log = logging.getLogger(__name__)
 
 DEFAULT_IMPAIR = "loss=0.05,delay=0.02,jitter=0.01,corrupt=0.0002"
 
-BENCH_SCENARIO = """
-format = 1
-name = "bench-open-water"
-description = "HIL benchmark: one far target in open water (longer than the run)"
-
-[world]
-north = 180.0
-east = 360.0
-walls = true
-
-[start]
-north = 90.0
-east = 100.0
-heading_deg = 90.0
-random = false
-
-[targets]
-radius = 0.5
-points = [[90.0, 340.0]]
-
-[episode]
-max_steps_per_target = 10000
-"""
 
 KEYS = ("loop_rate_hz", "wire_loop_rate_hz", "ticks", "overruns", "skipped_deadlines", "missed_ticks",
         "jitter_p50_ms", "jitter_p99_ms", "jitter_max_ms", "wire_jitter_p99_ms", "latency_p50_ms", "latency_p99_ms",
@@ -102,7 +81,8 @@ def bench_hil(args) -> dict:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     scen = out / "bench-open-water.toml"
-    scen.write_text(BENCH_SCENARIO)
+    scen.write_text(open_water_toml("bench-open-water", [[90.0, 340.0]], radius=0.5, max_steps_per_target=10000,
+                                    description="HIL benchmark: one far target in open water (longer than the run)"))
     policy = args.policy or default_policy(out)
     links = [x.strip() for x in args.links.split(",") if x.strip()]
     impairs = [("clean", "")] + ([] if args.no_impair else [("impaired", args.impair)])

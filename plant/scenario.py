@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import json
 import math
 import tomllib
 from dataclasses import dataclass
@@ -281,6 +282,36 @@ def _what_touches(scn: Scenario, a: Point, b: Point, limit: float) -> str:
             if probe.segment_clearance(0, a, b) <= limit:
                 return "the wall"
     return "an obstacle"
+
+
+# ------------------------------------------------------------------------- open water ---
+def open_water_toml(name: str, points: Sequence[Sequence[float]], *, description: str,
+                    radius: float = DEFAULT_TARGET_RADIUS, max_steps_per_target: int = DEFAULT_MAX_STEPS) -> str:
+    """The text of a scenario file in open water: a walled 180 m x 360 m world, no obstacles, no
+    current, the vehicle at (90, 100) heading east (090), and the fixed targets `points` [[north,
+    east], ...] of `radius` m. The world of the HIL benchmark and of the two-process tests."""
+    return f"""format = {FORMAT}
+name = {json.dumps(name)}
+description = {json.dumps(description)}
+
+[world]
+north = 180.0
+east = 360.0
+walls = true
+
+[start]
+north = 90.0
+east = 100.0
+heading_deg = 90.0
+random = false
+
+[targets]
+radius = {float(radius)!r}
+points = {json.dumps([[float(n), float(e)] for n, e in points])}
+
+[episode]
+max_steps_per_target = {int(max_steps_per_target)}
+"""
 
 
 # ------------------------------------------------------------------------------ loading ---

@@ -10,37 +10,13 @@ from pathlib import Path
 from mapless.mavlink import link
 from mapless.mavlink.link import LocalOrigin, mavlink
 from mapless.mavlink.sitl import controller_command, plant_server_command, start_process, stop_process
+from mapless.plant.scenario import load_scenario, open_water_toml
 
-OPEN_WATER = """
-format = 1
-name = "{name}"
-description = "test: open water"
-
-[world]
-north = 180.0
-east = 360.0
-walls = true
-
-[start]
-north = 90.0
-east = 100.0
-heading_deg = 90.0
-random = false
-
-[targets]
-radius = 3.0
-points = {points}
-
-[episode]
-max_steps_per_target = 400
-"""
-
-
-def open_water(tmp_path, points, name="open-water"):
-    from mapless.plant.scenario import load_scenario
-
+def open_water(tmp_path, points, name="open-water", max_steps_per_target=400):
+    """The open-water scenario (plant/scenario.py) with the targets `points`, written to tmp_path."""
     p = tmp_path / f"{name}.toml"
-    p.write_text(OPEN_WATER.format(name=name, points=json.dumps(points)))
+    p.write_text(open_water_toml(name, points, description="test: open water",
+                                 max_steps_per_target=max_steps_per_target))
     return load_scenario(p)
 
 

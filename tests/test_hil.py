@@ -17,36 +17,12 @@ import pytest
 
 from mapless.hil.impair import LinkImpairment
 from mapless.hil.run import TIMING_COLUMNS, HilConfig, run_hil
+from mapless.plant.scenario import open_water_toml
 
 sys.path.insert(0, os.path.dirname(__file__))
 from test_controller_support import save, steer_model  # noqa: E402
 
 PERIOD = 0.5
-
-OPEN_WATER = """
-format = 1
-name = "{name}"
-description = "HIL test: open water, start heading east"
-
-[world]
-north = 180.0
-east = 360.0
-walls = true
-
-[start]
-north = 90.0
-east = 100.0
-heading_deg = 90.0
-random = false
-
-[targets]
-radius = {radius}
-points = {points}
-
-[episode]
-max_steps_per_target = {steps}
-"""
-
 
 @pytest.fixture(scope="module")
 def env(tmp_path_factory):
@@ -55,7 +31,8 @@ def env(tmp_path_factory):
 
     def scenario(name, points, radius=3.0, steps=300):
         p = d / f"{name}.toml"
-        p.write_text(OPEN_WATER.format(name=name, points=json.dumps(points), radius=radius, steps=steps))
+        p.write_text(open_water_toml(name, points, description="HIL test: open water, start heading east",
+                                     radius=radius, max_steps_per_target=steps))
         return str(p)
 
     return {"dir": d, "policy": policy, "scenario": scenario}

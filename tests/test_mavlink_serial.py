@@ -12,7 +12,7 @@ import tty
 import pytest
 
 from mapless.mavlink.sitl import controller_command, plant_server_command, start_process, stop_process
-from mapless.plant.scenario import load_scenario
+from mapless.plant.scenario import load_scenario, open_water_toml
 
 sys.path.insert(0, os.path.dirname(__file__))
 from test_controller_support import save, steer_model  # noqa: E402
@@ -59,24 +59,8 @@ class PtyCable:
 
 def test_sitl_over_a_serial_link(tmp_path):
     scn_file = tmp_path / "open.toml"
-    scn_file.write_text("""format = 1
-name = "open-serial"
-description = "test"
-[world]
-north = 180.0
-east = 360.0
-walls = true
-[start]
-north = 90.0
-east = 100.0
-heading_deg = 90.0
-random = false
-[targets]
-radius = 3.0
-points = [[90.0, 125.0]]
-[episode]
-max_steps_per_target = 200
-""")
+    scn_file.write_text(open_water_toml("open-serial", [[90.0, 125.0]], description="test",
+                                        max_steps_per_target=200))
     scn = load_scenario(scn_file)
     policy = save(steer_model(), tmp_path / "steer.onnx")
     cable = PtyCable()

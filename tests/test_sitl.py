@@ -17,40 +17,14 @@ from mapless.mavlink.sitl import controller_command, plant_server_command, run_s
 from mapless.plant.scenario import load_scenario
 
 sys.path.insert(0, os.path.dirname(__file__))
+from gcs_session import open_water  # noqa: E402
 from test_controller_support import save, steer_model  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
 SHIPPED = REPO / "controller" / "policies" / "default.onnx"
 
-OPEN_WATER = """
-format = 1
-name = "{name}"
-description = "test: open water"
-
-[world]
-north = 180.0
-east = 360.0
-walls = true
-
-[start]
-north = 90.0
-east = 100.0
-heading_deg = 90.0
-random = false
-
-[targets]
-radius = 3.0
-points = {points}
-
-[episode]
-max_steps_per_target = 300
-"""
-
-
-def _scenario(tmp_path, points, name="open-water"):
-    p = tmp_path / f"{name}.toml"
-    p.write_text(OPEN_WATER.format(name=name, points=json.dumps(points)))
-    return load_scenario(p)
+def _scenario(tmp_path, points):
+    return open_water(tmp_path, points, max_steps_per_target=300)
 
 
 @pytest.fixture
