@@ -21,7 +21,7 @@ from mapless.cli import build_parser, main
 from mapless.controller.policy import DEFAULT_POLICY, load_policy, probe_situations
 
 sys.path.insert(0, os.path.dirname(__file__))
-from test_controller_support import save, steer_model  # noqa: E402
+from controller_support import save, steer_model  # noqa: E402
 
 CONNECT = ["--connect", "udpin:127.0.0.1:9"]
 

@@ -19,7 +19,7 @@ from mapless.controller.policy import PolicyError, load_policy
 from mapless.errors import UserError
 
 sys.path.insert(0, os.path.dirname(__file__))
-from test_controller_support import constant_model, recurrent_model, save, steer_model  # noqa: E402
+from controller_support import constant_model, recurrent_model, save, steer_model  # noqa: E402
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 

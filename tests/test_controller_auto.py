@@ -15,7 +15,7 @@ from mapless.mavlink.link import mavlink
 
 sys.path.insert(0, os.path.dirname(__file__))
 from gcs_session import Session, open_water  # noqa: E402
-from test_controller_support import save, steer_model  # noqa: E402
+from controller_support import save, steer_model  # noqa: E402
 
 M = mavlink
 VEHICLE = (1, 1)

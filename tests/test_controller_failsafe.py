@@ -15,7 +15,7 @@ from mapless.mavlink import link
 from mapless.mavlink.link import mavlink
 
 sys.path.insert(0, os.path.dirname(__file__))
-from test_controller_support import save, steer_model  # noqa: E402
+from controller_support import save, steer_model  # noqa: E402
 
 
 class ScriptedVehicle:
@@ -116,7 +116,7 @@ def test_nan_out_of_range_and_stale_data_zero_the_thrust_and_recover(tmp_path):
 
 
 def test_recurrent_state_resets_at_mission_start_and_after_a_failsafe(tmp_path):
-    from test_controller_support import recurrent_model
+    from controller_support import recurrent_model
 
     policy = save(recurrent_model(), tmp_path / "rnn.onnx")  # surge = 0.1 x ticks since the last reset
     mission = tmp_path / "m.json"

@@ -18,7 +18,7 @@ from mapless.mavlink.link import mavlink
 from mapless.mavlink.sitl import controller_command, plant_server_command, start_process, stop_process
 
 sys.path.insert(0, os.path.dirname(__file__))
-from test_controller_support import save, steer_model  # noqa: E402
+from controller_support import save, steer_model  # noqa: E402
 from test_sitl import _scenario, _wait_for_line  # noqa: E402
 
 M = mavlink

@@ -19,7 +19,7 @@ from mapless.mavlink.link import LocalOrigin, mavlink
 
 sys.path.insert(0, os.path.dirname(__file__))
 from gcs_session import Session, geo, open_water  # noqa: E402
-from test_controller_support import save, steer_model  # noqa: E402
+from controller_support import save, steer_model  # noqa: E402
 
 M = mavlink
 HOME = Home(*LocalOrigin().to_global(90.0, 100.0), north=90.0, east=100.0)

@@ -20,7 +20,7 @@ from mapless.hil.run import TIMING_COLUMNS, HilConfig, run_hil
 from mapless.plant.scenario import open_water_toml
 
 sys.path.insert(0, os.path.dirname(__file__))
-from test_controller_support import save, steer_model  # noqa: E402
+from controller_support import save, steer_model  # noqa: E402
 
 PERIOD = 0.5
 

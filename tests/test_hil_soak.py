@@ -5,7 +5,7 @@ import sys
 from mapless.hil.soak import run_soak
 
 sys.path.insert(0, os.path.dirname(__file__))
-from test_controller_support import save, steer_model  # noqa: E402
+from controller_support import save, steer_model  # noqa: E402
 
 
 def test_one_simulated_hour_in_lockstep_without_growth(tmp_path):

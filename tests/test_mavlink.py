@@ -315,7 +315,7 @@ def test_controller_holds_zero_thrust_when_the_vehicle_leaves_its_mode(tmp_path)
     from mapless.controller.runtime import Controller, ControllerConfig
 
     _sys.path.insert(0, str(__import__("pathlib").Path(__file__).parent))
-    from test_controller_support import save, steer_model
+    from controller_support import save, steer_model
 
     policy = save(steer_model(), tmp_path / "steer.onnx")
     mission = tmp_path / "m.json"

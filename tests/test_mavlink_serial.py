@@ -15,7 +15,7 @@ from mapless.mavlink.sitl import controller_command, plant_server_command, start
 from mapless.plant.scenario import load_scenario, open_water_toml
 
 sys.path.insert(0, os.path.dirname(__file__))
-from test_controller_support import save, steer_model  # noqa: E402
+from controller_support import save, steer_model  # noqa: E402
 
 pytestmark = pytest.mark.skipif(not hasattr(os, "openpty"), reason="needs pseudo-terminals")
 

@@ -21,7 +21,7 @@ from mapless.mavlink.link import mavlink
 from mapless.mavlink.sitl import run_sitl
 
 sys.path.insert(0, os.path.dirname(__file__))
-from test_controller_support import save, steer_model  # noqa: E402
+from controller_support import save, steer_model  # noqa: E402
 from test_sitl import _scenario  # noqa: E402
 
 MAVPROXY = shutil.which("mavproxy.py", path=os.path.dirname(sys.executable)) or shutil.which("mavproxy.py")

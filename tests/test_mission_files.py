@@ -183,7 +183,7 @@ def test_controller_flies_a_qgc_plan_placed_at_the_vehicles_home(tmp_path):
 
     sys.path.insert(0, os.path.dirname(__file__))
     from gcs_session import Session, geo, open_water
-    from test_controller_support import save, steer_model
+    from controller_support import save, steer_model
 
     pts = [(95.0, 125.0), (105.0, 145.0)]
     plan = tmp_path / "survey.plan"

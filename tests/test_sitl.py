@@ -18,7 +18,7 @@ from mapless.plant.scenario import load_scenario
 
 sys.path.insert(0, os.path.dirname(__file__))
 from gcs_session import open_water  # noqa: E402
-from test_controller_support import save, steer_model  # noqa: E402
+from controller_support import save, steer_model  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
 SHIPPED = REPO / "controller" / "policies" / "default.onnx"
