@@ -22,7 +22,8 @@ import tempfile
 import time
 from pathlib import Path
 
-log = logging.getLogger(__name__)
+# named, not __name__: run as `python -m`, __name__ is "__main__", outside the project's log (mapless/logs.py)
+log = logging.getLogger("mapless.hil.soak")
 
 _SQUARE = [[150.0, 150.0], [150.0, 250.0], [250.0, 250.0], [250.0, 150.0]]
 SOAK_SCENARIO = """
