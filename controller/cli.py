@@ -59,7 +59,7 @@ def add_controller_arguments(p) -> None:
     p.add_argument("--start", default="mission", choices=["mission", "command"],
                    help="mission: fly the mission as soon as there is one (default); command: hold, disarmed, "
                         "until a ground station sends AUTO, MISSION_START or a GUIDED target")
-    p.add_argument("--override-timeout", type=float, default=3.0, metavar="S",
+    p.add_argument("--override-timeout", type=positive_float, default=3.0, metavar="S",
                    help="a pilot override (RC_CHANNELS_OVERRIDE) hands back after this long without pilot input "
                         "(default 3, ArduPilot's RC_OVERRIDE_TIME)")
     p.add_argument("--sonar-id-base", type=_sonar_id_base, default=1, metavar="N",
