@@ -2,7 +2,7 @@
 
     mapless bench navigation [--episodes-per-family 1] [--families piers,mixed,...] [--json OUT.json]
 
-One episode per development world (seeds 700000+, the suite's `mapless eval` episodes), flown
+One episode per world of the development suite (the same episodes as `mapless eval --suite development`), flown
 by the shipped policy through a one-vehicle stack (the onboard case), once with each search:
 D* Lite with its per-tick bound (the default), D* Lite unbounded, and the compiled Dijkstra of
 planner.GoalDijkstra. Per tick, look() + command(): the wall time and this thread's CPU time
