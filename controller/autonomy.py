@@ -36,7 +36,9 @@ sees the true ranges and the target, and its action is applied as it is.
 A second navigation backend plugs in through ``navigators=``: any object per vehicle with
 ``look(sonar, north, east, psi, target) -> (goal, ranges)``, ``command(action, north, east, psi,
 u)``, ``guard(...)`` with the same arguments, ``reset()`` and a writable ``fence``
-(controller.routing.RoutePlanner is the reference).
+(controller.routing.RoutePlanner is the reference). :func:`build_autonomy` is the one place that
+chooses and builds the backend (``navigation``: "routing" or "stack", controller/navigation/),
+for the onboard controller and the evaluation runner alike.
 """
 from __future__ import annotations
 
@@ -159,3 +161,24 @@ class Autonomy:
             if i is not None:
                 out[j] = self.command_one(out[j], north[j], east[j], psi[j], u[j], i)
         return out
+
+
+NAVIGATION_LAYERS = ("routing", "stack")  # controller/routing.py, controller/navigation/
+
+
+def build_autonomy(overrides: dict | None, vehicles: int = 1, fence: Fence | None = None,
+                   navigation: str = "routing", current: tuple[float, float] = (0.0, 0.0)) -> Autonomy:
+    """The tick of `vehicles` vehicles through the navigation layer `navigation` with its
+    parameters' `overrides` (None: no layer, the policy straight at the target; {}: the
+    defaults). "stack" gives each vehicle a NavigationBackend whose safety filter assumes the
+    water current `current` (north, east m/s). Bad overrides: ValueError naming them."""
+    if navigation not in NAVIGATION_LAYERS:
+        raise ValueError(f"navigation layer {navigation!r}: expected one of {', '.join(NAVIGATION_LAYERS)}")
+    if navigation == "routing" or overrides is None:
+        return Autonomy(AutonomySettings.from_overrides(overrides), vehicles, fence=fence)
+    from mapless.controller.navigation.config import config_from
+    from mapless.controller.navigation.stack import NavigationBackend
+
+    cfg = config_from(overrides)
+    return Autonomy(AutonomySettings(), vehicles, fence=fence,
+                    navigators=[NavigationBackend(cfg, fence=fence, current=current) for _ in range(vehicles)])

@@ -72,6 +72,10 @@ def add_controller_arguments(p) -> None:
     p.add_argument("--route-set", metavar="NAME=VALUE", action="append", default=[],
                    help="one of the route planner's parameters (RouteConfig in controller/routing.py, docs/routing.md), "
                         "e.g. shore_run_m=20 in a harbour whose piers stand on the shore; repeatable")
+    p.add_argument("--nav", choices=("routing", "stack"), default="routing",
+                   help="the navigation layer: routing (controller/routing.py, the default) or stack "
+                        "(controller/navigation/: occupancy grid, costmap, D* Lite, behaviours; docs/navigation.md), "
+                        "whose state goes out as NAMED_VALUE_INT NAV_STATE and its transitions as STATUSTEXT")
     p.add_argument("--quiet", action="store_true")
 
 
@@ -86,8 +90,11 @@ def config_from_args(args):
     mode = "GUIDED" if args.command_kind == "guided" else (args.mode or "MANUAL")
     if args.route_set and args.no_route:
         raise UserError(f"--route-set {args.route_set[0]}: not with --no-route")
+    if args.nav == "stack" and (args.no_route or args.route_set):
+        flag = "--no-route" if args.no_route else f"--route-set {args.route_set[0]}"
+        raise UserError(f"{flag}: not with --nav stack (the route planner's options; the stack is the navigation layer)")
     route_set = {}
-    if not args.no_route:
+    if not args.no_route and args.nav == "routing":
         from mapless.controller.routing import parse_settings  # scipy: loaded only with the route planner
 
         try:
@@ -114,7 +121,7 @@ def config_from_args(args):
         abort_on_collision=not args.no_collision_abort, json_out=args.json_out, quiet=args.quiet,
         sonar_id_base=args.sonar_id_base, request_streams=not args.no_stream_requests, timing_csv=args.timing_csv,
         mode=mode, command=args.command_kind, start=args.start, override_timeout=args.override_timeout,
-        route=not args.no_route, route_set=route_set)
+        route=not args.no_route, route_set=route_set, navigation=args.nav)
 
 
 def _run(args) -> int:

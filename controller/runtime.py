@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mapless.controller.autonomy import Autonomy, AutonomySettings
+from mapless.controller.autonomy import build_autonomy
 from mapless.controller.contract import CONTROL_PERIOD_S, N_SONARS, observation_problems
 from mapless.controller.failsafe import Failsafe, FailsafeConfig, VehicleFailsafe, check_ages, ins_problems
 from mapless.controller.filter import NavFilter, NavFilterConfig, ins_measurement
@@ -79,6 +79,7 @@ class ControllerConfig:
     status_period: float = 1.0  # wall seconds between status messages to the ground station
     route: bool = True  # fly through the route planner (controller/routing.py): a way out of dead ends
     route_set: dict = field(default_factory=dict)  # ... with these of its parameters changed (RouteConfig)
+    navigation: str = "routing"  # the navigation layer: "routing" (controller/routing.py) or "stack" (controller/navigation/)
     command: str = "manual"  # "manual": MANUAL_CONTROL; "guided": velocity setpoints in GUIDED (controller/guided.py)
     start: str = "mission"  # "mission": fly a mission as soon as there is one; "command": wait for AUTO, MISSION_START or a GUIDED target
     override_timeout: float = 3.0  # s without pilot input before a pilot override hands back (ArduPilot's RC_OVERRIDE_TIME)
@@ -156,11 +157,20 @@ class Controller:
         if cfg.max_steps_per_target and not self.mission.max_steps_per_target:
             self.mission.max_steps_per_target = cfg.max_steps_per_target
         self.filter = NavFilter(cfg.filter)
-        # the decision tick around the policy (controller/autonomy.py); its one vehicle's route
-        # planner is self.router (None: flown straight at the target)
-        self.autonomy = Autonomy(AutonomySettings.from_overrides(cfg.route_set if cfg.route else None),
-                                 fence=self.mission.fence)
-        self.router = self.autonomy.navigators[0] if self.autonomy.routed else None
+        # the decision tick around the policy (controller/autonomy.py), built as `mapless eval`
+        # builds it; its one vehicle's route planner is self.router, or its navigation stack
+        # self.nav_stack (both None: flown straight at the target). The controller has no estimate
+        # of the water current: the stack's safety filter assumes still water.
+        try:
+            self.autonomy = build_autonomy(cfg.route_set if cfg.route else None, fence=self.mission.fence,
+                                           navigation=cfg.navigation)
+        except ValueError as e:
+            raise UserError(f"--nav {cfg.navigation}: {e}") from None
+        navigator = self.autonomy.navigators[0] if self.autonomy.routed else None
+        stacked = cfg.route and cfg.navigation == "stack"
+        self.router = None if stacked else navigator
+        self.nav_stack = navigator if stacked else None
+        self._nav_reported = 0  # the stack's transitions already sent as STATUSTEXT
         self.failsafe = Failsafe(FailsafeConfig(cfg.sensor_timeout, cfg.link_timeout))
         self.vehicle_fs = VehicleFailsafe(cfg.sysid)  # the vehicle's own failsafes: it ignores us
         self.v = VehicleState()
@@ -344,6 +354,7 @@ class Controller:
         s = self.loop_stats
         recs = s.records[-20:]
         ms = int(self.clock_since_start() * 1000) & 0xFFFFFFFF
+        nav = self.router if self.router is not None else self.nav_stack
         values = {
             "loop_hz": ((len(recs) - 1) / (recs[-1].t - recs[0].t)) if len(recs) > 1 and recs[-1].t > recs[0].t else 0.0,
             "overruns": float(s.overruns),
@@ -354,16 +365,19 @@ class Controller:
             "failsafe": float(len(self.failsafe.active)),
             "task": float(self.station.mode_number),  # ArduSub's numbers: 3 AUTO, 4 GUIDED, 19 the pilot's / holding
             # 0: flying at the target, 1: at a route's subgoal, 2: the tracker flies the route; -1: no planner
-            "route": (2.0 if self.router.tracking else float(self.router.using_route)) if self.router is not None else -1.0,
+            "route": (2.0 if nav.tracking else float(nav.using_route)) if nav is not None else -1.0,
         }
         for name, value in values.items():
             self.gcs.mav.named_value_float_send(ms, name.encode(), value if math.isfinite(value) else -1.0)
+        if self.nav_stack is not None:
+            self.gcs.mav.named_value_int_send(ms, b"NAV_STATE", int(self.nav_stack.state))
 
     def _forget(self) -> None:
         """Mission start or a failsafe: the recurrent policy's state and the route planner's
         obstacle memory start afresh."""
         self.policy.reset_state()
         self.autonomy.start(fence=self.mission.fence)
+        self._nav_reported = 0  # a fresh behaviour log
 
     def _target_distance(self) -> float:
         if not self.filter.initialised or not self.mission.active:
@@ -583,6 +597,10 @@ class Controller:
         with self.batch:
             if self.cfg.lockstep and self.v.frame_ms is not None:
                 self.conn.mav.named_value_int_send(self.v.frame_ms & 0xFFFFFFFF, b"lockstep", int(self.v.frame_ms))
+            if self.nav_stack is not None:
+                # the behaviour's state (NavState's value) with each command, in the tlog beside it
+                ms = int(self.clock_since_start() * 1000) & 0xFFFFFFFF
+                self.conn.mav.named_value_int_send(ms, b"NAV_STATE", int(self.nav_stack.state))
             if self.setpoints is not None:
                 self.setpoints.send(surge, yaw, int(self.clock_since_start() * 1000), time.monotonic())
             else:
@@ -665,6 +683,7 @@ class Controller:
             if self.router is not None and self.router.tracks > tracks:
                 secs = self.router.cfg.track_after_ticks * CONTROL_PERIOD_S
                 self.log(f"route: no progress in {secs:.0f} s, the tracker flies", status=True)
+            self._report_transitions()
             problems = observation_problems(obs)
             if problems:
                 reasons["observation"] = "bad observation: " + "; ".join(problems[:3])
@@ -693,6 +712,15 @@ class Controller:
         self._failsafe_events(events)
         work = time.perf_counter() - t_work0
         self.loop_stats.add(TickRecord(k, now, lateness, sensor_age, filter_s, infer_s, send_s, work))
+
+    def _report_transitions(self) -> None:
+        """Each new transition of the navigation stack's behaviour: one STATUSTEXT."""
+        if self.nav_stack is None:
+            return
+        log = self.nav_stack.transitions
+        for t in log[self._nav_reported:]:
+            self.log(t.statustext(), status=True)
+        self._nav_reported = len(log)
 
     def _sonar_phase(self, wait: float = 1.0, margin: float = 0.08) -> float:
         """Start of the loop's clock: just after a sonar frame arrives, so each tick finds the
@@ -896,6 +924,8 @@ class Controller:
                        "unsticks": self.router.unsticks, "tracks": self.router.tracks,
                        "tracked_ticks": self.router.tracked_ticks}
                       if self.router is not None else None),
+            # the stack's last state, ticks per state and transitions (None: not flown through it)
+            "navigation": self.nav_stack.summary() if self.nav_stack is not None else None,
             "command": self.cfg.command,
             "setpoints_sent": self.setpoints.sent if self.setpoints is not None else None,
             "ground_station": self.station.summary(),

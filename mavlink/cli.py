@@ -48,7 +48,8 @@ def _sitl(args) -> int:
 
     scenario = load_scenario(args.scenario)
     summary = run_sitl(scenario, args.policy, realtime=args.realtime, gcs=args.gcs, json_out=args.json_out,
-                       out_dir=args.out, signing_key=args.signing_key, ins_noise=args.ins_noise)
+                       out_dir=args.out, signing_key=args.signing_key, ins_noise=args.ins_noise,
+                       controller_extra=["--nav", args.nav])
     if summary.get("stopped_by"):
         import signal
 
@@ -96,4 +97,6 @@ def register(sub) -> None:
     s.add_argument("--out", default="out/sitl", help="directory for the .tlog, the PNG and the logs")
     s.add_argument("--signing-key", metavar="FILE", help="sign the link on both ends")
     s.add_argument("--ins-noise", action="store_true", help="noisy INS (0.5 m, 0.01 rad, 0.05 m/s, 0.005 rad/s)")
+    s.add_argument("--nav", choices=("routing", "stack"), default="routing",
+                   help="the controller's navigation layer (`mapless controller --nav`): routing (default) or stack")
     s.set_defaults(func=_sitl)

@@ -31,7 +31,7 @@ from typing import Callable
 import numpy as np
 
 from mapless.controller import contract
-from mapless.controller.autonomy import Autonomy, AutonomySettings
+from mapless.controller.autonomy import build_autonomy
 from mapless.controller.mission import scenario_fence
 from mapless.evaluation.metrics import EpisodeResult, summarize
 
@@ -191,15 +191,9 @@ def run_block(spec: EvalSpec, setups: list[Setup], progress: Callable[[int], Non
     results: list[EpisodeResult] = []
     max_steps = int(scn.max_steps_per_target)
     stack = spec.route is not None and spec.navigation == "stack"  # controller/navigation/ instead of routing.py
-    settings = AutonomySettings.from_overrides(None if stack else spec.route)
-    navigators = None
-    if stack:
-        from mapless.controller.navigation.config import config_from as nav_config
-        from mapless.controller.navigation.stack import NavigationBackend
-
-        navigators = [NavigationBackend(nav_config(spec.route), fence=scenario_fence(scn),
-                                        current=(scn.current_north, scn.current_east)) for _ in range(lanes)]
-    autonomy = Autonomy(settings, lanes, fence=scenario_fence(scn), navigators=navigators)
+    autonomy = build_autonomy(spec.route, lanes, fence=scenario_fence(scn), navigation=spec.navigation,
+                              current=(scn.current_north, scn.current_east))
+    settings = autonomy.settings
     tracker = settings.route is not None and settings.route.track_after_ticks > 0  # count the steps it flies
 
     def start(idx: list[int]) -> None:
