@@ -32,6 +32,10 @@ from pathlib import Path
 
 import numpy as np
 
+# the tests' stand-in policies: the one tiny GRU writer
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from controller_support import write_tiny_gru  # noqa: E402
+
 SCENARIOS = ("training", "single-target", "multi-target")
 CURRENTS = (None, "-0.25,0")
 
@@ -104,50 +108,12 @@ def env_lines(steps: int) -> list[str]:
     return lines
 
 
-def write_gru(path: Path, hidden: int = 8, seed: int = 0) -> None:
-    """A small GRU policy with the contract's names and metadata (torch, onnx: the train extra)."""
-    import warnings
-
-    import onnx
-    import torch
-
-    from mapless.controller import contract
-
-    class TinyGRU(torch.nn.Module):
-        def __init__(self):
-            super().__init__()
-            torch.manual_seed(seed)
-            self.cell = torch.nn.GRUCell(contract.OBS_DIM, hidden)
-            self.head = torch.nn.Linear(hidden, 2)
-            scale = torch.ones(contract.OBS_DIM)
-            scale[:10], scale[10:12] = 1 / 20.0, 1 / 50.0
-            self.register_buffer("scale", scale)
-
-        def forward(self, observation, h_in):
-            h = self.cell(observation * self.scale, h_in)
-            a = torch.tanh(self.head(3.0 * h))
-            return torch.stack([0.4 + 0.6 * a[:, 0], a[:, 1]], dim=1), h
-
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with torch.no_grad(), warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        torch.onnx.export(TinyGRU().eval(), (torch.zeros(1, contract.OBS_DIM), torch.zeros(1, hidden)), str(path),
-                          input_names=["observation", "h_in"], output_names=["action", "h_out"],
-                          dynamic_axes={k: {0: "batch"} for k in ("observation", "h_in", "action", "h_out")},
-                          opset_version=17, dynamo=False)
-    model = onnx.load(str(path))
-    for k, v in contract.ONNX_METADATA.items():
-        e = model.metadata_props.add()
-        e.key, e.value = k, v
-    onnx.save(model, str(path))
-
-
 def gru_lines(gru: Path, episodes: int, steps: int, work: Path) -> list[str]:
     """The recurrent policy in `mapless eval` (one state per lane) and in the training
     environment through the training side's ONNX runner (one state per vehicle, zeroed at
     each episode's start)."""
     if not gru.is_file():
-        write_gru(gru)
+        write_tiny_gru(gru)
     lines = []
     for route in (False, True):
         doc = _mapless(["--scenario", "training", "--policy", str(gru), "--episodes", str(episodes), "--record",

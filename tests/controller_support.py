@@ -4,6 +4,8 @@ No tests here: helpers that test_controller*.py, test_mavlink*.py and test_sitl*
 """
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from mapless.controller.contract import (ACTION_HIGH, ACTION_LOW, ONNX_INPUT_NAME, ONNX_METADATA,
@@ -91,3 +93,48 @@ def recurrent_model(state_shape=(1, "batch", 4), in_name="h_in", out_name="h_out
         p.key, p.value = k, v
     onnx.checker.check_model(model)
     return model
+
+
+def write_tiny_gru(path, hidden: int = 8, seed: int = 0):
+    """A tiny recurrent policy as a training export would write it: GRU cell + linear head,
+    inputs observation [B, 15] and h_in [B, H], outputs action [B, 2] (inside the contract's
+    ranges) and h_out [B, H], dynamic batch, the contract's metadata."""
+    import warnings
+
+    import onnx
+    import torch
+
+    from mapless.controller import contract
+
+    nn = torch.nn
+
+    class TinyGRU(nn.Module):
+        def __init__(self):
+            super().__init__()
+            torch.manual_seed(seed)
+            self.cell = nn.GRUCell(contract.OBS_DIM, hidden)
+            self.head = nn.Linear(hidden, 2)
+            scale = torch.ones(contract.OBS_DIM)
+            scale[:10] = 1 / 20.0
+            scale[10:12] = 1 / 50.0
+            self.register_buffer("scale", scale)
+
+        def forward(self, observation, h_in):
+            h = self.cell(observation * self.scale, h_in)
+            a = torch.tanh(self.head(3.0 * h))
+            return torch.stack([0.4 + 0.6 * a[:, 0], a[:, 1]], dim=1), h
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        torch.onnx.export(TinyGRU().eval(), (torch.zeros(1, contract.OBS_DIM), torch.zeros(1, hidden)), str(path),
+                          input_names=["observation", "h_in"], output_names=["action", "h_out"],
+                          dynamic_axes={k: {0: "batch"} for k in ("observation", "h_in", "action", "h_out")},
+                          opset_version=17, dynamo=False)
+    model = onnx.load(str(path))
+    for k, v in contract.ONNX_METADATA.items():
+        e = model.metadata_props.add()
+        e.key, e.value = k, v
+    onnx.save(model, str(path))
+    return path

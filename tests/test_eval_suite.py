@@ -2,7 +2,8 @@
 refusals of bad arguments, the report's section, and recurrent policies in batched rollouts
 (each vehicle carries its own hidden state, zeroed at its episode start)."""
 import json
-import warnings
+import os
+import sys
 
 import numpy as np
 import pytest
@@ -12,46 +13,17 @@ from mapless.errors import UserError
 from mapless.evaluation import suite as S
 from mapless.worlds import HELD_OUT_SEEDS, family_names
 
+sys.path.insert(0, os.path.dirname(__file__))
+from controller_support import write_tiny_gru  # noqa: E402
+
 H = 8  # hidden size of the test GRU
 
 
 # ------------------------------------------------------------------------ a GRU policy ---
 def _write_gru(path, hidden=H, seed=0):
-    """A tiny recurrent policy as a training export would write it: GRU cell + linear head,
-    inputs observation [B, 15] and h_in [B, H], outputs action [B, 2] (inside the contract's
-    ranges) and h_out [B, H], dynamic batch, the contract's metadata."""
-    torch = pytest.importorskip("torch")
-    onnx = pytest.importorskip("onnx")
-    nn = torch.nn
-
-    class TinyGRU(nn.Module):
-        def __init__(self):
-            super().__init__()
-            torch.manual_seed(seed)
-            self.cell = nn.GRUCell(contract.OBS_DIM, hidden)
-            self.head = nn.Linear(hidden, 2)
-            scale = torch.ones(contract.OBS_DIM)
-            scale[:10] = 1 / 20.0
-            scale[10:12] = 1 / 50.0
-            self.register_buffer("scale", scale)
-
-        def forward(self, observation, h_in):
-            h = self.cell(observation * self.scale, h_in)
-            a = torch.tanh(self.head(3.0 * h))
-            return torch.stack([0.4 + 0.6 * a[:, 0], a[:, 1]], dim=1), h
-
-    with torch.no_grad(), warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        torch.onnx.export(TinyGRU().eval(), (torch.zeros(1, contract.OBS_DIM), torch.zeros(1, hidden)), str(path),
-                          input_names=["observation", "h_in"], output_names=["action", "h_out"],
-                          dynamic_axes={k: {0: "batch"} for k in ("observation", "h_in", "action", "h_out")},
-                          opset_version=17, dynamo=False)
-    model = onnx.load(str(path))
-    for k, v in contract.ONNX_METADATA.items():
-        e = model.metadata_props.add()
-        e.key, e.value = k, v
-    onnx.save(model, str(path))
-    return path
+    pytest.importorskip("torch")
+    pytest.importorskip("onnx")
+    return write_tiny_gru(path, hidden=hidden, seed=seed)
 
 
 @pytest.fixture(scope="module")
