@@ -283,8 +283,10 @@ def test_an_uplink_only_outage_is_seen_as_the_vehicle_in_failsafe_within_1_5_s(t
     def during(gcs, relay, wall_of):
         assert time.monotonic() < relay.t0 + start, "armed too late for the outage"
 
-    c, plant_log, relay, wall_of = _fly_with_impaired_link(tmp_path, f"up.outage={start}:{length}", 10.0,
-                                                           during=during)
+    # flying time counts from the arm, which may come well before `start` on a fast machine: fly
+    # until the outage, the vehicle's restore and its report are all past, whenever the arm came
+    c, plant_log, relay, wall_of = _fly_with_impaired_link(tmp_path, f"up.outage={start}:{length}",
+                                                           start + length + 4.0, during=during)
     assert "pilot input failsafe" in plant_log and "pilot input restored" in plant_log
     assert relay.counters()["up"]["dropped_outage"] >= 4 and relay.counters()["down"]["dropped_outage"] == 0
     vehicle_fs_wall = relay.t0 + start + 1.5 + wall_of  # the vehicle's pilot-input failsafe
