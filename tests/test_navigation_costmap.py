@@ -1,12 +1,14 @@
 """controller/navigation/costmap.py: each layer, and the incremental map equal to the full one."""
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 
 from mapless.controller.navigation.config import CostmapConfig
 from mapless.controller.navigation.costmap import (
-    LETHAL, Costmaps, cost_map, fence_layer, inflation_layer, obstacle_layer, reach_m, unknown_layer)
+    LETHAL, Costmaps, cost_map, fence_layer, inflation_layer, obstacle_layer, reach_m, unknown_layer, wall_distance)
 from mapless.controller.navigation.grid import OccupancyGrids
 
 
@@ -74,3 +76,41 @@ def test_incremental_costmap_equals_the_full_map():
             full = cost_map(grids.logodds[lane], grids.seen[lane], maps.fence[lane], maps.cfg, 2.0)
             assert np.array_equal(maps.cost[lane], full)
         assert any(len(c) for c in changed)
+
+
+def test_the_bounded_distance_transform_equals_scipys_edt_within_its_radius():
+    ndimage = pytest.importorskip("scipy.ndimage")  # the reference: in the dev install, not onboard
+    rng = np.random.default_rng(22)
+    for _ in range(200):
+        h, w = (int(x) for x in rng.integers(1, 50, 2))
+        walls = rng.random((h, w)) < rng.choice([0.002, 0.02, 0.1, 0.4])
+        radius = float(rng.uniform(0.5, 12.0))
+        d = wall_distance(walls, radius)
+        if not walls.any():
+            assert np.isinf(d).all()
+            continue
+        ref = ndimage.distance_transform_edt(~walls)
+        near = ref <= radius
+        assert np.array_equal(d[near], ref[near])  # the same floats, not merely close
+        assert np.isinf(d[~near]).all()
+
+
+def test_the_inflation_equals_the_one_of_scipys_edt():
+    ndimage = pytest.importorskip("scipy.ndimage")
+    cfg = CostmapConfig()
+    walls = np.random.default_rng(5).random((40, 60)) < 0.03
+    d = ndimage.distance_transform_edt(~walls) * 2.0
+    expected = cfg.wall_cost * np.exp(-(d - cfg.vehicle_radius_m) / cfg.decay_m)
+    expected[d > reach_m(cfg)] = 0.0
+    expected[d < cfg.vehicle_radius_m + 1.0] = LETHAL
+    assert np.array_equal(inflation_layer(walls, cfg, 2.0), expected)
+
+
+def test_the_costmap_runs_without_scipy():
+    code = ("import sys; sys.modules['scipy'] = None; "  # an import of scipy now fails
+            "import numpy as np; from mapless.controller.navigation.costmap import cost_map; "
+            "from mapless.controller.navigation.config import CostmapConfig; "
+            "lo = np.zeros((8, 8)); lo[4, 4] = 1.0; "
+            "print(cost_map(lo, np.ones((8, 8), bool), np.zeros((8, 8), bool), CostmapConfig(), 2.0)[4, 4])")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "inf"

@@ -25,7 +25,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.ndimage import distance_transform_edt
 
 from mapless.controller.navigation.config import CostmapConfig
 
@@ -57,15 +56,41 @@ def reach_m(cfg: CostmapConfig) -> float:
     return cfg.vehicle_radius_m + cfg.decay_m * math.log(cfg.wall_cost / CUTOFF_COST)
 
 
+def wall_distance(walls, radius_cells: float) -> np.ndarray:
+    """Per cell, the Euclidean distance (in cells) to the centre of the nearest True cell of
+    `walls`, exact where it is at most radius_cells and inf beyond: scipy's
+    distance_transform_edt of ~walls, bounded to the disc the inflation reaches (numpy only:
+    the onboard install has no scipy). Separable, as the exact EDTs are (Felzenszwalb &
+    Huttenlocher 2012): g, the distance to the nearest wall in the cell's own column, then
+    d^2 = min over column offsets dj of dj^2 + g^2 at that column; a nearest wall within the
+    radius lies within it in both offsets, so both minima may stop at the radius."""
+    walls = np.asarray(walls, dtype=bool)
+    h, w = walls.shape
+    r = int(math.floor(radius_cells))
+    padded = np.zeros((h + 2 * r, w), dtype=bool)
+    padded[r : r + h] = walls
+    g2 = np.full((h, w), np.inf)  # squared distance to the nearest wall in the same column
+    for di in range(r, -1, -1):  # farthest first: nearer offsets overwrite
+        g2[padded[r - di : r - di + h] | padded[r + di : r + di + h]] = float(di * di)
+    padded = np.full((h, w + 2 * r), np.inf)
+    padded[:, r : r + w] = g2
+    d2 = g2.copy()
+    for dj in range(1, r + 1):
+        np.minimum(d2, np.minimum(padded[:, r - dj : r - dj + w], padded[:, r + dj : r + dj + w]) + float(dj * dj), out=d2)
+    d2[d2 > radius_cells * radius_cells] = np.inf
+    return np.sqrt(d2)
+
+
 def inflation_layer(walls, cfg: CostmapConfig, cell_m: float) -> np.ndarray:
     """Per cell: LETHAL within r + c/2 of a wall cell (obstacle or fence), else the decaying cost."""
     walls = np.asarray(walls, dtype=bool)
     if not walls.any():
         return np.zeros(walls.shape)
-    d = distance_transform_edt(~walls) * cell_m
+    lethal_m = cfg.vehicle_radius_m + cell_m / 2.0
+    d = wall_distance(walls, max(reach_m(cfg), lethal_m) / cell_m) * cell_m
     cost = cfg.wall_cost * np.exp(-(d - cfg.vehicle_radius_m) / cfg.decay_m)
     cost[d > reach_m(cfg)] = 0.0
-    cost[d < cfg.vehicle_radius_m + cell_m / 2.0] = LETHAL
+    cost[d < lethal_m] = LETHAL
     return cost
 
 
