@@ -270,6 +270,11 @@ def test_report_with_one_policy_and_a_curve(tmp_path, capsys):
                  "1202.42", "Map-aware optimum", "our own layouts", "Model 2: no policy", "Model 1: no training curve",
                  "Shipped default policy |", "card: controller/policies/default.md"):
         assert text in md, text
+    # the speed columns (issue 23): every table row has them, the optimum's own row scores 1 and 0.5
+    header = next(line for line in md.splitlines() if line.startswith("| Controller | Distance"))
+    assert "| Time / optimum | BARN score |" in header
+    assert all(line.count("|") == header.count("|") for line in md.splitlines() if line.startswith("| Model 3 |") and "[" in line)
+    assert "| 1.000 | 1.000 | 0.500 |" in md
     assert (out / "fig8_training_curves.png").is_file() and not (out / "fig7_training_curves.png").exists()
     assert (out / "fig10_multi-target_current.png").is_file() and (out / "fig9_single-target.png").is_file()
     rc, _, err = _cli(["report", "--out", str(out), "--policies", str(tmp_path / "none"), "--no-progress"], capsys)

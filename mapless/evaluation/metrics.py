@@ -11,7 +11,13 @@ Definitions (docs/evaluation.md):
   step (0.5 s); time is control steps x 0.5 s; both are averaged over *successful* episodes
   (as the paper's tables: "the distance that the AUV travels when it reaches all the targets");
 * the clearance is the hull's distance to the nearest obstacle or wall, its minimum over the
-  episode from the plant (checked every internal step, 0.02 s).
+  episode from the plant (checked every internal step, 0.02 s);
+* speed, as the BARN challenge scores it (Perille et al. 2020, "Benchmarking Metric Ground
+  Navigation"; Xiao et al. 2022, "Autonomous Ground Navigation in Highly Constrained Spaces:
+  Lessons Learned from the BARN Challenge at ICRA 2022"): the optimum time OT is the episode's
+  map-aware optimum route length over the vehicle's top speed through the water (the current
+  is ignored), AT the episode's time; time over optimum is AT / OT (successes), and the
+  episode's score is success x OT / clip(AT, 2 OT, 8 OT), at most 1/2 and 0 for a failure.
 """
 from __future__ import annotations
 
@@ -23,6 +29,17 @@ import numpy as np
 
 OUTCOMES = ("success", "collision", "timeout")
 Z95 = 1.959963984540054
+BARN_CLIP = (2.0, 8.0)  # AT is clipped to [2 OT, 8 OT]: a success scores between 1/8 and 1/2
+
+
+def barn_episode_score(success: bool, actual_time_s: float, optimum_time_s: float) -> float:
+    """The BARN challenge's per-episode score: success x OT / clip(AT, 2 OT, 8 OT) (module doc)."""
+    if not (math.isfinite(optimum_time_s) and optimum_time_s > 0):
+        raise ValueError(f"the optimum time must be finite and positive, got {optimum_time_s}")
+    if not success:
+        return 0.0
+    lo, hi = BARN_CLIP
+    return optimum_time_s / min(max(actual_time_s, lo * optimum_time_s), hi * optimum_time_s)
 
 
 @dataclass
@@ -46,6 +63,21 @@ class EpisodeResult:
     trajectory: np.ndarray | None = None  # (steps + 1, 2) north, east, when recorded
     tracked_steps: int | None = None  # steps the route planner's tracker flew, not the controller (None: no tracker)
     navigation: dict | None = None  # the navigation stack's last state, ticks per state and transitions (None: not flown through it)
+    optimum_time_s: float | None = None  # OT: the route's optimum at top speed through the water (None: no optimum)
+
+    @property
+    def time_over_optimum(self) -> float | None:
+        """AT / OT of a successful episode with an optimum (None otherwise)."""
+        if self.outcome != "success" or self.optimum_time_s is None:
+            return None
+        return self.time_s / self.optimum_time_s
+
+    @property
+    def barn_score(self) -> float | None:
+        """The BARN score (0 for a failure); None without an optimum time."""
+        if self.optimum_time_s is None:
+            return None
+        return barn_episode_score(self.outcome == "success", self.time_s, self.optimum_time_s)
 
     def to_dict(self, with_trajectory: bool = False) -> dict:
         d = {
@@ -63,6 +95,10 @@ class EpisodeResult:
         }
         if self.optimum_m is not None:
             d["optimum_m"] = self.optimum_m
+        if self.optimum_time_s is not None:
+            d["optimum_time_s"] = self.optimum_time_s
+            d["time_over_optimum"] = self.time_over_optimum
+            d["barn_score"] = self.barn_score
         if self.tracked_steps is not None:
             d["tracked_steps"] = self.tracked_steps
         if self.navigation is not None:
@@ -79,6 +115,19 @@ def path_length(north: Sequence[float], east: Sequence[float]) -> float:
     if n.size < 2:
         return 0.0
     return float(np.sum(np.hypot(np.diff(n), np.diff(e))))
+
+
+def set_optimum_times(results: Sequence[EpisodeResult], top_speed_mps: float,
+                      optimum_m: float | None = None) -> None:
+    """Give each episode its optimum time OT: `optimum_m` (a route the same for every episode) or
+    the episode's own ``optimum_m``, over the top speed through the water; episodes without a
+    finite, positive optimum get None."""
+    if not (math.isfinite(top_speed_mps) and top_speed_mps > 0):
+        raise ValueError(f"the top speed must be finite and positive, got {top_speed_mps}")
+    for r in results:
+        length = optimum_m if optimum_m is not None else r.optimum_m
+        ok = length is not None and math.isfinite(length) and length > 0
+        r.optimum_time_s = length / top_speed_mps if ok else None
 
 
 def wilson_interval(k: int, n: int, z: float = Z95) -> tuple[float, float]:
@@ -162,6 +211,13 @@ def summarize(results: Sequence[EpisodeResult], optimum_m: float | None = None, 
     out["distance_ratio_to_optimum"] = _mean(ratios)
     if max_speed_mps and out["optimum_m"]:
         out["optimum_time_s"] = out["optimum_m"] / max_speed_mps
+    # speed against the optimum (set_optimum_times gave the episodes their OT): AT / OT of the
+    # successes, and the BARN score averaged over every episode with an OT (failures score 0)
+    timed = [r for r in results if r.optimum_time_s is not None]
+    out["mean_time_over_optimum"] = _mean(r.time_over_optimum for r in timed if r.outcome == "success")
+    out["std_time_over_optimum"] = _std(r.time_over_optimum for r in timed if r.outcome == "success")
+    out["mean_barn_score"] = _mean(r.barn_score for r in timed)
+    out["barn_episodes"] = len(timed)
     # per target, for multi-target scenarios
     if n_targets > 1:
         per_target = []
@@ -216,7 +272,14 @@ def format_summary(s: dict) -> str:
         lines.append(f"optimum route     {s['optimum_m']:.2f} m (map-aware, clearance {s.get('optimum_clearance_m', 0.5):g} m)"
                      + (f"; distance / optimum {r:.3f}" if r else ""))
         if s.get("optimum_time_s"):
-            lines.append(f"optimum time      {s['optimum_time_s']:.2f} s (the optimum at top speed plus the current's: a lower bound)")
+            lines.append(f"optimum time      {s['optimum_time_s']:.2f} s (OT: the optimum at top speed through the water)"
+                         + (f"; with the current's speed added {s['optimum_time_lower_bound_s']:.2f} s, a lower bound"
+                            if s.get("optimum_time_lower_bound_s") else ""))
+    if s.get("barn_episodes"):
+        t = s.get("mean_time_over_optimum")
+        lines.append(f"time / optimum    {num(t, '', '{:.3f}').strip()} (AT / OT, successful episodes)")
+        lines.append(f"BARN score        {s['mean_barn_score']:.3f} (success x OT / clip(AT, 2 OT, 8 OT), at most 0.5; "
+                     f"mean of {s['barn_episodes']} episodes)")
     for row in s.get("per_target", []):
         lines.append(
             f"  target {row['target']:2d}: reached {100 * (row['reached_rate'] or 0):5.1f} %"

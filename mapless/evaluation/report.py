@@ -149,25 +149,28 @@ def _table(env: str, current: bool, rows: list[tuple[str, dict]], optimum: dict 
     paper = PAPER[(env, current)]
     out = [
         "| Controller | Distance (m) | Time (s) | Collision freq. [95 % CI] | Success [95 % CI] | Timeout | "
-        "Distance / optimum | Min clearance (m) | Paper distance | Paper time | Paper collision |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "Distance / optimum | Time / optimum | BARN score | Min clearance (m) | Paper distance | Paper time | "
+        "Paper collision |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for name, s in rows:
         p = paper.get(name)
         out.append(
             f"| {_label(name)} | {_fmt(s['mean_distance_m'])} | {_fmt(s['mean_time_s'])} | {_rate_cell(s, 'collision')} | "
             f"{_rate_cell(s, 'success')} | {_fmt(s['timeout_rate'], 3)} | {_fmt(s.get('distance_ratio_to_optimum'), 3)} | "
+            f"{_fmt(s.get('mean_time_over_optimum'), 3)} | {_fmt(s.get('mean_barn_score'), 3)} | "
             f"{_fmt(s['min_clearance_m'], 3)} | {p[0] if p else ''} | {p[1] if p else ''} | {p[2] if p else ''} |"
         )
     if optimum and optimum.get("optimum_m"):
         t = optimum.get("optimum_time_s")
         what = "Map-aware optimum" if env != "training" else "Map-aware optimum (mean of the first 50 episodes)"
-        out.append(f"| {what} | {_fmt(optimum['optimum_m'])} | {_fmt(t)} | 0 | 1 | 0 | 1.000 | "
+        # flown at OT exactly, an episode scores OT / clip(OT, 2 OT, 8 OT) = 0.5
+        out.append(f"| {what} | {_fmt(optimum['optimum_m'])} | {_fmt(t)} | 0 | 1 | 0 | 1.000 | 1.000 | 0.500 | "
                    f"{_fmt(optimum.get('optimum_clearance_m'), 2)} (centre) | | | |")
     for m in ("model2", "model3", "model4"):
         if m not in dict(rows):
             p = paper[m]
-            out.append(f"| {_label(m)} (not evaluated: no policy) | | | | | | | | {p[0]} | {p[1]} | {p[2]} |")
+            out.append(f"| {_label(m)} (not evaluated: no policy) | | | | | | | | | | {p[0]} | {p[1]} | {p[2]} |")
     return out
 
 
@@ -272,9 +275,13 @@ def write_report(out_dir: Path, episodes: int = 1000, seed: int = 0, policies_di
         "in `training`, the random target of each episode; distance and time are over successful episodes.",
         "- The current is the paper's: constant 0.25 m/s towards the bottom of the map (south), `--current -0.25,0`.",
         "- The map-aware optimum is the shortest path of the vehicle's centre keeping the safety-shell radius from every "
-        "obstacle (plant/shortest_path.py), centre to centre through the targets, with the time at top speed (plus the "
-        "current's speed): a lower bound no controller that cannot see the map should reach (a ratio a little below 1 "
-        "is possible because a target counts as reached when the hull touches its 3 m circle).",
+        "obstacle (plant/shortest_path.py), centre to centre through the targets: a length no controller that cannot "
+        "see the map should reach (a ratio a little below 1 is possible because a target counts as reached when the "
+        "hull touches its 3 m circle). Its time OT is that length at the vehicle's top speed through the water "
+        "(2.0 m/s; the current ignored, as the BARN challenge defines it).",
+        "- Speed: *Time / optimum* is AT / OT of the successful episodes (AT the episode's time); the *BARN score* is "
+        "the BARN challenge's per-episode score success x OT / clip(AT, 2 OT, 8 OT) (at most 0.5, 0 for a failure), "
+        "averaged over the episodes with an optimum (in `training`, the first 50).",
         "",
     ]
     lines += _controller_lines(ctl, next((c[1] for n, c in controllers if n == SHIPPED), None))
@@ -371,7 +378,8 @@ def _generalisation(controllers, per_family: int, episodes: int, seed: int, work
            f"{GENERALISATION_SEED0}-{GENERALISATION_SEED0 + per_family - 1}, three targets each, {episodes} episodes per "
            "world); these seeds are never used for training (the samplers draw seeds >= 1e6) nor for tuning the "
            "baseline (seeds 2000-2102). Success rate with its 95 % Wilson interval over all episodes of the family, "
-           "collision rate, and the mean distance / optimum of the successful episodes.", "",
+           "collision rate, the mean distance / optimum of the successful episodes, and the mean BARN score of all "
+           "episodes.", "",
            "| Family | " + " | ".join(_label(n) for n, _ in controllers) + " |",
            "|---|" + "---|" * len(controllers)]
     from mapless.evaluation.metrics import wilson_interval
@@ -381,17 +389,19 @@ def _generalisation(controllers, per_family: int, episodes: int, seed: int, work
         cells = []
         for name, c in controllers:
             succ = col = n = 0
-            ratios = []
+            ratios, barn = [], []
             for w in worlds:
-                s, _ = _run_cell(w, c, episodes, seed, workers, progress, 0)
+                s, res = _run_cell(w, c, episodes, seed, workers, progress, 0)
                 succ += s["successes"]
                 col += s["collisions"]
                 n += s["episodes"]
                 if s.get("distance_ratio_to_optimum"):
                     ratios.append(s["distance_ratio_to_optimum"])
+                barn += [r.barn_score for r in res if r.barn_score is not None]
             lo, hi = wilson_interval(succ, n)
             cells.append(f"{succ / n:.2f} [{lo:.2f}, {hi:.2f}]; coll. {col / n:.2f}"
-                         + (f"; x{np.mean(ratios):.2f}" if ratios else ""))
+                         + (f"; x{np.mean(ratios):.2f}" if ratios else "")
+                         + (f"; BARN {np.mean(barn):.3f}" if barn else ""))
         out.append(f"| {fam} | " + " | ".join(cells) + " |")
     return out + [""]
 

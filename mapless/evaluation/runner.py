@@ -33,7 +33,8 @@ import numpy as np
 from mapless.controller import contract
 from mapless.controller.autonomy import build_autonomy
 from mapless.controller.mission import scenario_fence
-from mapless.evaluation.metrics import EpisodeResult, summarize
+from mapless.evaluation.metrics import EpisodeResult, set_optimum_times, summarize
+from mapless.evaluation.over_mavlink import MavlinkView
 
 BLOCK = 128  # episodes per work unit
 LANES = 64  # vehicles stepped together in a block (64: 1.5x the policy throughput of 32)
@@ -71,6 +72,7 @@ class EvalSpec:
     controller: object | None = None  # a ready Controller object (in-process runs only: tests, tuning)
     route: dict | None = None  # run controller.routing's planner in front of the controller (its overrides; {} = defaults)
     navigation: str = "routing"  # with route: "routing" (controller/routing.py) or "stack" (controller/navigation/)
+    mavlink: bool = False  # sense and act through the MAVLink fields and the controller's filter, as SITL (over_mavlink.py)
 
     def controller_name(self) -> str:
         if self.controller is not None:
@@ -195,6 +197,7 @@ def run_block(spec: EvalSpec, setups: list[Setup], progress: Callable[[int], Non
                               current=(scn.current_north, scn.current_east))
     settings = autonomy.settings
     tracker = settings.route is not None and settings.route.track_after_ticks > 0  # count the steps it flies
+    link = MavlinkView(lanes) if spec.mavlink else None
 
     def start(idx: list[int]) -> None:
         poses, seeds = [], []
@@ -211,6 +214,8 @@ def run_block(spec: EvalSpec, setups: list[Setup], progress: Callable[[int], Non
         plant.reset(np.asarray(idx), np.asarray(poses), np.asarray(seeds))
         ctrl.reset(idx)
         autonomy.start(idx, fence=scenario_fence(scn))
+        if link is not None:
+            link.start(idx)
 
     start(list(range(lanes)))
     out = plant.outputs(inputs).copy()
@@ -218,15 +223,18 @@ def run_block(spec: EvalSpec, setups: list[Setup], progress: Callable[[int], Non
         if state[i].traj is not None:
             state[i].traj.append((out[i, c_n], out[i, c_e]))
     while any(s is not None for s in state):
-        n, e, psi, u, v, r = (out[:, c] for c in c_ins)
         running = [i if s is not None else None for i, s in enumerate(state)]
-        obs = autonomy.observe(out[:, sonar_cols], n, e, psi, u, v, r, inputs[:, 4:6], running)
+        sonar, ins = out[:, sonar_cols], out[:, c_ins]
+        if link is not None:
+            sonar, ins = link.sense(sonar, ins, [s.steps if s is not None else None for s in state])
+        n, e, psi, u, v, r = ins.T
+        obs = autonomy.observe(sonar, n, e, psi, u, v, r, inputs[:, 4:6], running)
         act = autonomy.command(ctrl.act(obs), n, e, psi, u, running)
         if tracker:
             for i, s in enumerate(state):
                 if s is not None:
                     s.tracked = (s.tracked or 0) + int(autonomy.navigators[i].tracking)
-        inputs[:, 0:2] = contract.clip_action(act)
+        inputs[:, 0:2] = contract.clip_action(act) if link is None else link.act(act)
         for i, s in enumerate(state):
             if s is None:
                 inputs[i, 0:2] = 0.0
@@ -465,8 +473,14 @@ def summarize_run(spec: EvalSpec, results: list[EpisodeResult]) -> dict:
     scn = spec.scenario
     opt = fixed_optimum(spec)
     speed = max_speed_mps()
-    summary = summarize(results, optimum_m=opt.length_m if opt else None,
-                        max_speed_mps=speed + math.hypot(scn.current_north, scn.current_east))
+    fixed_length = opt.length_m if opt else None
+    # OT as BARN defines it: the optimum at top speed through the water, the current ignored
+    # (metrics module doc); every episode of a fixed route shares the route's optimum
+    set_optimum_times(results, speed, fixed_length)
+    summary = summarize(results, optimum_m=fixed_length, max_speed_mps=speed)
+    drift = math.hypot(scn.current_north, scn.current_east)
+    if drift > 0 and summary.get("optimum_m"):
+        summary["optimum_time_lower_bound_s"] = summary["optimum_m"] / (speed + drift)
     clearance = spec.clearance_m if spec.clearance_m is not None else float(variable("shell_radius").start)
     if opt is not None and not opt.feasible:
         summary["optimum_m"] = None

@@ -22,6 +22,9 @@ Per family and controller: success, collision and timeout rates with 95 % Wilson
 targets reached (of 3), and the distance of the successful episodes as a ratio to the
 map-aware optimum of their world (mapless.plant.shortest_path from the world's start through
 its targets, 0.5 m clearance; computed once per world and shared by every controller).
+Speed (issue 23, the BARN challenge's measures; metrics module doc): the mean time over the
+optimum time of the successful episodes (OT: the world's optimum at top speed through the
+water) and the mean BARN score of all episodes, success x OT / clip(AT, 2 OT, 8 OT).
 Episodes on one world are strongly correlated, so each rate also gets a 95 % interval over the
 family's worlds (`*_ci95_worlds`, see world_intervals), the honest one for "this kind of world".
 """
@@ -60,6 +63,7 @@ SUMMARY_KEYS = (  # what the JSON keeps per family and controller (metrics.summa
     "successes", "collisions", "timeouts", "targets_reached_mean", "n_targets", "distance_ratio_to_optimum",
     "mean_distance_m", "std_distance_m", "mean_time_s", "std_time_s", "optimum_m", "min_clearance_m",
     "mean_min_clearance_m", "per_target", "tracked_step_share", "tracked_episodes",
+    "mean_time_over_optimum", "std_time_over_optimum", "mean_barn_score", "barn_episodes",
 )
 
 
@@ -234,7 +238,7 @@ def run_suite(controllers: list[SuiteController], episodes_per_family: int = DEF
     `executor` (a concurrent.futures.Executor, e.g. mapless.evaluation.ray_backend's for a Ray
     cluster) runs the same tasks instead of local worker processes; `workers` is then only
     recorded."""
-    from mapless.evaluation.metrics import summarize
+    from mapless.evaluation.metrics import set_optimum_times, summarize
     from mapless.evaluation.runner import EvalSpec, default_workers, episode_setups, max_speed_mps
 
     if suite not in SUITES:
@@ -333,10 +337,14 @@ def run_suite(controllers: list[SuiteController], episodes_per_family: int = DEF
                 res = block_results[(f, j, c.name)]
                 for r in res:
                     r.optimum_m = opt_of[(f, j)]
+                set_optimum_times(res, speed)  # OT: the world's optimum at top speed through the water
+                for r in res:
                     episodes_doc.append({"controller": c.name, "family": f, "world_seed": ws, "index": r.index,
                                          "seed": r.seed, "outcome": r.outcome, "steps": r.steps,
                                          "targets_reached": r.targets_reached, "distance_m": r.distance_m,
-                                         "min_clearance_m": r.min_clearance_m,
+                                         "min_clearance_m": r.min_clearance_m, "time_s": r.time_s,
+                                         "optimum_time_s": r.optimum_time_s,
+                                         "time_over_optimum": r.time_over_optimum, "barn_score": r.barn_score,
                                          **({"navigation": r.navigation} if r.navigation is not None else {})})
                 fam_results += res
             s = summarize(fam_results)
@@ -463,9 +471,21 @@ def cell_text(e: dict) -> str:
         return "n/a"
     lo, hi = e["success_ci95"]
     ratio = e.get("distance_ratio_to_optimum")
+    slow = e.get("mean_time_over_optimum")
+    barn = e.get("mean_barn_score")
     return (f"S {_pct(e['success_rate'])} [{_pct(lo)}-{_pct(hi)}] C {_pct(e['collision_rate'])} "
             f"T {_pct(e['timeout_rate'])} tg {e['targets_reached_mean']:.2f} "
-            + (f"x{ratio:.2f}" if ratio is not None else "x n/a"))
+            + (f"x{ratio:.2f}" if ratio is not None else "x n/a")
+            + (f" t{slow:.2f}" if slow is not None else " t n/a")
+            + (f" B{barn:.3f}" if barn is not None else " B n/a"))
+
+
+def speed_cell(e: dict) -> str:
+    """Time over the optimum / BARN score of one family and controller, for the Markdown tables."""
+    if not e or not e.get("episodes"):
+        return "n/a"
+    slow, barn = e.get("mean_time_over_optimum"), e.get("mean_barn_score")
+    return (f"{slow:.2f}" if slow is not None else "n/a") + " / " + (f"{barn:.3f}" if barn is not None else "n/a")
 
 
 def format_table(doc: dict) -> str:
@@ -493,7 +513,9 @@ def header_lines(doc: dict) -> list[str]:
         f"below {doc['held_out_seeds']}), {doc['n_targets']} targets each; {doc['episodes_per_family']} episodes "
         f"per family, seed {doc['seed']}",
         "cells: S success % [95 % Wilson CI], C collision %, T timeout %, tg mean targets reached (of "
-        f"{doc['n_targets']}), x distance / map-aware optimum (successful episodes)",
+        f"{doc['n_targets']}), x distance / map-aware optimum (successful episodes), t time / optimum time "
+        "(AT / OT, successful episodes; OT = optimum / top speed through the water), B mean BARN score "
+        "(success x OT / clip(AT, 2 OT, 8 OT), at most 0.5)",
         "episodes on one world are correlated: the JSON's *_ci95_worlds are the intervals over worlds",
     ]
 
@@ -555,6 +577,14 @@ def markdown_section(doc: dict, source: str | None = None) -> list[str]:
     out += ["", "The ratio averages over each controller's own successful episodes, i.e. over different worlds "
             "where the success differs; in brackets: over the worlds every controller solved in every episode "
             "(how many), the like-for-like comparison."]
+    out += ["", "**Time over the optimum (successful episodes) / BARN score (all episodes)**", "",
+            "| Family | " + " | ".join(f"`{n}`" for n in names) + " |", "|---|" + "---|" * len(names)]
+    for f in list(doc["families"]) + ["all"]:
+        out.append(f"| {'**all**' if f == 'all' else f} | "
+                   + " | ".join(speed_cell(doc["results"][n].get(f, {})) for n in names) + " |")
+    out += ["", "AT / OT with OT the optimum time: the world's map-aware optimum over the vehicle's top speed "
+            "through the water; the BARN challenge's score success x OT / clip(AT, 2 OT, 8 OT) (at most 0.5, "
+            "0 for a failure), averaged over every episode (docs/evaluation.md)."]
     out += ["", f"Episodes per family: {doc['episodes_per_family']} per controller; wall time "
             f"{doc.get('run', {}).get('wall_s', 'n/a')} s on {doc.get('run', {}).get('workers', '?')} worker(s).", ""]
     return out
