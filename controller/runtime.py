@@ -41,6 +41,7 @@ from mapless.controller.mission import Mission
 from mapless.controller.mission_files import load_mission_file
 from mapless.controller.policy import load_policy
 from mapless.errors import UserError
+from mapless.mavlink import wire
 from mapless.signals import Stopped, StopSignals
 
 log = logging.getLogger(__name__)
@@ -430,10 +431,7 @@ class Controller:
         elif kind == "DISTANCE_SENSOR":
             i = msg.id - self.cfg.sonar_id_base
             if 0 <= i < N_SONARS:
-                rng = msg.current_distance / 100.0
-                if msg.current_distance >= msg.max_distance or msg.current_distance == 65535:
-                    rng = msg.max_distance / 100.0  # no echo: free to the maximum range
-                v.sonar[i] = rng
+                v.sonar[i] = wire.sonar_m(msg.current_distance, msg.max_distance)  # no echo: the maximum range
                 v.sonar_ms[i] = msg.time_boot_ms
                 v.sonar_rx[i] = wall
         elif kind == "SYSTEM_TIME":
@@ -592,8 +590,7 @@ class Controller:
     # -- the loop ---------------------------------------------------------------------------
     def _send_manual(self, surge: float, yaw: float, z: int = 500) -> None:
         """The command: MANUAL_CONTROL, or with --command guided the GUIDED velocity setpoint."""
-        x = int(max(-1000, min(1000, round(surge * 1000.0))))
-        r = int(max(-1000, min(1000, round(yaw * 1000.0))))
+        x, r = wire.stick(surge), wire.stick(yaw)
         with self.batch:
             if self.cfg.lockstep and self.v.frame_ms is not None:
                 self.conn.mav.named_value_int_send(self.v.frame_ms & 0xFFFFFFFF, b"lockstep", int(self.v.frame_ms))

@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from mapless.errors import UserError
-from mapless.mavlink import link, validate
+from mapless.mavlink import link, validate, wire
 from mapless.mavlink.guided import GUIDED_TIMEOUT_S, SURGE_LIMITS, YAW_LIMITS, Setpoint, SpeedHeadingController
 from mapless.mavlink.link import LocalOrigin, mavlink
 from mapless.vehicle import N_SONARS
@@ -145,8 +145,7 @@ PARAMS = {
 }
 
 
-def _norm_angle(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
+_norm_angle = wire.wrap_pi
 
 
 class PlantServer:
@@ -376,9 +375,7 @@ class PlantServer:
 
     @staticmethod
     def _velocity_ne(out) -> tuple[float, float]:
-        c, s = math.cos(out["ins_psi"]), math.sin(out["ins_psi"])
-        u, v = out["ins_u"], out["ins_v"]
-        return u * c - v * s, u * s + v * c
+        return wire.velocity_ne(out["ins_psi"], out["ins_u"], out["ins_v"])
 
     def send_nav(self, out):
         ms = self._ms()
@@ -390,10 +387,10 @@ class PlantServer:
     def send_sonar_and_global(self, out):
         ms = self._ms()
         sonar_ms = int(round(math.floor(self.t / 0.5 + 1e-9) * 500))
-        max_cm = 2000
+        max_cm = wire.SONAR_MAX_CM
         for i in range(1, N_SONARS + 1):
             rng = out[f"sonar_range[{i}]"]
-            cm = int(round(min(max(rng, 0.0), 20.0) * 100.0)) if math.isfinite(rng) else 65535
+            cm = wire.sonar_cm(rng, max_cm)
             b = math.radians(self.bearings[i - 1])
             q = [math.cos(b / 2), 0.0, 0.0, math.sin(b / 2)]
             self.conn.mav.distance_sensor_send(sonar_ms, 10, max_cm, cm, mavlink.MAV_DISTANCE_SENSOR_ULTRASOUND, i,
@@ -501,8 +498,8 @@ class PlantServer:
         x = 0 if msg.x == validate.AXIS_UNUSED else msg.x
         r = 0 if msg.r == validate.AXIS_UNUSED else msg.r
         if self.armed:
-            self.surge = min(max(x / 1000.0, SURGE_LIMITS[0]), SURGE_LIMITS[1])  # see guided.SURGE_LIMITS
-            self.yaw = min(max(r / 1000.0, YAW_LIMITS[0]), YAW_LIMITS[1])
+            self.surge = wire.stick_command(x, SURGE_LIMITS)  # see guided.SURGE_LIMITS
+            self.yaw = wire.stick_command(r, YAW_LIMITS)
         else:
             self.surge = self.yaw = 0.0
         # lockstep: the command counts for this frame only when the controller tagged it with
