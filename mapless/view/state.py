@@ -14,6 +14,14 @@ the current target, as Controller.tick does; it is reset where the controller re
 that planner's, so a replay shows them deterministically without their being recorded. The
 controller's own telemetry (NAMED_VALUE_FLOAT: loop_hz, route, failsafe ...) is shown as it
 came, beside the re-run's.
+
+A controller flying with `--nav stack` (controller/navigation/) says so: it sends its
+behaviour's state as NAMED_VALUE_INT "NAV_STATE" (NavState's value) with every command, and
+every transition as a STATUSTEXT "nav STATE: reason". From the first NAV_STATE on, the view
+shows that reported state as the behaviour and the transitions on the timeline, and stops the
+route planner's re-run (it is not what flies; its cells are taken back): no grid, route or
+subgoal is drawn, since the stack sends none of them. A command follows the frame it answers,
+so a frame shows the state of the tick before it.
 """
 from __future__ import annotations
 
@@ -25,6 +33,7 @@ import numpy as np
 from mapless.controller.contract import CONTROL_PERIOD_S, N_SONARS, SONAR_RANGE_M
 from mapless.controller.filter import NavFilter, ins_measurement
 from mapless.controller.mission import Home, Mission
+from mapless.controller.navigation.behaviour import NavState
 from mapless.controller.routing import RoutePlanner
 
 CONTROLLER_COMPID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER: the controller's messages
@@ -79,6 +88,7 @@ class ViewState:
         self.messages = 0
         self._behaviour = "idle"
         self._subgoal = None
+        self.nav_state = None  # the flown stack's state as last reported (NAV_STATE); None: no stack reported
 
     # -- timeline -----------------------------------------------------------------------------
     def _event(self, kind: str, text: str) -> None:
@@ -119,10 +129,23 @@ class ViewState:
             self.failsafe = engaged
         elif kind == "NAMED_VALUE_FLOAT":
             self.telemetry[msg.name] = float(msg.value)
+        elif kind == "NAMED_VALUE_INT" and msg.name == "NAV_STATE":
+            self._nav_reported(int(msg.value))
         elif kind == "STATUSTEXT":
             self._statustext(msg, "controller")
         elif kind in ("MANUAL_CONTROL", "SET_POSITION_TARGET_LOCAL_NED"):
             self._commands.append(t)  # one per control tick
+
+    def _nav_reported(self, value: int) -> None:
+        """The stack's state from the controller: the behaviour shown from now on."""
+        try:
+            state = NavState(value).name
+        except ValueError:  # a state this view does not know: shown as its number
+            state = f"NAV_STATE {value}"
+        if self.nav_state is None:
+            self._reset_planner()  # the stack flies, not routing.py: the re-run's cells are taken back
+            self._event("nav", "controller: flies the navigation stack (NAV_STATE reported)")
+        self.nav_state = state
 
     def _statustext(self, msg, who: str) -> None:
         """A STATUSTEXT on the timeline; MAVLink 2 chunks of one long text (the same id,
@@ -133,7 +156,8 @@ class ViewState:
             first["text"] += text
             return
         upper = text.upper()
-        kind = "unreachable" if "UNREACHABLE" in upper else "failsafe" if "FAILSAFE" in upper else "statustext"
+        kind = ("unreachable" if "UNREACHABLE" in upper else "failsafe" if "FAILSAFE" in upper
+                else "nav" if text.startswith("nav ") else "statustext")  # "nav STATE: why": a stack transition
         self._event(kind, f"{who}: {text}")
         if sid:
             self._chunks[(who, sid)] = self.timeline[-1]
@@ -236,6 +260,9 @@ class ViewState:
         target = self.mission.current()
         if target is None:
             return
+        if self.nav_state is not None:
+            self._behaviour = self.nav_state  # what the flown stack reported
+            return
         p = self.planner
         goal, _ = p.look(self.sonar.copy(), est[0], est[1], est[2], target)
         self._behaviour = ("tracker" if p.tracking else "unstick" if p.unsticking else
@@ -293,7 +320,8 @@ class ViewState:
         frame["failsafe"] = self.failsafe
         frame["behaviour"] = self._behaviour
         frame["subgoal"] = self._subgoal
-        path = self.planner.route if self.planner.using_route else None
+        frame["nav_state"] = self.nav_state
+        path = self.planner.route if self.planner.using_route and self.nav_state is None else None
         if path:
             o, c = self.planner.origin, self.cell_m
             frame["route"] = [[round(o[0] + (i + 0.5) * c, 1), round(o[1] + (j + 0.5) * c, 1)] for i, j in path]
