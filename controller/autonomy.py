@@ -151,6 +151,17 @@ class Autonomy:
         step = nav.command if self.settings.tracker else nav.guard
         return step(action, north, east, psi, u)
 
+    def set_current(self, current: tuple[float, float], vehicle: int = 0) -> None:
+        """The water current (north, east m/s) that `vehicle`'s safety filter assumes from now on:
+        the onboard controller's estimate each tick (controller/current_estimate.py), where
+        `mapless eval` gives the scenario's once, to build_autonomy. A navigator with no current
+        of its own (the route planner) has no use for it."""
+        nav = self.navigators[vehicle] if self.navigators is not None else None
+        if nav is None or not hasattr(nav, "current"):
+            return
+        nav.current = (float(current[0]), float(current[1]))  # kept through a reset (a new mission)
+        nav.stack.current[0] = nav.current  # and used from this tick on
+
     def command(self, actions, north, east, psi, u, vehicles: Sequence[int | None] | None = None) -> np.ndarray:
         """The actions (k, 2) float64 to apply after the policy's `actions` (k, 2); rows as in
         observe() (a row without a vehicle keeps the policy's action)."""

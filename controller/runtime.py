@@ -34,6 +34,7 @@ import numpy as np
 
 from mapless.controller.autonomy import build_autonomy
 from mapless.controller.contract import CONTROL_PERIOD_S, N_SONARS, observation_problems
+from mapless.controller.current_estimate import CurrentEstimator
 from mapless.controller.failsafe import Failsafe, FailsafeConfig, VehicleFailsafe, check_ages, ins_problems
 from mapless.controller.filter import NavFilter, NavFilterConfig, ins_measurement
 from mapless.controller.loop import FixedRateLoop, LoopStats, TickRecord
@@ -158,10 +159,11 @@ class Controller:
         if cfg.max_steps_per_target and not self.mission.max_steps_per_target:
             self.mission.max_steps_per_target = cfg.max_steps_per_target
         self.filter = NavFilter(cfg.filter)
+        self.current_estimate = CurrentEstimator()  # the water current, from every INS sample and command
         # the decision tick around the policy (controller/autonomy.py), built as `mapless eval`
         # builds it; its one vehicle's route planner is self.router, or its navigation stack
-        # self.nav_stack (both None: flown straight at the target). The controller has no estimate
-        # of the water current: the stack's safety filter assumes still water.
+        # self.nav_stack (both None: flown straight at the target). The stack's safety filter
+        # takes self.current_estimate each tick, where `mapless eval` gives it the scenario's current.
         try:
             self.autonomy = build_autonomy(cfg.route_set if cfg.route else None, fence=self.mission.fence,
                                            navigation=cfg.navigation)
@@ -367,6 +369,8 @@ class Controller:
             "task": float(self.station.mode_number),  # ArduSub's numbers: 3 AUTO, 4 GUIDED, 19 the pilot's / holding
             # 0: flying at the target, 1: at a route's subgoal, 2: the tracker flies the route; -1: no planner
             "route": (2.0 if nav.tracking else float(nav.using_route)) if nav is not None else -1.0,
+            "cur_n": self.current_estimate.current()[0],  # the current's estimate, m/s north
+            "cur_e": self.current_estimate.current()[1],  # and east
         }
         for name, value in values.items():
             self.gcs.mav.named_value_float_send(ms, name.encode(), value if math.isfinite(value) else -1.0)
@@ -501,6 +505,7 @@ class Controller:
         v.ins_z = z
         t0 = time.perf_counter()
         self.filter.update(v.ins_t, z)
+        self.current_estimate.update(v.ins_t, z)
         self._filter_s += time.perf_counter() - t0
 
     # -- commands ---------------------------------------------------------------------------
@@ -603,6 +608,8 @@ class Controller:
             else:
                 self.conn.mav.manual_control_send(self.cfg.target_system, x, 0, int(max(0, min(1000, z))), r, 0)
         self.last_cmd = (x, r)
+        # what the thrusters do from now on (nothing while disarmed), for the current's estimate
+        self.current_estimate.command(x / 1000.0 if self.v.armed else 0.0, r / 1000.0 if self.v.armed else 0.0)
         self.last_cmd_wall = time.monotonic()
 
     def _hold_stream(self) -> None:
@@ -691,6 +698,7 @@ class Controller:
                     reasons["action"] = "the policy returned a non-finite action"
                 else:
                     # the tracker's action while it flies, else the policy's with no backing into a remembered return
+                    self.autonomy.set_current(self.current_estimate.current())
                     action = self.autonomy.command_one(action, est[0], est[1], est[2], est[3])
                     surge, yaw = float(action[0]), float(action[1])
                     self.last_action = action
@@ -923,6 +931,8 @@ class Controller:
                       if self.router is not None else None),
             # the stack's last state, ticks per state and transitions (None: not flown through it)
             "navigation": self.nav_stack.summary() if self.nav_stack is not None else None,
+            # the water current (north, east m/s) as estimated onboard, and its standard deviations
+            "current_estimate": self.current_estimate.summary(),
             "command": self.cfg.command,
             "setpoints_sent": self.setpoints.sent if self.setpoints is not None else None,
             "ground_station": self.station.summary(),

@@ -2,6 +2,7 @@
 
 import pytest
 
+from mapless.controller.autonomy import build_autonomy
 from mapless.controller.contract import velocity_to_action
 from mapless.controller.navigation.config import SafetyConfig
 from mapless.controller.navigation.safety import filter_actions
@@ -75,3 +76,20 @@ def test_the_stack_counts_the_ticks_a_filter_acted():
     stack.command([0], [[-0.2, 0.0]], [50.0], [50.0], [0.0])
     stack.command([0], [[0.5, 0.0]], [50.0], [50.0], [0.0])
     assert stack.safety_acts[0] == 1
+
+
+def test_the_controllers_current_reaches_the_filter_through_the_autonomy_tick():
+    """Autonomy.set_current (the onboard estimate, each tick) arms the drift hazard as `mapless
+    eval`'s scenario current does, and the current outlives a new mission."""
+    autonomy = build_autonomy({}, fence=FENCE, navigation="stack")
+    backend = autonomy.navigators[0]
+    prepared = stack_with(wall_behind_m=3.0)
+    backend.stack.grids, backend.stack.costs = prepared.grids, prepared.costs
+    hold, _ = velocity_to_action(0.4, 0.0)
+    assert autonomy.command_one([0.0, 0.2], 50.0, 50.0, 0.0, 0.0) == pytest.approx([0.0, 0.2])  # still water
+    autonomy.set_current((-0.4, 0.0))  # setting south, onto the wall astern
+    assert autonomy.command_one([0.0, 0.2], 50.0, 50.0, 0.0, 0.0) == pytest.approx([hold, 0.2])
+    autonomy.start(fence=FENCE)
+    assert backend.stack.current[0].tolist() == [-0.4, 0.0]
+    autonomy.set_current((0.0, 0.0))
+    assert backend.stack.current[0].tolist() == [0.0, 0.0]

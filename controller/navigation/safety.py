@@ -14,7 +14,9 @@ Both act on the normalised action (surge in [-0.2, 1], yaw in [-1, 1]) of N vehi
   (contract.velocity_to_action), astern only where the reverse guard allows it. The current's
   cross component cannot be met by surge; the policy's yaw stands.
 
-The current (north, east, m/s) is the mission's estimate; it is not measured here.
+The current (north, east, m/s) is not measured here: onboard it is the controller's estimate
+(controller/current_estimate.py, handed over each tick by Autonomy.set_current), in `mapless
+eval` the scenario's own.
 """
 from __future__ import annotations
 
