@@ -33,13 +33,12 @@ import json
 import logging
 import math
 import os
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from mapless.errors import UserError
 from mapless.hil.impair import LinkImpairment, SerialImpairRelay, UdpImpairProxy
-from mapless.signals import Stopped, StopSignals
+from mapless.mavlink.processes import PairTiming, controller_summary, read_json, run_pair
 
 log = logging.getLogger(__name__)
 
@@ -294,17 +293,10 @@ def plot_latency(rows: list[dict], period: float, path: Path, title: str) -> Pat
     return path
 
 
-def _read_json(path: Path) -> dict:
-    try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError):
-        return {}
-
-
 def run_hil(cfg: HilConfig) -> dict:
     from mapless.hil.budget import budget
     from mapless.mavlink.link import free_udp_port
-    from mapless.mavlink.sitl import controller_command, plant_server_command, start_process, stop_children
+    from mapless.mavlink.sitl import controller_command, plant_server_command
     from mapless.plant.scenario import load_scenario
 
     if cfg.link not in ("serial", "udp"):
@@ -354,52 +346,20 @@ def run_hil(cfg: HilConfig) -> dict:
                  f"{cfg.impair.describe()}" + (f", {cfg.duration:g} s" if cfg.duration else ""))
     relay.start()
     t0 = relay.t0
-    t_wall0 = time.monotonic()
-    ctrl = srv = None
-    timed_out = False
     bauds = {}
-    with StopSignals() as stop:  # SIGTERM / SIGINT: stop the controller (it disarms), then the vehicle
-        try:
-            ctrl = start_process(ctrl_cmd, out / "controller.log", not cfg.quiet, "  ")
-            srv = start_process(srv_cmd, out / "plant-server.log", False, "  ")
-            while ctrl.poll() is None:
-                if time.monotonic() - t_wall0 > timeout:
-                    timed_out = True
-                    if not cfg.quiet:
-                        log.info(f"hil: timed out after {timeout:.0f} s")
-                    ctrl.terminate()
-                    break
-                if srv.poll() is not None:
-                    time.sleep(3.0)  # the vehicle is gone: the controller's failsafe, then its exit
-                    if ctrl.poll() is None:
-                        ctrl.terminate()
-                    break
-                time.sleep(0.1)
-            try:
-                ctrl.wait(15)
-            except Exception:  # noqa: BLE001
-                ctrl.kill()
-            try:
-                srv.wait(8)  # it exits on the controller's disarm
-            except Exception:  # noqa: BLE001
-                srv.terminate()
-        except Stopped as exc:
-            if not cfg.quiet:
-                log.info(f"hil: {exc.name}: stopping the controller (thrust zero, disarm), then the vehicle")
-        finally:
-            stop_children(ctrl, srv)
-            if cfg.link == "serial":
-                bauds = relay.port_bauds()  # what the two ends set on their ports (termios keeps it)
-            relay.close()
-    wall = time.monotonic() - t_wall0
-    c = _read_json(ctrl_json)
-    p = _read_json(plant_json)
-    if stop.signum is not None and not c:
-        raise Stopped(stop.signum)  # stopped before the controller was up: nothing to sum up
-    if not c:
-        tail = (out / "controller.log").read_text()[-2000:] if (out / "controller.log").exists() else ""
-        raise UserError(f"hil: the controller ended without a summary (exit {ctrl.returncode}); "
-                        f"its log {out / 'controller.log'} ends:\n{tail}")
+    # the vehicle gone: 3 s for the controller's failsafe and exit; 15 s and 8 s for the two to
+    # end by themselves after the run (real time: the controller's last ticks, the disarm)
+    timing = PairTiming(timeout, vehicle_grace=3.0, controller_exit=15.0, vehicle_exit=8.0, poll=0.1)
+    try:
+        run = run_pair("hil", ctrl_cmd, srv_cmd, out, timing, show=not cfg.quiet)
+    finally:
+        if cfg.link == "serial":
+            bauds = relay.port_bauds()  # what the two ends set on their ports (termios keeps it)
+        relay.close()
+    wall = run.wall_s
+    ctrl, srv, timed_out = run.controller, run.vehicle, run.timed_out
+    c = controller_summary("hil", run, ctrl_json, out)
+    p = read_json(plant_json)
     rows, wire_summary = analyse(wire, period, t0)
     wire_summary["controller_ticks_joined"] = join_controller_timing(rows, ctrl_timing, t0)
     csv_path = write_csv(rows, out / "timing.csv")
@@ -415,7 +375,7 @@ def run_hil(cfg: HilConfig) -> dict:
         "duration_s": cfg.duration,
         "wall_s": wall,
         "timed_out": timed_out,
-        "stopped_by": stop.name,  # SIGTERM / SIGINT to `mapless hil`: stopped, not finished
+        "stopped_by": run.stopped_by,  # SIGTERM / SIGINT to `mapless hil`: stopped, not finished
         "controller_exit": ctrl.returncode,
         "plant_exit": srv.returncode,
         # the loop, as the controller measured it (absolute deadlines on the monotonic clock)

@@ -16,19 +16,18 @@ from __future__ import annotations
 
 import json
 import logging
-import os
-import subprocess
-import sys
-import threading
-import time
 from pathlib import Path
 
 from mapless.errors import UserError
-from mapless.signals import Stopped, StopSignals
+from mapless.mavlink.link import CONTROLLER_SYSID, free_udp_port
+from mapless.mavlink.processes import (PairTiming, cli, controller_summary, read_json, run_pair, start_process,
+                                       stop_process)
+from mapless.plant.scenario import load_scenario
+
+__all__ = ["controller_command", "plant_server_command", "run_sitl", "start_process", "stop_process"]
 
 log = logging.getLogger(__name__)
 
-PROGRESS_WORDS = ("target", "mission", "FAILSAFE", "failsafe", "armed", "COLLISION", "refused", "error", "Error")
 DEFAULT_INS_NOISE = {"ins_pos_std": 0.5, "ins_psi_std": 0.01, "ins_vel_std": 0.05, "ins_r_std": 0.005}
 
 
@@ -38,19 +37,13 @@ def _scenario_arg(scenario) -> str:
     return scenario.name
 
 
-def _cli() -> list[str]:
-    return [sys.executable, "-m", "mapless.cli"]
-
-
 def plant_server_command(scenario, connect: str, realtime: bool = False, result_json: str | None = None,
                          signing_key: str | None = None, ins_noise: dict | None = None, extra=(),
                          gcs_sysid: int | None = None) -> list[str]:
     """The plant-server's command line; it obeys MANUAL_CONTROL from `gcs_sysid`, by default the
     controller's system (link.CONTROLLER_SYSID)."""
-    from mapless.mavlink.link import CONTROLLER_SYSID
-
     gcs_sysid = CONTROLLER_SYSID if gcs_sysid is None else gcs_sysid
-    cmd = _cli() + ["plant-server", "--scenario", _scenario_arg(scenario), "--connect", connect, "--exit-on-disarm",
+    cmd = cli() + ["plant-server", "--scenario", _scenario_arg(scenario), "--connect", connect, "--exit-on-disarm",
                     "--idle-timeout", "15", "--gcs-sysid", str(int(gcs_sysid))]
     if realtime:
         cmd.append("--realtime")
@@ -68,7 +61,7 @@ def plant_server_command(scenario, connect: str, realtime: bool = False, result_
 def controller_command(connect: str, policy: str | None, lockstep: bool = True, tlog: str | None = None,
                        json_out: str | None = None, gcs: str | list | None = None, signing_key: str | None = None,
                        max_steps_per_target: int | None = None, extra=()) -> list[str]:
-    cmd = _cli() + ["controller", "--connect", connect, "--exit-when-done", "--heartbeat-wait", "60",
+    cmd = cli() + ["controller", "--connect", connect, "--exit-when-done", "--heartbeat-wait", "60",
                     "--tlog", tlog or "none"]
     if policy:
         cmd += ["--policy", str(policy)]
@@ -85,63 +78,11 @@ def controller_command(connect: str, policy: str | None, lockstep: bool = True, 
     return cmd + list(extra)
 
 
-def _env() -> dict:
-    env = dict(os.environ)
-    env["PYTHONUNBUFFERED"] = "1"
-    env.setdefault("OMP_NUM_THREADS", "1")
-    return env
-
-
-def _pipe(proc, log_path: Path, show, prefix: str):
-    def run():
-        with open(log_path, "w") as f:
-            for line in proc.stdout:
-                f.write(line)
-                f.flush()
-                if show and any(w in line for w in PROGRESS_WORDS):
-                    log.info(f"{prefix}{line.rstrip()}")
-
-    t = threading.Thread(target=run, daemon=True)
-    t.start()
-    return t
-
-
-def start_process(cmd, log_path, show=False, prefix=""):
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=_env())
-    proc._mapless_pipe = _pipe(proc, Path(log_path), show, prefix)
-    return proc
-
-
-def stop_process(proc, timeout: float = 5.0) -> None:
-    if proc.poll() is None:
-        proc.terminate()
-        try:
-            proc.wait(timeout)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-    pipe = getattr(proc, "_mapless_pipe", None)
-    if pipe is not None:
-        pipe.join(timeout=2.0)
-
-
-def stop_children(controller, vehicle) -> None:
-    """The controller first (SIGTERM: it zeroes the thrust, disarms and writes its summary), then
-    the vehicle (it exits on the disarm, or on SIGTERM)."""
-    for proc, grace in ((controller, 10.0), (vehicle, 5.0)):
-        if proc is not None:
-            stop_process(proc, grace)
-
-
 def run_sitl(scenario, policy_path=None, realtime: bool = False, gcs: str | list | None = None, json_out: str | None = None,
              out_dir: str = "out/sitl", signing_key: str | None = None, ins_noise=False, timeout: float | None = None,
              show_progress: bool = True, controller_extra=(), server_extra=(), png: bool = True) -> dict:
     """Fly `scenario` with the policy; returns the summary (see the module doc)."""
-    from mapless.mavlink.link import free_udp_port
-
     if isinstance(scenario, (str, Path)):
-        from mapless.plant.scenario import load_scenario
-
         scenario = load_scenario(scenario)
     if not scenario.target_points:
         raise UserError(f"{scenario.source}: SITL needs fixed targets (this scenario draws them per episode)")
@@ -168,47 +109,10 @@ def run_sitl(scenario, policy_path=None, realtime: bool = False, gcs: str | list
     if show_progress:
         log.info(f"sitl: {name}, {scenario.n_targets} targets, {'real time' if realtime else 'lockstep'}, "
                  f"UDP 127.0.0.1:{port}{', gcs ' + ' '.join([gcs] if isinstance(gcs, str) else gcs) if gcs else ''}")
-    t0 = time.monotonic()
-    ctrl = srv = None
-    with StopSignals() as stop:  # SIGTERM / SIGINT: stop the controller (it disarms), then the vehicle
-        try:
-            ctrl = start_process(ctrl_cmd, out / "controller.log", show_progress, "  ")
-            srv = start_process(srv_cmd, out / "plant-server.log", show_progress and False, "  ")
-            while ctrl.poll() is None:
-                if time.monotonic() - t0 > timeout:
-                    if show_progress:
-                        log.info(f"sitl: timed out after {timeout:.0f} s")
-                    ctrl.terminate()
-                    break
-                if srv.poll() is not None and ctrl.poll() is None:
-                    time.sleep(2.0)  # the vehicle is gone: the controller's failsafe then its exit
-                    if ctrl.poll() is None:
-                        ctrl.terminate()
-                    break
-                time.sleep(0.05)
-            try:
-                ctrl.wait(10)
-            except subprocess.TimeoutExpired:
-                ctrl.kill()
-            # the plant-server exits on the controller's disarm; give it a moment, then stop it
-            try:
-                srv.wait(5)
-            except subprocess.TimeoutExpired:
-                srv.terminate()
-        except Stopped as exc:
-            if show_progress:
-                log.info(f"sitl: {exc.name}: stopping the controller (thrust zero, disarm), then the vehicle")
-        finally:
-            stop_children(ctrl, srv)
-    wall = time.monotonic() - t0
-    if stop.signum is not None and not ctrl_json.exists():
-        raise Stopped(stop.signum)  # stopped before the controller was up: nothing to sum up
-    if not ctrl_json.exists():
-        tail = (out / "controller.log").read_text()[-2000:] if (out / "controller.log").exists() else ""
-        raise UserError(f"sitl: the controller ended without a summary (exit {ctrl.returncode}); "
-                        f"its log {out / 'controller.log'} ends:\n{tail}")
-    c = json.loads(ctrl_json.read_text())
-    p = json.loads(plant_json.read_text()) if plant_json.exists() else {}
+    run = run_pair("sitl", ctrl_cmd, srv_cmd, out, PairTiming(timeout), show=show_progress)
+    wall = run.wall_s
+    c = controller_summary("sitl", run, ctrl_json, out)
+    p = read_json(plant_json)
     summary = {
         "scenario": name,
         "targets_total": scenario.n_targets,
@@ -216,7 +120,7 @@ def run_sitl(scenario, policy_path=None, realtime: bool = False, gcs: str | list
         "targets_reached_estimate": c.get("targets_reached_estimate"),
         "mission_state": c.get("mission_state"),
         "abort_reason": c.get("abort_reason"),
-        "stopped_by": stop.name,  # SIGTERM / SIGINT to `mapless sitl`: the run was stopped, not finished
+        "stopped_by": run.stopped_by,  # SIGTERM / SIGINT to `mapless sitl`: the run was stopped, not finished
         "collided": bool(p.get("collided", False)),
         "distance_m": p.get("distance_m"),
         "time_s": p.get("time_s"),

@@ -23,6 +23,7 @@ PACKAGES = {
     }),
     "mavlink": ("mapless/mavlink", {
         "plant_server.py", "sitl.py",  # the FMU plant as a vehicle
+        "processes.py",  # sitl's and hil's supervisor of the plant-server and controller processes
         "cli.py",  # registers plant-server and sitl only
     }),
 }
