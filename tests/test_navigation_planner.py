@@ -4,9 +4,39 @@ import math
 
 import numpy as np
 import pytest
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
 
 from mapless.controller.navigation.costmap import LETHAL
-from mapless.controller.navigation.planner import DStarLite, fresh_cost_to_go, line_of_sight, pull_subgoal, segment_cells
+from mapless.controller.navigation.planner import DStarLite, line_of_sight, pull_subgoal, segment_cells
+
+_SQ2 = math.sqrt(2.0)
+_MOVES = ((-1, 0), (1, 0), (0, -1), (0, 1), (-1, -1), (-1, 1), (1, -1), (1, 1))
+
+
+def fresh_cost_to_go(cost: np.ndarray, goal: tuple[int, int], cell_m: float) -> np.ndarray:
+    """Every cell's cost-to-go to `goal` by a plain Dijkstra (scipy.sparse.csgraph) on the graph
+    of planner.py built afresh with array slices: what D* Lite must agree with."""
+    h, w = cost.shape
+    idx = np.arange(h * w).reshape(h, w)
+    ok = np.isfinite(cost)
+    src, dst, wt = [], [], []
+    for di, dj in _MOVES:
+        a = (slice(max(0, -di), h - max(0, di)), slice(max(0, -dj), w - max(0, dj)))
+        b = (slice(max(0, di), h - max(0, -di)), slice(max(0, dj), w - max(0, -dj)))
+        edge = ok[a] & ok[b]
+        if di and dj:
+            # the two cells whose shared corner the diagonal cuts: (i, j + dj) and (i + di, j)
+            side1 = (a[0], b[1])
+            side2 = (b[0], a[1])
+            edge &= ok[side1] & ok[side2]
+        src.append(idx[a][edge])
+        dst.append(idx[b][edge])
+        length = cell_m * (_SQ2 if di and dj else 1.0)
+        wt.append(length * 0.5 * (cost[a][edge] + cost[b][edge]))
+    graph = csr_matrix((np.concatenate(wt), (np.concatenate(src), np.concatenate(dst))), shape=(h * w, h * w))
+    return dijkstra(graph, directed=True, indices=goal[0] * w + goal[1]).reshape(h, w)
+
 
 
 def random_costs(rng, shape, lethal=0.2):
@@ -124,14 +154,41 @@ def test_a_search_bounded_per_tick_resumes_to_the_fresh_answer(seed):
     assert g0 == pytest.approx(fresh) if math.isfinite(fresh) else g0 == math.inf
 
 
-def test_the_compiled_equivalent_gives_the_same_cost_to_go_and_a_route_of_that_cost():
-    from mapless.controller.navigation.planner import GoalDijkstra
-
-    rng = np.random.default_rng(7)
-    cost = random_costs(rng, (30, 40))
-    goal, start = (25, 35), (2, 3)
-    cost[goal] = cost[start] = 1.0
-    a, b = DStarLite(cost, goal, 2.0, start), GoalDijkstra(cost, goal, 2.0)
-    assert a.plan(start) == pytest.approx(b.plan(start))
-    route = b.route(start)
-    assert route_cost(cost, route, 2.0) == pytest.approx(b.plan(start))
+@pytest.mark.parametrize("seed", range(3))
+def test_bounded_ticks_of_a_moving_vehicle_agree_with_a_fresh_search(seed):
+    """The stack's use: unseen water at 1.5 a metre, walls and their inflation revealed a patch at
+    a time round a vehicle that moves along its route, a bounded plan() every tick. Every tick
+    keeps the bound, and on every tick the search finishes its cost-to-go is a fresh Dijkstra's
+    and its route costs that much; the vehicle ends at the goal or the goal is proven cut off."""
+    rng = np.random.default_rng(200 + seed)
+    shape, goal, start = (40, 50), (35, 45), (3, 3)
+    truth = random_costs(rng, shape, lethal=0.12)
+    truth[goal] = truth[start] = 1.0
+    cost = np.full(shape, 1.5)  # nothing seen yet: freespace at the unknown price
+    planner = DStarLite(cost, goal, 2.0, start)
+    settled = 0
+    for tick in range(400):
+        i0, j0 = max(0, start[0] - 4), max(0, start[1] - 4)
+        window = (slice(i0, start[0] + 5), slice(j0, start[1] + 5))
+        changed = np.flatnonzero((cost[window] != truth[window]).ravel())
+        if changed.size:
+            cost[window] = truth[window]
+            rows, cols = np.unravel_index(changed, cost[window].shape)
+            planner.update_cells((rows + i0) * shape[1] + cols + j0, cost)
+        g0 = planner.plan(start, max_work=60)
+        assert planner.expanded <= 60
+        if not planner.settled:
+            continue
+        settled += 1
+        fresh = fresh_cost_to_go(cost, goal, 2.0)[start]
+        if not math.isfinite(fresh):
+            assert g0 == math.inf and planner.route(start) == []
+            break
+        assert g0 == pytest.approx(fresh, rel=1e-12)
+        route = planner.route(start)
+        assert route[0] == start and route[-1] == goal
+        assert route_cost(cost, route, 2.0) == pytest.approx(g0, rel=1e-12)
+        if start == goal:
+            break
+        start = route[1]
+    assert settled > 10 and (start == goal or not math.isfinite(fresh))

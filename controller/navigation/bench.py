@@ -3,11 +3,11 @@
     mapless bench navigation [--episodes-per-family 1] [--families piers,mixed,...] [--json OUT.json]
 
 One episode per world of the development suite (the same episodes as `mapless eval --suite development`), flown
-by the shipped policy through a one-vehicle stack (the onboard case), once with each search:
-D* Lite with its per-tick bound (the default), D* Lite unbounded, and the compiled Dijkstra of
-planner.GoalDijkstra. Per tick, look() + command(): the wall time and this thread's CPU time
-(the CPU time is the steadier figure on a shared machine), p50/p90/p99/max in ms, and the share
-of ticks whose bounded search went on into the next tick. Goal (issue 22): p99 <= 5 ms.
+by the shipped policy through a one-vehicle stack (the onboard case), twice: D* Lite with its
+per-tick bound (stack.WORK_PER_TICK, the default) and unbounded. Per tick, look() + command():
+the wall time and this thread's CPU time (the CPU time is the steadier figure on a shared
+machine), p50/p90/p99/max in ms, and the share of ticks whose bounded search went on into the
+next tick. Goal (issue 22): p99 <= 5 ms.
 """
 from __future__ import annotations
 
@@ -21,7 +21,7 @@ def add_arguments(p) -> None:
     p.add_argument("--episodes-per-family", type=int, default=1, help="worlds per family, one episode each")
 
 
-def _run(search: str, bound, families, per_family: int) -> dict:
+def _run(bound, families, per_family: int) -> dict:
     from mapless.controller.navigation import stack as st
     from mapless.controller.policy import DEFAULT_POLICY
     from mapless.evaluation import suite as S
@@ -31,7 +31,6 @@ def _run(search: str, bound, families, per_family: int) -> dict:
     original, original_bound = st.NavigationStack.__init__, st.WORK_PER_TICK
 
     def init(self, *a, **k):
-        k["search"] = search
         original(self, *a, **k)
         made.append(self)
 
@@ -68,8 +67,7 @@ def bench_navigation(args) -> dict:
     families = [f.strip() for f in args.families.split(",") if f.strip()]
     result = {"machine": platform.machine(), "python": platform.python_version(), "families": families,
               "episodes_per_family": args.episodes_per_family, "work_per_tick": st.WORK_PER_TICK}
-    for label, search, bound in (("dstar_bounded", "dstar", st.WORK_PER_TICK), ("dstar", "dstar", None),
-                                 ("dijkstra", "dijkstra", None)):
-        for key, value in _run(search, bound, families, args.episodes_per_family).items():
+    for label, bound in (("dstar_bounded", st.WORK_PER_TICK), ("dstar", None)):
+        for key, value in _run(bound, families, args.episodes_per_family).items():
             result[f"{label}_{key}"] = value
     return result

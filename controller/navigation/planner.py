@@ -37,7 +37,14 @@ class DStarLite:
     """D* Lite on a grid of per-cell costs (cost per metre >= 1, or inf for lethal).
 
     plan(start) -> cost-to-go of the start (inf: no way); update_cells(flat_indices) after the
-    cost array changed there; route(start) -> the cells from start to goal."""
+    cost array changed there; route(start) -> the cells from start to goal.
+
+    Written for CPython without a compiler (the onboard install): vertices are flat cell ids,
+    g, rhs, the costs, each vertex's open key and its cached edges are lists indexed by them,
+    the grid's geometry (neighbours, the 3 x 3 block round a cell, rows and columns) comes from
+    tables built once per grid shape, and the hot loops work on local names. The queue is a
+    heap of (k1, k2, vertex) with lazy deletion: an entry is current while it equals the
+    vertex's open key (k1, k2), and a vertex is pushed again only when its key changes."""
 
     def __init__(self, cost: np.ndarray, goal: tuple[int, int], cell_m: float, start: tuple[int, int]):
         self.h, self.w = cost.shape
@@ -51,14 +58,16 @@ class DStarLite:
         self.km = 0.0
         self.start = start[0] * self.w + start[1]
         self.last = self.start
-        self.queue: list = []  # heap of (k1, k2, vertex); an entry is current while it matches `open`
-        self.open: dict[int, tuple[float, float]] = {}
-        self._push(self.goal, (self._h(self.start, self.goal), 0.0))
+        self._axis, self._diagonal, self._around, self._row, self._col = _grid_tables(self.h, self.w)
+        self._half_axis, self._half_diagonal = 0.5 * self.cell_m, 0.5 * self.cell_m * _SQ2  # half an edge's length
+        self.queue: list = []  # heap of (k1, k2, vertex)
+        self._k1: list = [None] * n  # the open key of each vertex in the queue (None: not in it)
+        self._k2: list = [None] * n
+        self._edges: list = [None] * n  # per vertex [(v, c(u, v))], None until needed or after a change
+        self._pending: set[int] = set()  # vertices whose edges changed, rhs not yet recomputed
         self.expanded = 0  # vertices expanded by the last plan() (a measure of its work)
         self.settled = False  # the last plan() finished: rhs(start) is the cost-to-go
-        self._edges: dict[int, list] = {}
-        self._pending: set[int] = set()  # vertices whose edges changed, rhs not yet recomputed
-        self._nbr = _neighbour_table(self.h, self.w, self.cell_m)
+        self._update_vertex(self.goal)
 
     # -- the graph --------------------------------------------------------------------------
     def _h(self, a: int, b: int) -> float:
@@ -68,9 +77,9 @@ class DStarLite:
     def neighbours(self, u: int) -> list:
         """[(v, c(u, v))] for every edge out of u (the graph is undirected: also its predecessors);
         kept until a cost it depends on changes (update_cells)."""
-        edges = self._edges.get(u)
+        edges = self._edges[u]
         if edges is None:
-            edges = self._edges[u] = list(self._edges_of(u))
+            edges = self._edges[u] = self._edges_of(u)
         return edges
 
     def _edges_of(self, u: int) -> list:
@@ -78,83 +87,123 @@ class DStarLite:
         cu = cost[u]
         if cu == _INF:
             return []
-        # a diagonal's corner cells a, b are the cells it cuts between; an axis move's are its ends
-        return [(v, half * (cu + cost[v])) for v, half, a, b in self._nbr[u]
-                if cost[v] != _INF and cost[a] != _INF and cost[b] != _INF]
-
-    def _around(self, u: int):
-        """u and its 8 neighbours on the grid, passable or not."""
-        i, j = divmod(u, self.w)
-        yield u
-        for di, dj in _MOVES:
-            a, b = i + di, j + dj
-            if 0 <= a < self.h and 0 <= b < self.w:
-                yield a * self.w + b
-
-    # -- the queue --------------------------------------------------------------------------
-    def _key(self, s: int) -> tuple[float, float]:
-        g, r = self.g[s], self.rhs[s]
-        m = g if g < r else r
-        w = self.w
-        di, dj = abs(self.start // w - s // w), abs(self.start % w - s % w)
-        hh = self.cell_m * (di + (_SQ2 - 1.0) * dj if di >= dj else dj + (_SQ2 - 1.0) * di)
-        return (m + hh + self.km, m)
-
-    def _push(self, s: int, key) -> None:
-        self.open[s] = key
-        heapq.heappush(self.queue, (key[0], key[1], s))
-
-    def _top(self):
-        q, open_ = self.queue, self.open
-        while q:
-            k1, k2, s = q[0]
-            if open_.get(s) == (k1, k2):
-                return (k1, k2), s
-            heapq.heappop(q)  # stale: removed or re-keyed since
-        return (_INF, _INF), -1
-
-    def _update_vertex(self, u: int) -> None:
-        if self.g[u] != self.rhs[u]:
-            self._push(u, self._key(u))
-        else:
-            self.open.pop(u, None)
+        half = self._half_axis
+        edges = [(v, half * (cu + cost[v])) for v in self._axis[u] if cost[v] != _INF]
+        # a diagonal's corner cells a, b are the two cells it cuts between
+        half = self._half_diagonal
+        edges += [(v, half * (cu + cost[v])) for v, a, b in self._diagonal[u]
+                  if cost[v] != _INF and cost[a] != _INF and cost[b] != _INF]
+        return edges
 
     def _best_rhs(self, u: int) -> float:
+        """min over the edges out of u of c(u, v) + g(v) (inf: none)."""
         g = self.g
-        return min((c + g[v] for v, c in self.neighbours(u)), default=_INF)
+        edges = self._edges[u]
+        if edges is None:
+            edges = self._edges[u] = self._edges_of(u)
+        best = _INF
+        for v, c in edges:
+            t = c + g[v]
+            if t < best:
+                best = t
+        return best
+
+    # -- the queue --------------------------------------------------------------------------
+    def _update_vertex(self, u: int) -> None:
+        """UpdateVertex of Fig. 4: u is in the queue, with its key, exactly when inconsistent."""
+        g, r = self.g[u], self.rhs[u]
+        if g != r:
+            m = g if g < r else r
+            di, dj = abs(self._row[self.start] - self._row[u]), abs(self._col[self.start] - self._col[u])
+            k1 = m + self.cell_m * (di + (_SQ2 - 1.0) * dj if di >= dj else dj + (_SQ2 - 1.0) * di) + self.km
+            if self._k1[u] != k1 or self._k2[u] != m:
+                self._k1[u], self._k2[u] = k1, m
+                heapq.heappush(self.queue, (k1, m, u))
+        else:
+            self._k1[u] = None
 
     # -- D* Lite ----------------------------------------------------------------------------
     def _compute_shortest_path(self, max_expansions: int | None = None) -> None:
-        g, rhs, start = self.g, self.rhs, self.start
+        """ComputeShortestPath of Fig. 4, at most `max_expansions` expansions. The key of a vertex
+        s is computed in line as [m + h(start, s) + k_m ; m], m = min(g(s), rhs(s)), with h the
+        octile distance; the start's h is 0."""
+        g, rhs, k1s, k2s, queue = self.g, self.rhs, self._k1, self._k2, self.queue
+        row, col, edges_cache, edges_of = self._row, self._col, self._edges, self._edges_of
+        heappush, heappop = heapq.heappush, heapq.heappop
+        start, goal, km, cm, cq = self.start, self.goal, self.km, self.cell_m, _SQ2 - 1.0
+        sr, sc = row[start], col[start]
+        limit = _INF if max_expansions is None else max_expansions
         expanded = 0
-        self.settled = False
-        while max_expansions is None or expanded < max_expansions:
-            k_old, u = self._top()
-            if u < 0:
-                self.settled = True
+        settled = False
+        while expanded < limit:
+            while queue:  # the top, past stale entries
+                k1, k2, u = queue[0]
+                if k1s[u] == k1 and k2s[u] == k2:
+                    break
+                heappop(queue)
+            else:
+                settled = True
                 break
-            k_start = self._key(start)
-            if not (k_old < k_start or rhs[start] > g[start]):
-                self.settled = True
+            gs, rs = g[start], rhs[start]
+            ms = gs if gs < rs else rs
+            ks1 = ms + km
+            if not (k1 < ks1 or (k1 == ks1 and k2 < ms) or rs > gs):
+                settled = True
                 break
             expanded += 1
-            k_new = self._key(u)
-            if k_old < k_new:
-                self._push(u, k_new)
-            elif g[u] > rhs[u]:
-                g[u] = rhs[u]
-                self.open.pop(u, None)
-                for s, c in self.neighbours(u):
-                    if s != self.goal and c + g[u] < rhs[s]:
-                        rhs[s] = c + g[u]
-                        self._update_vertex(s)
-            else:
-                g_old = g[u]
+            gu, ru = g[u], rhs[u]
+            mu = gu if gu < ru else ru
+            di, dj = abs(sr - row[u]), abs(sc - col[u])
+            n1 = mu + cm * (di + cq * dj if di >= dj else dj + cq * di) + km
+            if k1 < n1 or (k1 == n1 and k2 < mu):
+                k1s[u], k2s[u] = n1, mu
+                heappush(queue, (n1, mu, u))
+                continue
+            edges = edges_cache[u]
+            if edges is None:
+                edges = edges_cache[u] = edges_of(u)
+            if gu > ru:  # overconsistent: u's cost-to-go is final; its neighbours may lower theirs
+                g[u] = ru
+                k1s[u] = None
+                changed = []
+                for v, c in edges:
+                    if v != goal and c + ru < rhs[v]:
+                        rhs[v] = c + ru
+                        changed.append(v)
+            else:  # underconsistent: u's cost-to-go rose; neighbours that went through it look again
                 g[u] = _INF
-                for s, c in self.neighbours(u) + [(u, None)]:
-                    if s != self.goal and (s == u or rhs[s] == c + g_old):
-                        rhs[s] = self._best_rhs(s)
-                    self._update_vertex(s)
+                for v, c in edges:
+                    if v != goal and rhs[v] == c + gu:
+                        ev = edges_cache[v]
+                        if ev is None:
+                            ev = edges_cache[v] = edges_of(v)
+                        best = _INF
+                        for x, cx in ev:
+                            t = cx + g[x]
+                            if t < best:
+                                best = t
+                        rhs[v] = best
+                changed = [v for v, c in edges]
+                if u != goal:
+                    best = _INF
+                    for x, cx in edges:
+                        t = cx + g[x]
+                        if t < best:
+                            best = t
+                    rhs[u] = best
+                changed.append(u)
+            for v in changed:  # UpdateVertex, in line
+                gv, rv = g[v], rhs[v]
+                if gv != rv:
+                    m = gv if gv < rv else rv
+                    di, dj = abs(sr - row[v]), abs(sc - col[v])
+                    n1 = m + cm * (di + cq * dj if di >= dj else dj + cq * di) + km
+                    if k1s[v] != n1 or k2s[v] != m:
+                        k1s[v], k2s[v] = n1, m
+                        heappush(queue, (n1, m, v))
+                else:
+                    k1s[v] = None
+        self.settled = settled
         self.expanded = expanded
 
     def plan(self, start: tuple[int, int], max_work: int | None = None) -> float:
@@ -173,31 +222,52 @@ class DStarLite:
             self.last = s
         work = 0
         pending = self._pending
-        while pending and (max_work is None or work < max_work):
+        limit = _INF if max_work is None else max_work
+        g, rhs, k1s, k2s, queue, edges_cache, edges_of = self.g, self.rhs, self._k1, self._k2, self.queue, self._edges, self._edges_of
+        goal, km, cm, cq, heappush = self.goal, self.km, self.cell_m, _SQ2 - 1.0, heapq.heappush
+        sr, sc, row, col = self._row[s], self._col[s], self._row, self._col
+        while pending and work < limit:
             u = pending.pop()
-            if u != self.goal:
-                self.rhs[u] = self._best_rhs(u)
-            self._update_vertex(u)
             work += 1
+            if u != goal:
+                edges = edges_cache[u]
+                if edges is None:
+                    edges = edges_cache[u] = edges_of(u)
+                best = _INF
+                for v, c in edges:
+                    t = c + g[v]
+                    if t < best:
+                        best = t
+                rhs[u] = best
+            gu, ru = g[u], rhs[u]
+            if gu != ru:  # UpdateVertex, in line (as in _compute_shortest_path)
+                m = gu if gu < ru else ru
+                di, dj = abs(sr - row[u]), abs(sc - col[u])
+                k1 = m + cm * (di + cq * dj if di >= dj else dj + cq * di) + km
+                if k1s[u] != k1 or k2s[u] != m:
+                    k1s[u], k2s[u] = k1, m
+                    heappush(queue, (k1, m, u))
+            else:
+                k1s[u] = None
         if pending:
             self.settled = False
-            return self.rhs[self.start]
+            return rhs[self.start]
         self._compute_shortest_path(None if max_work is None else max_work - work)
-        return self.rhs[self.start]
+        return rhs[self.start]
 
     def update_cells(self, cells, cost: np.ndarray) -> None:
         """The costs of `cells` (flat indices) are now those of `cost`. The edges they touch (their
         own, and the diagonals cutting their corners: all between them and their neighbours) are
         dropped from the cache, and the vertices whose rhs they enter wait for the next plan()."""
-        flat = cost.ravel()
-        pending = self._pending
-        for k in np.asarray(cells, dtype=np.int64).tolist():
-            value = float(flat[k])
-            if value == self.cost[k]:
+        cells = np.asarray(cells, dtype=np.int64)
+        values = cost.ravel()[cells].tolist()
+        old, edges, around, pending = self.cost, self._edges, self._around, self._pending
+        for k, value in zip(cells.tolist(), values):
+            if value == old[k]:
                 continue
-            self.cost[k] = value
-            for u in self._around(k):
-                self._edges.pop(u, None)
+            old[k] = value
+            for u in around[k]:
+                edges[u] = None
                 pending.add(u)
         if pending:
             self.settled = False
@@ -212,43 +282,17 @@ class DStarLite:
             return []
         out = [divmod(s, self.w)]
         limit = max_cells or self.h * self.w
+        g = self.g
         while s != self.goal and len(out) < limit:
             best, nxt = _INF, -1
             for v, c in self.neighbours(s):
-                if c + self.g[v] < best:
-                    best, nxt = c + self.g[v], v
+                if c + g[v] < best:
+                    best, nxt = c + g[v], v
             if nxt < 0 or best == _INF:
                 break
             s = nxt
             out.append(divmod(s, self.w))
         return out
-
-
-def fresh_cost_to_go(cost: np.ndarray, goal: tuple[int, int], cell_m: float) -> np.ndarray:
-    """Every cell's cost-to-go to `goal` by a plain Dijkstra on the same graph (scipy.sparse.csgraph):
-    what D* Lite must agree with (tests), and the reachability test of behaviour.py."""
-    from scipy.sparse import csr_matrix
-    from scipy.sparse.csgraph import dijkstra
-
-    h, w = cost.shape
-    idx = np.arange(h * w).reshape(h, w)
-    ok = np.isfinite(cost)
-    src, dst, wt = [], [], []
-    for di, dj in _MOVES:
-        a = (slice(max(0, -di), h - max(0, di)), slice(max(0, -dj), w - max(0, dj)))
-        b = (slice(max(0, di), h - max(0, -di)), slice(max(0, dj), w - max(0, -dj)))
-        edge = ok[a] & ok[b]
-        if di and dj:
-            # the two cells whose shared corner the diagonal cuts: (i, j + dj) and (i + di, j)
-            side1 = (a[0], b[1])
-            side2 = (b[0], a[1])
-            edge &= ok[side1] & ok[side2]
-        src.append(idx[a][edge])
-        dst.append(idx[b][edge])
-        length = cell_m * (_SQ2 if di and dj else 1.0)
-        wt.append(length * 0.5 * (cost[a][edge] + cost[b][edge]))
-    graph = csr_matrix((np.concatenate(wt), (np.concatenate(src), np.concatenate(dst))), shape=(h * w, h * w))
-    return dijkstra(graph, directed=True, indices=goal[0] * w + goal[1]).reshape(h, w)
 
 
 def segment_cells(a: tuple[float, float], b: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
@@ -298,109 +342,26 @@ def pull_subgoal(cost: np.ndarray, here: tuple[float, float], route: list[tuple[
 
 
 @functools.lru_cache(maxsize=4)
-def _neighbour_table(h: int, w: int, cell_m: float) -> tuple:
-    """Per vertex, its grid neighbours as (v, half the edge's length, corner cell a, corner cell b):
-    built once per grid shape (it is the same for every target)."""
-    table = []
+def _grid_tables(h: int, w: int) -> tuple:
+    """The grid's geometry, built once per shape (it is the same for every target), per vertex:
+    its axis neighbours; its diagonal neighbours as (v, corner cell a, corner cell b), both in
+    _MOVES order (the order route() breaks ties in); the vertex and its in-grid neighbours (the
+    vertices whose edges a change of its cost touches); its row; its column."""
+    axis, diagonal, around = [], [], []
     for u in range(h * w):
         i, j = divmod(u, w)
-        row = []
+        ax, dg, block = [], [], [u]
         for di, dj in _MOVES:
             a, b = i + di, j + dj
             if 0 <= a < h and 0 <= b < w:
                 v = a * w + b
+                block.append(v)
                 if di and dj:
-                    row.append((v, 0.5 * cell_m * _SQ2, i * w + b, a * w + j))
+                    dg.append((v, i * w + b, a * w + j))
                 else:
-                    row.append((v, 0.5 * cell_m, u, v))
-        table.append(tuple(row))
-    return tuple(table)
-
-
-class GoalDijkstra:
-    """The same search as DStarLite, answered by a fresh Dijkstra from the goal over the whole
-    grid (scipy.sparse.csgraph, compiled) whenever cells changed: the "measured equivalent" of
-    docs/navigation.md. Its cost-to-go field serves every start, so moving costs nothing; the
-    graph's structure (8-neighbour pairs, the corner cells of each diagonal) is built once."""
-
-    def __init__(self, cost: np.ndarray, goal: tuple[int, int], cell_m: float, start: tuple[int, int] | None = None):
-        self.h, self.w = cost.shape
-        self.cell_m = float(cell_m)
-        self.goal = goal[0] * self.w + goal[1]
-        self._structure = _graph_structure(self.h, self.w, self.cell_m)
-        self._cost = np.array(cost, dtype=np.float64).ravel()
-        self._dirty = True
-        self.to_go = None
-        self.next = None
-        self.expanded = 0
-
-    def update_cells(self, cells, cost: np.ndarray) -> None:
-        flat = np.asarray(cost, dtype=np.float64).ravel()
-        cells = np.asarray(cells, dtype=np.int64)
-        if cells.size and not np.array_equal(self._cost[cells], flat[cells]):
-            self._cost[cells] = flat[cells]
-            self._dirty = True
-
-    def _solve(self) -> None:
-        from scipy.sparse import csr_matrix
-        from scipy.sparse.csgraph import dijkstra
-
-        src, dst, c1, c2, length, indptr = self._structure
-        f = self._cost
-        wt = length * 0.5 * (f[src] + f[dst])
-        closed = ~(np.isfinite(wt) & np.isfinite(f[c1]) & np.isfinite(f[c2]))
-        # a closed edge: weight far beyond any route (csgraph needs finite weights), read back as inf
-        wt[closed] = _CLOSED
-        graph = csr_matrix((wt, dst, indptr), shape=(self.h * self.w, self.h * self.w))
-        to_go, pred = dijkstra(graph, directed=False, indices=self.goal, return_predecessors=True)
-        to_go[to_go >= _CLOSED] = np.inf
-        self.to_go, self.next = to_go, pred
-        self._dirty = False
-        self.expanded = self.h * self.w
-
-    def plan(self, start: tuple[int, int], max_work: int | None = None) -> float:
-        if self._dirty:
-            self._solve()
-        return float(self.to_go[start[0] * self.w + start[1]])
-
-    settled = True  # a Dijkstra always finishes
-
-    def cost_to_go(self, cell: tuple[int, int]) -> float:
-        return float(self.to_go[cell[0] * self.w + cell[1]])
-
-    def route(self, start: tuple[int, int], max_cells: int | None = None) -> list[tuple[int, int]]:
-        s = start[0] * self.w + start[1]
-        if not np.isfinite(self.to_go[s]):
-            return []
-        out = [divmod(s, self.w)]
-        limit = max_cells or self.h * self.w
-        nxt = self.next
-        while s != self.goal and len(out) < limit:
-            s = int(nxt[s])
-            if s < 0:
-                break
-            out.append(divmod(s, self.w))
-        return out
-
-
-_CLOSED = 1e15
-
-
-def _graph_structure(h: int, w: int, cell_m: float):
-    """The 8-connected grid's edges in CSR order: (src, dst, corner cell 1, corner cell 2, length,
-    indptr); an axis-aligned edge's corner cells are its own ends."""
-    idx = np.arange(h * w).reshape(h, w)
-    parts = []
-    for di, dj in _MOVES:
-        a = (slice(max(0, -di), h - max(0, di)), slice(max(0, -dj), w - max(0, dj)))
-        b = (slice(max(0, di), h - max(0, -di)), slice(max(0, dj), w - max(0, -dj)))
-        src, dst = idx[a].ravel(), idx[b].ravel()
-        if di and dj:
-            c1, c2 = idx[a[0], b[1]].ravel(), idx[b[0], a[1]].ravel()
-        else:
-            c1, c2 = src, dst
-        parts.append((src, dst, c1, c2, np.full(src.size, cell_m * (_SQ2 if di and dj else 1.0))))
-    src, dst, c1, c2, length = (np.concatenate(p) for p in zip(*parts))
-    order = np.lexsort((dst, src))
-    src, dst, c1, c2, length = src[order], dst[order], c1[order], c2[order], length[order]
-    return src, dst, c1, c2, length, np.searchsorted(src, np.arange(h * w + 1))
+                    ax.append(v)
+        axis.append(tuple(ax))
+        diagonal.append(tuple(dg))
+        around.append(tuple(block))
+    cells = range(h * w)
+    return tuple(axis), tuple(diagonal), tuple(around), [u // w for u in cells], [u % w for u in cells]

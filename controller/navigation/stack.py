@@ -24,7 +24,7 @@ from mapless.controller.navigation.behaviour import Behaviour, NavState
 from mapless.controller.navigation.config import NavigationConfig
 from mapless.controller.navigation.costmap import LETHAL, Costmaps
 from mapless.controller.navigation.grid import OccupancyGrids
-from mapless.controller.navigation.planner import DStarLite, GoalDijkstra, pull_subgoal, segment_cost
+from mapless.controller.navigation.planner import DStarLite, pull_subgoal, segment_cost
 from mapless.controller.navigation.safety import filter_actions
 
 _FORWARD = np.abs(np.asarray(SONAR_BEARING_DEG)) <= 30.0  # the sonars within 30 deg of the bow
@@ -49,19 +49,15 @@ def grid_shape_for(fence, cell_m: float):
             (n0 - cell_m, e0 - cell_m))
 
 
-SEARCHES = {"dstar": DStarLite, "dijkstra": GoalDijkstra}
 # D* Lite's vertex updates and expansions per tick: a bound on the tick's work (a count, not a
 # clock, so that a seed gives the same episode on any machine); a search that needs more goes on
 # next tick, and the tick keeps the last goal (docs/navigation.md, "Tick time")
 WORK_PER_TICK = 500
-DEFAULT_SEARCH = "dstar"  # the measured choice (docs/navigation.md, "Tick time"): the same cost-to-go
 
 
 class NavigationStack:
-    def __init__(self, n: int, config: NavigationConfig | None = None, fence=None, current=(0.0, 0.0),
-                 search: str = DEFAULT_SEARCH):
+    def __init__(self, n: int, config: NavigationConfig | None = None, fence=None, current=(0.0, 0.0)):
         self.cfg = config or NavigationConfig()
-        self.search = SEARCHES[search]
         self.n = int(n)
         c = self.cfg.grid.cell_m
         shape, self._fence_origin = grid_shape_for(fence, c)
@@ -70,7 +66,7 @@ class NavigationStack:
         self.costs = Costmaps(self.grids, self.cfg.costmap)
         self.current = np.zeros((self.n, 2))
         self.current[:] = current
-        self.planners: list[DStarLite | GoalDijkstra | None] = [None] * self.n
+        self.planners: list[DStarLite | None] = [None] * self.n
         self.behaviours = [Behaviour(self.cfg.behaviour, c, self.cfg.planner.lookahead_m) for _ in range(self.n)]
         self.ticks = np.zeros(self.n, dtype=np.int64)
         self.states = np.zeros(self.n, dtype=np.int8)
@@ -151,7 +147,7 @@ class NavigationStack:
         if on_grid and not outside:
             planner = self.planners[k]
             if planner is None or planner.goal != goal[0] * w + goal[1]:
-                planner = self.planners[k] = self.search(self._planning_cost(cost, goal), goal, c, here)
+                planner = self.planners[k] = DStarLite(self._planning_cost(cost, goal), goal, c, here)
             elif len(changed):
                 planner.update_cells(changed, self._planning_cost(cost, goal))
             to_go = planner.plan(here, WORK_PER_TICK)
