@@ -64,6 +64,9 @@ def register(sub) -> None:
     p.add_argument("--jitter-m", type=_nonneg_float, default=1.0, metavar="M", help="start position jitter radius (default 1 m)")
     p.add_argument("--jitter-deg", type=_nonneg_float, default=5.0, metavar="DEG", help="start heading jitter (default +-5 deg)")
     p.add_argument("--record", type=_nonneg_int, default=0, metavar="K", help="keep the trajectories of the first K episodes in the JSON")
+    p.add_argument("--mavlink", action="store_true",
+                   help="sense and act through the MAVLink fields (sonar in cm, float32 INS, per-mille commands) and "
+                        "the controller's navigation filter, as `mapless sitl` flies (docs/evaluation.md)")
     p.add_argument("--plot", metavar="OUT.png", help="draw the map with the recorded trajectories (implies --record 1 at least)")
     p.add_argument("--no-optimum", action="store_true", help="skip the map-aware optimum (shortest path with clearance)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -194,7 +197,7 @@ def _eval(args) -> int:
         scenario=scenario, policy=policy, planner=planner, episodes=args.episodes, seed=args.seed,
         jitter_m=args.jitter_m, jitter_deg=args.jitter_deg, sonar_noise_std=args.sonar_noise, record=record,
         optimum=not args.no_optimum, route={} if args.nav == "stack" else route,
-        navigation="stack" if args.nav == "stack" else "routing",
+        navigation="stack" if args.nav == "stack" else "routing", mavlink=args.mavlink,
     )
     progress = not args.no_progress and sys.stderr.isatty()
     if args.ray is not None:
@@ -251,7 +254,7 @@ def _eval_suite(args) -> int:
     if args.scenario is not None:
         raise UserError(f"--scenario {args.scenario}: not with --suite (the suite brings its own worlds)")
     for flag, given in (("--episodes", args.episodes is not None), ("--current", args.current is not None),
-                        ("--record", args.record > 0), ("--plot", args.plot is not None)):
+                        ("--record", args.record > 0), ("--plot", args.plot is not None), ("--mavlink", args.mavlink)):
         if given:
             hint = " (use --episodes-per-family N)" if flag == "--episodes" else ""
             raise UserError(f"{flag}: not with --suite{hint}")

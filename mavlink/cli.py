@@ -49,7 +49,8 @@ def _sitl(args) -> int:
     scenario = load_scenario(args.scenario)
     summary = run_sitl(scenario, args.policy, realtime=args.realtime, gcs=args.gcs, json_out=args.json_out,
                        out_dir=args.out, signing_key=args.signing_key, ins_noise=args.ins_noise,
-                       controller_extra=["--nav", args.nav])
+                       controller_extra=["--nav", args.nav]
+                       + (["--mission", str(scenario.path or scenario.name)] if args.mission_from_scenario else []))
     if summary.get("stopped_by"):
         import signal
 
@@ -99,4 +100,7 @@ def register(sub) -> None:
     s.add_argument("--ins-noise", action="store_true", help="noisy INS (0.5 m, 0.01 rad, 0.05 m/s, 0.005 rad/s)")
     s.add_argument("--nav", choices=("routing", "stack"), default="routing",
                    help="the controller's navigation layer (`mapless controller --nav`): routing (default) or stack")
+    s.add_argument("--mission-from-scenario", action="store_true",
+                   help="the controller reads its mission from the scenario file (targets in metres and the "
+                        "operating area, as `mapless eval` has them) instead of downloading it from the vehicle")
     s.set_defaults(func=_sitl)
