@@ -97,6 +97,79 @@ def observation_problems(obs) -> list[str]:
     return problems
 
 
+# -- Optional inputs (issue 23) ------------------------------------------------------------------
+# Beyond the paper's 15, a policy may take these, appended to the observation in this order. A
+# policy names the ones it takes in its ONNX metadata (ONNX_INPUTS_KEY, e.g. "current_estimate,
+# prev_action"; absent or empty: the paper's 15), its observation input is that much wider, and a
+# controller that cannot supply one of them refuses the policy at start (unsupplied_inputs).
+OPTIONAL_INPUTS = {
+    # the water current's velocity [m/s] in the body frame (ahead, to starboard) as the navigation
+    # filter estimates it: the ground velocity against the commanded speed through the water
+    "current_estimate": ("current_x_body", "current_y_body"),
+    # the action applied at the previous control step (zero at a mission's or episode's start)
+    "prev_action": ("prev_surge_cmd", "prev_yaw_cmd"),
+}
+OPTIONAL_INPUT_LIMITS = {"current_estimate": (-5.0, 5.0), "prev_action": (ACTION_LOW, ACTION_HIGH)}
+ONNX_INPUTS_KEY = "mapless.inputs"
+
+
+def check_inputs(inputs) -> tuple[str, ...]:
+    """The optional inputs `inputs` (names, or one comma-separated string) in the contract's
+    order; ValueError naming one that is not an optional input or appears twice."""
+    names = [x.strip() for x in inputs.split(",")] if isinstance(inputs, str) else [str(x) for x in inputs]
+    names = [x for x in names if x]
+    for x in names:
+        if x not in OPTIONAL_INPUTS:
+            raise ValueError(f"optional input '{x}': not one of the contract's ({', '.join(OPTIONAL_INPUTS)})")
+    if len(set(names)) != len(names):
+        raise ValueError(f"optional inputs {','.join(names)}: one is named twice")
+    return tuple(x for x in OPTIONAL_INPUTS if x in names)
+
+
+def observation_names(inputs=()) -> tuple[str, ...]:
+    """The observation's names: the paper's 15, then those of the optional `inputs`."""
+    return OBSERVATION_NAMES + tuple(n for x in check_inputs(inputs) for n in OPTIONAL_INPUTS[x])
+
+
+def observation_dim(inputs=()) -> int:
+    return len(observation_names(inputs))
+
+
+def current_in_body(current_north, current_east, psi):
+    """A current (north, east, earth frame) in the body frame: R(psi)^T v_c (as Eq. 3)."""
+    c, s = np.cos(psi), np.sin(psi)
+    return c * np.asarray(current_north) + s * np.asarray(current_east), -s * np.asarray(current_north) + c * np.asarray(current_east)
+
+
+def append_inputs(obs, inputs=(), current_estimate=None, prev_action=None) -> np.ndarray:
+    """The observation(s) (..., 15) with the optional `inputs` appended: `current_estimate`
+    (..., 2) in the body frame [m/s], `prev_action` (..., 2). Shape (..., observation_dim), float32."""
+    inputs = check_inputs(inputs)
+    obs = np.asarray(obs, dtype=np.float32)
+    if not inputs:
+        return obs
+    given = {"current_estimate": current_estimate, "prev_action": prev_action}
+    parts = [obs]
+    for x in inputs:
+        if given[x] is None:
+            raise ValueError(f"optional input '{x}' is taken but not given")
+        lo, hi = OPTIONAL_INPUT_LIMITS[x]
+        parts.append(np.clip(np.broadcast_to(np.asarray(given[x], dtype=np.float32), obs.shape[:-1] + (2,)), lo, hi))
+    return np.concatenate(parts, axis=-1).astype(np.float32)
+
+
+def policy_inputs(metadata: dict) -> tuple[str, ...]:
+    """The optional inputs a policy's ONNX metadata declares (none: the paper's 15); ValueError
+    for one this contract does not know."""
+    return check_inputs(metadata.get(ONNX_INPUTS_KEY, ""))
+
+
+def unsupplied_inputs(inputs, supplies=()) -> list[str]:
+    """Those of the optional `inputs` a caller that can feed `supplies` cannot feed."""
+    have = set(check_inputs(supplies))
+    return [x for x in check_inputs(inputs) if x not in have]
+
+
 # Metadata keys written into the exported ONNX model and checked by the controller at start.
 ONNX_INPUT_NAME = "observation"
 ONNX_OUTPUT_NAME = "action"

@@ -18,8 +18,9 @@ from pathlib import Path
 import numpy as np
 
 from mapless.controller.contract import (ACTION_DIM, ACTION_HIGH, ACTION_LOW, N_SONARS, OBS_DIM, ONNX_INPUT_NAME,
-                                         ONNX_METADATA, ONNX_OUTPUT_NAME, SONAR_BEARING_DEG, SONAR_CONE_DEG,
-                                         SONAR_RANGE_M)
+                                         ONNX_INPUTS_KEY, ONNX_METADATA, ONNX_OUTPUT_NAME, SONAR_BEARING_DEG,
+                                         SONAR_CONE_DEG, SONAR_RANGE_M, append_inputs, observation_names,
+                                         policy_inputs, unsupplied_inputs)
 from mapless.errors import UserError
 
 DEFAULT_POLICY = Path(__file__).resolve().parent / "policies" / "default.onnx"
@@ -124,6 +125,8 @@ class Policy:
         self.state_pairs = list(state_pairs)  # (input name, output name, shape with batch 1)
         self._fetch = [ONNX_OUTPUT_NAME] + [o for _, o, _ in self.state_pairs]
         inputs = {i.name: i for i in session.get_inputs()}
+        # the paper's 15, or more with the contract's optional inputs (mapless.inputs)
+        self.obs_dim = int(inputs[ONNX_INPUT_NAME].shape[1])
         self._axes = {name: _batch_axis(inputs[name].shape) for name, _, _ in self.state_pairs}
         # one call on the whole batch needs a symbolic batch dimension everywhere (observation first)
         self.batched = (_batch_axis(inputs[ONNX_INPUT_NAME].shape) == 0 and not batch_one
@@ -172,7 +175,7 @@ class Policy:
     # -- inference -----------------------------------------------------------------------
     def run(self, obs) -> np.ndarray:
         """Actions (B, 2) float32 for the observations (B, 15) of B lanes, one step each."""
-        obs = np.ascontiguousarray(obs, dtype=np.float32).reshape(-1, OBS_DIM)
+        obs = np.ascontiguousarray(obs, dtype=np.float32).reshape(-1, self.obs_dim)
         b = obs.shape[0]
         if not self.state_pairs and not self.batch_one:
             return np.asarray(self.session.run([ONNX_OUTPUT_NAME], {ONNX_INPUT_NAME: obs})[0], dtype=np.float32)
@@ -197,7 +200,7 @@ class Policy:
     def act(self, obs) -> np.ndarray:
         """One vehicle's action (2,) float32 for its observation (15,)."""
         t0 = time.perf_counter()
-        action = self.run(np.asarray(obs, dtype=np.float32).reshape(1, OBS_DIM))[0]
+        action = self.run(np.asarray(obs, dtype=np.float32).reshape(1, self.obs_dim))[0]
         self.last_inference_s = time.perf_counter() - t0
         return action
 
@@ -247,8 +250,10 @@ def _state_pairs(name: str, extra_in, extra_out) -> list:
     return pairs
 
 
-def load_policy(path=None, intra_threads: int = 1) -> Policy:
-    """Load and check a policy; raise PolicyError with a clear message if it is unusable."""
+def load_policy(path=None, intra_threads: int = 1, supplies=()) -> Policy:
+    """Load and check a policy; raise PolicyError with a clear message if it is unusable.
+    `supplies`: the contract's optional inputs the caller can feed (controller/contract.py
+    OPTIONAL_INPUTS); a policy that takes another is refused."""
     path = Path(path) if path is not None else DEFAULT_POLICY
     name = str(path)
     if not path.exists():
@@ -267,6 +272,17 @@ def load_policy(path=None, intra_threads: int = 1) -> Policy:
     except Exception as exc:  # onnxruntime raises its own exception types
         raise PolicyError(f"policy {name}: not a valid ONNX model ({_runtime_message(exc)})") from None
 
+    metadata = dict(session.get_modelmeta().custom_metadata_map)
+    try:
+        taken = policy_inputs(metadata)
+    except ValueError as e:
+        raise PolicyError(f"policy {name}: metadata {ONNX_INPUTS_KEY}: {e}") from None
+    lacking = unsupplied_inputs(taken, supplies)
+    if lacking:
+        raise PolicyError(f"policy {name}: it takes the optional input(s) {', '.join(lacking)} ({ONNX_INPUTS_KEY}), "
+                          f"which this controller cannot supply (it supplies {', '.join(supplies) or 'none'}): "
+                          "fly a policy trained without them")
+    obs_dim = len(observation_names(taken))
     inputs, outputs = session.get_inputs(), session.get_outputs()
     if not any(i.name == ONNX_INPUT_NAME for i in inputs):
         raise PolicyError(f"policy {name}: expected an input named '{ONNX_INPUT_NAME}', "
@@ -278,7 +294,7 @@ def load_policy(path=None, intra_threads: int = 1) -> Policy:
     out = next(o for o in outputs if o.name == ONNX_OUTPUT_NAME)
     pairs = _state_pairs(name, [i for i in inputs if i.name != ONNX_INPUT_NAME],
                          [o for o in outputs if o.name != ONNX_OUTPUT_NAME])
-    for what, arg, want in (("input", inp, OBS_DIM), ("output", out, ACTION_DIM)):
+    for what, arg, want in (("input", inp, obs_dim), ("output", out, ACTION_DIM)):
         shape = list(arg.shape)
         if len(shape) != 2 or not _dim_ok(shape[0], 1) or shape[1] != want:
             raise PolicyError(f"policy {name}: {what} '{arg.name}' has shape {shape}, expected [batch, {want}] "
@@ -286,20 +302,22 @@ def load_policy(path=None, intra_threads: int = 1) -> Policy:
         if arg.type != "tensor(float)":
             raise PolicyError(f"policy {name}: {what} '{arg.name}' is {arg.type}, expected tensor(float) (float32)")
 
-    metadata = dict(session.get_modelmeta().custom_metadata_map)
     missing = [k for k in ONNX_METADATA if k not in metadata]
     if missing:
         raise PolicyError(f"policy {name}: metadata key(s) {', '.join(missing)} missing: not a mapless policy "
                           "(export it with `mapless export RUN --out FILE.onnx`)")
-    wrong = [k for k, v in ONNX_METADATA.items() if k not in ("mapless.control_period_s",) and metadata[k] != v]
+    expected = {**ONNX_METADATA, "mapless.observation": ",".join(observation_names(taken))}
+    wrong = [k for k, v in expected.items() if k not in ("mapless.control_period_s",) and metadata[k] != v]
     if wrong:
         k = wrong[0]
-        raise PolicyError(f"policy {name}: metadata {k} = '{metadata[k]}', this controller expects '{ONNX_METADATA[k]}'")
+        raise PolicyError(f"policy {name}: metadata {k} = '{metadata[k]}', this controller expects '{expected[k]}'")
 
     batch_one = isinstance(inp.shape[0], int) or isinstance(out.shape[0], int)  # fixed at 1 by the check above
     policy = Policy(path, session, metadata, pairs, batch_one=batch_one)
     try:
         probe = probe_observations()
+        if taken:  # the optional inputs at zero: still water, no previous action
+            probe = append_inputs(probe, taken, np.zeros(2), np.zeros(2))
         actions = np.asarray(policy.act_batch(probe))
     except Exception as exc:
         raise PolicyError(f"policy {name}: inference failed on the probe observations ({_runtime_message(exc)})") from None

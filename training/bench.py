@@ -29,6 +29,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--updates", type=int, default=3, help="PPO updates to time (default 3, after one warm-up)")
     parser.add_argument("--worlds", default="", metavar="MIXTURE", help="generated worlds mixed in, as `mapless train --worlds`")
     parser.add_argument("--route", action="store_true", help="through the onboard route planner, as `mapless train --route`")
+    parser.add_argument("--nav", choices=("routing", "stack"), default=None,
+                        help="through this navigation layer, as `mapless train --nav` (routing = --route)")
+    parser.add_argument("--rollout", type=int, default=None, help="steps per vehicle per update (default: PPOConfig's)")
 
 
 def bench_train(args) -> dict:
@@ -48,7 +51,11 @@ def bench_train(args) -> dict:
         cfg.update_epochs = int(args.epochs)
     cfg.bf16 = bool(getattr(args, "bf16", False))
     cfg.worlds = str(getattr(args, "worlds", "") or "")
-    cfg.route = {} if getattr(args, "route", False) else None
+    nav = getattr(args, "nav", None)
+    cfg.route = {} if getattr(args, "route", False) or nav else None
+    cfg.navigation = "stack" if nav == "stack" else "routing"
+    if getattr(args, "rollout", None):
+        cfg.num_steps = int(args.rollout)
     n_updates = max(1, int(getattr(args, "updates", 3) or 3))
     trainer = Trainer(cfg)
 
@@ -93,6 +100,7 @@ def bench_train(args) -> dict:
         "bf16": cfg.bf16,
         "worlds": cfg.worlds,
         "route": cfg.route is not None,
+        "navigation": cfg.navigation if cfg.route is not None else "none",
         "torch_threads": torch.get_num_threads(),
         "cpu_count": os.cpu_count(),
         "load_average_1min": round(load, 2),

@@ -19,8 +19,19 @@ onboard route planner (mapless.controller.routing.RoutePlanner), as `mapless con
 the observation holds the planner's goal and ranges, the applied action is its guarded one, and
 the reward stays that of the true target (docs/training.md).
 
-Current: the scenario's constant current, or with ``random_current=V`` a current drawn per
-episode, any direction (uniform), speed uniform in [0, V] m/s.
+Navigation stack (``navigation="stack"``, `mapless train --nav stack`): the same, through
+controller/navigation/ as `mapless eval --nav stack` and `mapless controller --nav stack` build
+it (controller/autonomy.py build_autonomy); its safety filter assumes still water, as onboard.
+
+Randomisation (``randomisation=``, training/randomisation.py): the current (direction, speed,
+its variation in time), the sonar's noise and dropouts, the INS noise and starts beside walls,
+drawn per episode from the vehicle's stream. Without it the scenario's constant current.
+
+Optional inputs (``inputs=``, controller/contract.py OPTIONAL_INPUTS): the observation grows by
+the current estimate (the true current in the body frame, by the measured heading, plus an
+estimator's error: a bias per episode and white noise per step, each of one standard deviation
+``current_estimate_noise`` m/s per axis, the INS velocity noise the estimate is made of) and by
+the previous applied action (zero at an episode's start).
 
 Every episode is reproducible from its setup (start pose, plant seed, targets, current) and its
 applied inputs; :meth:`VectorAUVEnv.state_dict` stores exactly that, and
@@ -35,31 +46,34 @@ import gymnasium as gym
 import numpy as np
 
 from mapless.controller import contract
-from mapless.controller.autonomy import Autonomy, AutonomySettings
+from mapless.controller.autonomy import NAVIGATION_LAYERS, Autonomy, AutonomySettings, build_autonomy
 from mapless.controller.mission import scenario_fence
 from mapless.plant.batch import INPUT_NAMES, BatchPlant, substeps_per
 from mapless.plant.scenario import Scenario, load_scenario
+from mapless.training.randomisation import CurrentLaw, Randomisation, draw_current, draw_sensors, sample_wall_start
 from mapless.training.reward import RewardScale, cos_heading_to_target, step_reward
 
-_OBS_LOW = np.array(
-    [contract.OBSERVATION_LIMITS["sonar"][0]] * contract.N_SONARS
-    + [contract.OBSERVATION_LIMITS["target_body"][0]] * 2
-    + [contract.OBSERVATION_LIMITS[k][0] for k in ("u", "v", "r")],
-    dtype=np.float32,
-)
-_OBS_HIGH = np.array(
-    [contract.OBSERVATION_LIMITS["sonar"][1]] * contract.N_SONARS
-    + [contract.OBSERVATION_LIMITS["target_body"][1]] * 2
-    + [contract.OBSERVATION_LIMITS[k][1] for k in ("u", "v", "r")],
-    dtype=np.float32,
-)
+
+def observation_bounds(inputs=()) -> tuple[np.ndarray, np.ndarray]:
+    """The observation's physical bounds (contract.OBSERVATION_LIMITS, then the optional inputs')."""
+    lim = contract.OBSERVATION_LIMITS
+    low = [lim["sonar"][0]] * contract.N_SONARS + [lim["target_body"][0]] * 2 + [lim[k][0] for k in ("u", "v", "r")]
+    high = [lim["sonar"][1]] * contract.N_SONARS + [lim["target_body"][1]] * 2 + [lim[k][1] for k in ("u", "v", "r")]
+    for x in contract.check_inputs(inputs):
+        lo, hi = contract.OPTIONAL_INPUT_LIMITS[x]
+        low += list(np.broadcast_to(lo, 2))
+        high += list(np.broadcast_to(hi, 2))
+    return np.array(low, dtype=np.float32), np.array(high, dtype=np.float32)
+
+
+_OBS_LOW, _OBS_HIGH = observation_bounds()
 
 
 NEAR_WALL_BAND_M = 5.0  # a "near-wall" target lies within this of the scenario's targets.min_clearance
 
 
-def observation_space() -> gym.spaces.Box:
-    return gym.spaces.Box(_OBS_LOW, _OBS_HIGH, dtype=np.float32)
+def observation_space(inputs=()) -> gym.spaces.Box:
+    return gym.spaces.Box(*observation_bounds(inputs), dtype=np.float32)
 
 
 def action_space() -> gym.spaces.Box:
@@ -77,9 +91,12 @@ class _Episode:
     pose: tuple  # north, east, psi [rad]
     seed: int
     targets: np.ndarray  # (k, 2) north, east, in order
-    current: tuple  # north, east [m/s]
+    current: tuple  # north, east [m/s]: the mean current (CurrentLaw.at gives it at a time)
     radius: float  # target radius [m]
     world: int = -1  # index into the env's world pool; -1: the env's scenario
+    current_law: tuple = ()  # CurrentLaw.as_tuple() (): constant `current`
+    sensors: dict = field(default_factory=dict)  # the plant's noise parameters drawn for this episode
+    estimate_bias: tuple = (0.0, 0.0)  # the current estimate's error this episode (body frame) [m/s]
     target_index: int = 0
     steps: int = 0  # steps in the episode
     steps_on_target: int = 0  # steps since the active target became active
@@ -114,15 +131,26 @@ class VectorAUVEnv:
         worlds=None,
         near_wall_targets: float = 0.0,
         route: dict | None = None,
+        randomisation: Randomisation | None = None,
+        navigation: str = "routing",
+        inputs=(),
+        current_estimate_noise: float = 0.05,
     ):
         self.scenario = _scenario(scenario)
         # Optional pool of other worlds (e.g. generated by mapless.worlds): each episode picks the
         # env's scenario or one of them at random, with a random start and one random target.
         self.worlds = [_scenario(w) for w in (worlds or [])]
         self.num_envs = int(num_envs)
-        self.random_current = float(random_current)
-        if not 0.0 <= self.random_current <= 5.0:
-            raise ValueError(f"random_current must be in [0, 5] m/s, got {random_current}")
+        if randomisation is not None and random_current:
+            raise ValueError("random_current and randomisation: give the current's law in the randomisation")
+        self.randomisation = randomisation or Randomisation(random_current=float(random_current))
+        self.random_current = self.randomisation.random_current
+        self.inputs_taken = contract.check_inputs(inputs)  # the contract's optional inputs in the observation
+        self.current_estimate_noise = float(current_estimate_noise)
+        if not 0.0 <= self.current_estimate_noise <= 1.0:
+            raise ValueError(f"current_estimate_noise must be in [0, 1] m/s, got {current_estimate_noise}")
+        self.obs_dim = contract.observation_dim(self.inputs_taken)
+        self._obs_low, self._obs_high = observation_bounds(self.inputs_taken)
         # the share of random targets drawn close to an obstacle or wall (within NEAR_WALL_BAND_M of
         # the scenario's minimum clearance): the targets a wall-shy policy times out on
         self.near_wall_targets = float(near_wall_targets)
@@ -131,7 +159,7 @@ class VectorAUVEnv:
         self.reward_scale = reward_scale
         self.r_c = float(r_c)
         self.autoreset = autoreset
-        self.single_observation_space = observation_space()
+        self.single_observation_space = observation_space(self.inputs_taken)
         self.single_action_space = action_space()
         self.substeps = substeps_per(contract.CONTROL_PERIOD_S)
         scn = self.scenario
@@ -155,7 +183,16 @@ class VectorAUVEnv:
         # target (with r_c = 0, Eq. 14 pays only arrival, collision and time), so the policy learns
         # to reach the target *through* the planner. None: the paper's setup (the target itself).
         # bad settings fail here, naming the parameter; the tracker never flies in training (_command)
-        self.autonomy = Autonomy(AutonomySettings.from_overrides(route, tracker=False), self.num_envs)
+        if navigation not in NAVIGATION_LAYERS:
+            raise ValueError(f"navigation layer {navigation!r}: expected one of {', '.join(NAVIGATION_LAYERS)}")
+        self.navigation = navigation
+        if navigation == "stack" and route is not None:
+            # the stack as the evaluation and the controller build it; what it flies itself (RECOVER's
+            # pursuit) is applied in place of the policy's action, as onboard
+            self.autonomy = build_autonomy(route, self.num_envs, navigation="stack")
+        else:
+            self.autonomy = Autonomy(AutonomySettings.from_overrides(route, tracker=False), self.num_envs)
+        self._tick = 0  # control steps since reset(): the key of the current estimate's white noise
         self.seed(seed)
 
     # -- seeding -----------------------------------------------------------------------
@@ -175,9 +212,13 @@ class VectorAUVEnv:
             scn = self._world(world)
         near = self.near_wall_targets > 0 and rng.uniform() < self.near_wall_targets
         band = scn.target_min_clearance + NEAR_WALL_BAND_M if near else None
+        law = self.randomisation
+        beside = sample_wall_start(scn, rng) if law.wall_starts > 0 and rng.uniform() < law.wall_starts else None
         if world >= 0:
-            n, e, h = scn.sample_start(rng)
+            n, e, h = scn.sample_start(rng) if beside is None else beside
             targets = np.array(scn.sample_targets(rng, 1, band), dtype=np.float64).reshape(-1, 2)
+        elif beside is not None:
+            n, e, h = beside
         elif scn.start_random or scn.start_north is None:
             n, e, h = scn.sample_start(rng)
         else:
@@ -188,15 +229,22 @@ class VectorAUVEnv:
             targets = np.array(scn.target_points, dtype=np.float64).reshape(-1, 2)
         else:
             targets = np.array(scn.sample_targets(rng, scn.target_random, band), dtype=np.float64).reshape(-1, 2)
-        if self.random_current > 0:
-            speed = rng.uniform(0.0, self.random_current)
-            ang = rng.uniform(0.0, 2 * np.pi)
-            current = (float(speed * np.cos(ang)), float(speed * np.sin(ang)))
+        current_law = ()
+        if law.random_current > 0:
+            drawn = draw_current(law, rng)
+            current = (drawn.north, drawn.east)
+            if drawn.amplitude > 0:
+                current_law = drawn.as_tuple()
         else:
             current = (float(scn.current_north), float(scn.current_east))
+        sensors = draw_sensors(law, rng) if law.sensors else {}
+        bias = (0.0, 0.0)
+        if "current_estimate" in self.inputs_taken and self.current_estimate_noise > 0:
+            bias = tuple(float(x) for x in rng.normal(0.0, self.current_estimate_noise, 2))
         seed = int(rng.integers(0, 2**31 - 1))
         return _Episode(pose=(float(n), float(e), float(np.radians(h))), seed=seed, targets=targets, current=current,
-                        radius=float(scn.target_radius), world=world)
+                        radius=float(scn.target_radius), world=world, current_law=current_law, sensors=sensors,
+                        estimate_bias=bias)
 
     def _start(self, idx: np.ndarray, episodes: list[_Episode]) -> None:
         """Reset vehicles `idx` into `episodes` and refresh the output table (no time passes)."""
@@ -205,6 +253,8 @@ class VectorAUVEnv:
                 w = self._world(ep.world)
                 self.plant.set_parameters({"world_north": w.world_north, "world_east": w.world_east,
                                            "walls": w.walls, "obstacles": w.obstacles_string()}, index=int(i))
+            if ep.sensors:  # parameters take effect at the reset below
+                self.plant.set_parameters(ep.sensors, index=int(i))
             self.episodes[i] = ep
             self.inputs[i] = self._input_row(ep, 0.0, 0.0)
             self.autonomy.start([i], fence=scenario_fence(self._world(ep.world)))
@@ -215,7 +265,8 @@ class VectorAUVEnv:
     @staticmethod
     def _input_row(ep: _Episode, surge: float, yaw: float) -> np.ndarray:
         tn, te = ep.targets[ep.target_index]
-        return np.array([surge, yaw, ep.current[0], ep.current[1], tn, te, ep.radius])
+        cn, ce = CurrentLaw(*ep.current_law).at(0.0) if ep.current_law else ep.current
+        return np.array([surge, yaw, cn, ce, tn, te, ep.radius])
 
     def _observe(self, out: np.ndarray, rows=None) -> np.ndarray:
         """The observation of vehicles `rows` (all by default). Through the route planner this is
@@ -225,7 +276,18 @@ class VectorAUVEnv:
         tgt = np.array([self.episodes[i].targets[self.episodes[i].target_index] for i in rows]).reshape(-1, 2)
         n, e, psi, u, v, r = (out[:, c] for c in self._c_ins)
         obs = self.autonomy.observe(out[:, self._sonar], n, e, psi, u, v, r, tgt, rows)
-        return np.clip(obs, _OBS_LOW, _OBS_HIGH)
+        if self.inputs_taken:
+            estimate = None
+            if "current_estimate" in self.inputs_taken:
+                estimate = np.stack(contract.current_in_body(self.inputs[rows, 2], self.inputs[rows, 3], psi), -1)
+                if self.current_estimate_noise > 0:
+                    # white noise keyed by (seed, step), not drawn from a stream: a checkpoint's replay
+                    # gives the same observation without storing the draws
+                    white = np.random.default_rng((self._seed, self._tick)).normal(
+                        0.0, self.current_estimate_noise, (self.num_envs, 2))[rows]
+                    estimate += white + np.array([self.episodes[i].estimate_bias for i in rows]).reshape(-1, 2)
+            obs = contract.append_inputs(obs, self.inputs_taken, estimate, self.inputs[rows, 0:2])
+        return np.clip(obs, self._obs_low, self._obs_high)
 
     def _command(self, actions: np.ndarray) -> np.ndarray:
         """The route planner's reversing guard on the actions (as the controller applies it).
@@ -242,6 +304,7 @@ class VectorAUVEnv:
     def reset(self, seed: int | None = None) -> tuple[np.ndarray, dict]:
         if seed is not None:
             self.seed(seed)
+        self._tick = 0
         idx = np.arange(self.num_envs)
         self._start(idx, [self._new_episode(i) for i in idx])
         return self._observe(self._out), {}
@@ -251,7 +314,10 @@ class VectorAUVEnv:
         a = contract.clip_action(np.asarray(actions, dtype=np.float32).reshape(self.num_envs, contract.ACTION_DIM))
         self.inputs[:, 0:2] = contract.clip_action(self._command(a))  # the guard's brake is clipped too, as onboard
         for i, ep in enumerate(self.episodes):
+            if ep.current_law:  # a varying current, at this step's start
+                self.inputs[i, 2:4] = CurrentLaw(*ep.current_law).at(ep.steps * contract.CONTROL_PERIOD_S)
             ep.inputs.append(self.inputs[i].copy())
+        self._tick += 1
         prev = self._out[:, self._c_true[:2]].copy()
         out = self.plant.step(self.inputs, self.substeps).copy()
         self._out = out
@@ -312,9 +378,11 @@ class VectorAUVEnv:
             "seed": self._seed,
             "r_c": self.r_c,
             "rngs": [g.bit_generator.state for g in self.rngs],
+            "tick": self._tick,
             "episodes": [
                 {
                     "pose": ep.pose, "seed": ep.seed, "targets": ep.targets.copy(), "current": ep.current,
+                    "current_law": ep.current_law, "sensors": dict(ep.sensors), "estimate_bias": ep.estimate_bias,
                     "radius": ep.radius, "world": ep.world, "target_index": ep.target_index, "steps": ep.steps,
                     "steps_on_target": ep.steps_on_target, "ret": ep.ret, "path_m": ep.path_m,
                     "inputs": np.array(ep.inputs, dtype=np.float64).reshape(-1, len(INPUT_NAMES)),
@@ -334,7 +402,9 @@ class VectorAUVEnv:
         eps = []
         for d in state["episodes"]:
             ep = _Episode(pose=tuple(d["pose"]), seed=int(d["seed"]), targets=np.array(d["targets"]),
-                          current=tuple(d["current"]), radius=float(d["radius"]), world=int(d.get("world", -1)))
+                          current=tuple(d["current"]), radius=float(d["radius"]), world=int(d.get("world", -1)),
+                          current_law=tuple(d.get("current_law", ())), sensors=dict(d.get("sensors", {})),
+                          estimate_bias=tuple(d.get("estimate_bias", (0.0, 0.0))))
             eps.append((ep, d))
         lengths = np.array([len(d["inputs"]) for _, d in eps])
         total = int(lengths.max(initial=0))
@@ -347,14 +417,13 @@ class VectorAUVEnv:
             if t == total:
                 break
             rows = self.inputs.copy()
-            for i in range(self.num_envs):
-                if t >= begin[i]:
-                    rows[i] = eps[i][1]["inputs"][t - begin[i]]
-                    self.episodes[i].inputs.append(rows[i].copy())
-                    if self.routers is not None:  # the planner's memory, tick by tick (the row holds the target)
-                        o = self._out[i]
-                        n, e, psi = (o[c] for c in self._c_ins[:3])
-                        self.routers[i].step(o[self._sonar], n, e, psi, (rows[i, 4], rows[i, 5]))
+            active = np.flatnonzero(t >= begin)
+            for i in active:
+                rows[i] = eps[i][1]["inputs"][t - begin[i]]
+                self.episodes[i].inputs.append(rows[i].copy())
+            if self.autonomy.routed and len(active):  # the navigators' memory, tick by tick (the row holds the target)
+                o = self._out[active]
+                self.autonomy.observe(o[:, self._sonar], *(o[:, c] for c in self._c_ins), rows[active, 4:6], active)
             self.inputs[:] = rows
             self._out = self.plant.step(self.inputs, self.substeps).copy()
         for i, (ep, d) in enumerate(eps):
@@ -362,6 +431,7 @@ class VectorAUVEnv:
             ep.ret, ep.path_m = d["ret"], d["path_m"]
             tn, te = ep.targets[ep.target_index]
             self.inputs[i, 4:6] = (tn, te)
+        self._tick = int(state.get("tick", 0))
         return self._observe(self._out)
 
     def close(self) -> None:
@@ -374,12 +444,14 @@ class AUVEnv(gym.Env):
     metadata = {"render_modes": []}
 
     def __init__(self, scenario="training", random_current: float = 0.0, reward_scale: RewardScale = RewardScale(),
-                 r_c: float = 1.0, plant_parameters: dict | None = None):
+                 r_c: float = 1.0, plant_parameters: dict | None = None, randomisation: Randomisation | None = None,
+                 inputs=()):
         super().__init__()
-        self.observation_space = observation_space()
+        self.observation_space = observation_space(inputs)
         self.action_space = action_space()
         self._vec = VectorAUVEnv(scenario, 1, seed=0, random_current=random_current, reward_scale=reward_scale,
-                                 r_c=r_c, plant_parameters=plant_parameters, autoreset=False)
+                                 r_c=r_c, plant_parameters=plant_parameters, autoreset=False,
+                                 randomisation=randomisation, inputs=inputs)
         self._seeded = False
 
     @property

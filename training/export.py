@@ -12,6 +12,12 @@ outputs, which the controller feeds back each tick (controller/policy.py pairs X
     inputs   observation [batch, 15], h_in [batch, H]       (+ prev_action_in [batch, 2])
     outputs  action [batch, 2],       h_out [batch, H]      (+ prev_action_out [batch, 2])
 
+A policy trained with the contract's optional inputs (PPOConfig.inputs: the current estimate,
+the previous action; controller/contract.py OPTIONAL_INPUTS) takes a wider observation,
+[batch, 15 + 2 per input], whose names mapless.observation lists, and names those inputs in
+mapless.inputs (empty: the paper's 15), so that a controller which cannot supply them refuses
+the policy at start (controller/policy.py).
+
 A zero state is an episode's (mission's) start. With prev_action the previous action is a
 second state (prev_action_out is the clipped action just output), so the observation contract
 stays the 15 inputs of the paper. Metadata adds mapless.recurrent, mapless.recurrent_hidden,
@@ -128,7 +134,8 @@ def export_onnx(checkpoint, out_path) -> Path:
     out = Path(out_path)
     out.parent.mkdir(parents=True, exist_ok=True)
     inputs, outputs = [contract.ONNX_INPUT_NAME], [contract.ONNX_OUTPUT_NAME]
-    dummy = (torch.zeros(1, contract.OBS_DIM),)
+    taken = contract.check_inputs(state["config"].get("inputs", ""))
+    dummy = (torch.zeros(1, contract.observation_dim(taken)),)
     if isinstance(policy, RecurrentDeterministicPolicy):
         pairs = policy.state_names()
         inputs += [i for i, _, _ in pairs]
@@ -149,6 +156,8 @@ def export_onnx(checkpoint, out_path) -> Path:
     cfg = state["config"]
     meta = dict(contract.ONNX_METADATA)
     meta.update({
+        "mapless.observation": ",".join(contract.observation_names(taken)),
+        contract.ONNX_INPUTS_KEY: ",".join(taken),
         "mapless.source": "mapless train",
         "mapless.curriculum": str(cfg.get("curriculum")),
         "mapless.scenario": str(cfg.get("scenario")),
@@ -158,8 +167,9 @@ def export_onnx(checkpoint, out_path) -> Path:
         "mapless.config": json.dumps(cfg, sort_keys=True),
         # trained through the onboard route planner with these overrides ({}: its defaults), or "null"
         "mapless.route": json.dumps(cfg.get("route"), sort_keys=True),
+        "mapless.navigation": str(cfg.get("navigation", "routing")) if cfg.get("route") is not None else "none",
     })
-    doc = "mapless deterministic policy: raw observation (15) -> clipped action (surge, yaw)"
+    doc = f"mapless deterministic policy: raw observation ({len(contract.observation_names(taken))}) -> clipped action (surge, yaw)"
     if isinstance(policy, RecurrentDeterministicPolicy):
         meta.update({
             "mapless.recurrent": str(cfg["recurrent"]),

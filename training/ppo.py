@@ -38,6 +38,7 @@ import torch.nn as nn
 from mapless.controller import contract
 from mapless.errors import UserError
 from mapless.training.env import VectorAUVEnv
+from mapless.training.randomisation import Randomisation
 from mapless.training.reward import Curriculum, RewardScale
 
 
@@ -62,13 +63,23 @@ class PPOConfig:
     curriculum: str = "model3"  # model1..model4, Table 1
     total_steps: int = 10_000_000  # environment steps (one vehicle, one 0.5 s control step)
     seed: int = 1
+    # domain randomisation, each drawn per episode (training/randomisation.py; 0: off)
     random_current: float = 0.0  # > 0: a current per episode, any direction, speed U(0, this) m/s
+    current_variation: float = 0.0  # the current's speed varies by this share through an episode (sinusoid)
+    random_sonar_noise: float = 0.0  # sonar range noise, 1 sigma ~ U(0, this) m per episode (instead of sonar_noise)
+    random_sonar_dropout: float = 0.0  # sonar dropout probability ~ U(0, this) per episode (no echo: full range)
+    random_ins_noise: float = 0.0  # INS noise ~ U(0, this) x the onboard filter's NavFilterConfig sigmas
+    wall_starts: float = 0.0  # share of episodes starting beside a wall (randomisation.WALL_START_BAND_M)
     worlds: str = ""  # family mixture of generated worlds mixed into training, e.g. "bars:2,rocks,mixed"
     world_pool: int = 48  # how many such worlds are generated (seeds >= mapless.worlds HELD_OUT_SEEDS)
     near_wall_targets: float = 0.0  # share of random targets drawn close to a wall (training/env.py, NEAR_WALL_BAND_M)
     sonar_noise: float = 0.0  # sonar range noise, 1 sigma [m] (the plant's sonar_noise_std; `mapless eval` uses 0.1)
     route: dict | None = None  # train through the onboard route planner (controller/routing.py) with these of its
     # parameters changed ({}: its defaults), as `mapless controller` flies; None: the paper's setup
+    navigation: str = "routing"  # with route: the layer, "routing" (controller/routing.py) or "stack"
+    # (controller/navigation/; route then holds the stack's overrides)
+    inputs: str = ""  # the contract's optional inputs beyond the paper's 15, e.g. "current_estimate,prev_action"
+    current_estimate_noise: float = 0.05  # m/s, the training current estimate's bias and white noise (env.py)
     init_from: str | None = None  # warm start: a checkpoint whose networks, observation normalisation and
     # curriculum state this run starts from (a new run otherwise: fresh optimiser, step count and streams)
     # rollout
@@ -121,6 +132,16 @@ class PPOConfig:
 
     def check(self) -> None:
         """ValueError for a combination of options that cannot train."""
+        Randomisation.from_config(self)  # each law's range
+        inputs = contract.check_inputs(self.inputs)
+        if self.random_sonar_noise > 0 and self.sonar_noise > 0:
+            raise ValueError("sonar_noise and random_sonar_noise: one sonar noise (fixed, or drawn per episode)")
+        if self.navigation not in ("routing", "stack"):
+            raise ValueError(f"navigation must be 'routing' or 'stack', got {self.navigation!r}")
+        if self.navigation == "stack" and self.route is None:
+            raise ValueError("navigation 'stack' needs route (the stack's overrides, {} for its defaults)")
+        if self.prev_action and "prev_action" in inputs:
+            raise ValueError("prev_action twice: the recurrent graph's state and the contract's optional input")
         if self.recurrent not in ("", "gru"):
             raise ValueError(f"recurrent must be '' (MLP) or 'gru', got {self.recurrent!r}")
         if self.prev_action and not self.recurrent:
@@ -198,9 +219,11 @@ class Agent(nn.Module):
 
     def __init__(self, cfg: PPOConfig):
         super().__init__()
-        self.obs_rms = RunningMeanStd(contract.OBS_DIM, cfg.obs_clip)
-        self.actor = mlp(contract.OBS_DIM, contract.ACTION_DIM, cfg.hidden, cfg.layers, out_gain=0.01)
-        self.critic = mlp(contract.OBS_DIM, 1, cfg.hidden, cfg.layers, out_gain=1.0)
+        self.inputs = contract.check_inputs(cfg.inputs)
+        obs_dim = contract.observation_dim(self.inputs)
+        self.obs_rms = RunningMeanStd(obs_dim, cfg.obs_clip)
+        self.actor = mlp(obs_dim, contract.ACTION_DIM, cfg.hidden, cfg.layers, out_gain=0.01)
+        self.critic = mlp(obs_dim, 1, cfg.hidden, cfg.layers, out_gain=1.0)
         self.log_std = nn.Parameter(torch.full((contract.ACTION_DIM,), float(cfg.init_log_std)))
         with torch.no_grad():
             self.actor[-1].bias[0] = float(cfg.init_surge)
@@ -230,8 +253,10 @@ class RecurrentAgent(nn.Module):
         super().__init__()
         self.prev_action = bool(cfg.prev_action)
         self.hidden_size = int(cfg.gru_hidden)
-        n_in = contract.OBS_DIM + (contract.ACTION_DIM if self.prev_action else 0)
-        self.obs_rms = RunningMeanStd(contract.OBS_DIM, cfg.obs_clip)
+        self.inputs = contract.check_inputs(cfg.inputs)
+        obs_dim = contract.observation_dim(self.inputs)
+        n_in = obs_dim + (contract.ACTION_DIM if self.prev_action else 0)
+        self.obs_rms = RunningMeanStd(obs_dim, cfg.obs_clip)
         self.encoder = nn.Sequential(linear(n_in, cfg.hidden, np.sqrt(2)), nn.SiLU())
         self.gru = nn.GRU(cfg.hidden, self.hidden_size)
         for name, p in self.gru.named_parameters():
@@ -329,11 +354,12 @@ class Trainer:
         # this run's own random streams (another Trainer in the process does not disturb them)
         self.torch_gen = torch.Generator().manual_seed(cfg.seed)
         self.np_rng = np.random.default_rng(cfg.seed)
-        self.env = VectorAUVEnv(cfg.scenario, cfg.num_envs, seed=cfg.seed, random_current=cfg.random_current,
-                                reward_scale=cfg.reward_scale(),
+        self.env = VectorAUVEnv(cfg.scenario, cfg.num_envs, seed=cfg.seed, reward_scale=cfg.reward_scale(),
                                 plant_parameters={"sonar_noise_std": cfg.sonar_noise} if cfg.sonar_noise else None,
                                 worlds=world_pool(cfg.worlds, cfg.world_pool, cfg.seed),
-                                near_wall_targets=cfg.near_wall_targets, route=cfg.route)
+                                near_wall_targets=cfg.near_wall_targets, route=cfg.route,
+                                randomisation=Randomisation.from_config(cfg), navigation=cfg.navigation,
+                                inputs=cfg.inputs, current_estimate_noise=cfg.current_estimate_noise)
         with torch.random.fork_rng():
             torch.manual_seed(cfg.seed)
             self.agent = make_agent(cfg)
@@ -342,9 +368,12 @@ class Trainer:
                                      model4_decay_steps=cfg.model4_decay_steps)
         if cfg.init_from:
             warm = load_checkpoint(cfg.init_from, f"--init-from {cfg.init_from}")
-            arch = ("recurrent", "gru_hidden", "prev_action", "hidden", "layers")
+            arch = ("recurrent", "gru_hidden", "prev_action", "hidden", "layers", "inputs")
+            theirs = PPOConfig.from_dict(warm["config"])
+            if contract.check_inputs(theirs.inputs) != contract.check_inputs(cfg.inputs):
+                raise UserError(f"--init-from {cfg.init_from}: its policy takes the optional inputs "
+                                f"'{theirs.inputs}', this run '{cfg.inputs}'")
             if cfg.recurrent or warm["config"].get("recurrent"):
-                theirs = PPOConfig.from_dict(warm["config"])
                 if any(getattr(theirs, k) != getattr(cfg, k) for k in arch):
                     raise UserError(f"--init-from {cfg.init_from}: its network ({', '.join(f'{k}={getattr(theirs, k)!r}' for k in arch)}) "
                                     "is not this run's")
@@ -390,7 +419,7 @@ class Trainer:
     def rollout(self):
         cfg, env, agent = self.cfg, self.env, self.agent
         T, N = cfg.num_steps, cfg.num_envs
-        obs_b = torch.zeros((T, N, contract.OBS_DIM))
+        obs_b = torch.zeros((T, N, env.obs_dim))
         act_b = torch.zeros((T, N, contract.ACTION_DIM))
         logp_b = torch.zeros((T, N))
         rew_b = torch.zeros((T, N))
@@ -438,7 +467,7 @@ class Trainer:
         self.global_step += T * N
         adv, ret = compute_gae(rew_b, val_b, end_b, next_value, cfg.gamma, cfg.gae_lambda)
         batch = {
-            "obs": obs_b.reshape(-1, contract.OBS_DIM), "act": act_b.reshape(-1, contract.ACTION_DIM),
+            "obs": obs_b.reshape(-1, env.obs_dim), "act": act_b.reshape(-1, contract.ACTION_DIM),
             "logp": logp_b.reshape(-1), "adv": adv.reshape(-1), "ret": ret.reshape(-1), "val": val_b.reshape(-1),
         }
         if cfg.recurrent:  # flat index t * N + i: step t of vehicle i
@@ -613,10 +642,14 @@ def load_checkpoint(path, name: str | None = None) -> dict:
 
 # ---------------------------------------------------------------------------- the run ---
 def train(cfg: PPOConfig | None = None, out_dir=None, resume=None, total_steps: int | None = None,
-          progress: bool | None = None, log=print, on_update=None) -> Trainer:
+          progress: bool | None = None, log=print, on_update=None, stop_at: int | None = None) -> Trainer:
     """Train (or resume) a run; writes config.json, progress.csv, TensorBoard events and
     checkpoints/{latest,final}.pt under out_dir. Returns the Trainer. `on_update(row)` is called
-    after each update's row and checkpoint are written (a Ray Tune trial reports it: training/sweep.py)."""
+    after each update's row and checkpoint are written (a Ray Tune trial reports it: training/sweep.py).
+
+    `stop_at` (environment steps): end this session once the run has reached it, with
+    checkpoints/latest.pt written, the run's schedule unchanged (its learning rate still anneals
+    over total_steps): resuming from it continues exactly as if the run had never stopped."""
     if resume is not None:
         trainer = Trainer.from_checkpoint(resume, total_steps=total_steps)
         cfg = trainer.cfg
@@ -648,7 +681,7 @@ def train(cfg: PPOConfig | None = None, out_dir=None, resume=None, total_steps: 
         bar = tqdm(total=cfg.num_updates * cfg.batch_size, initial=trainer.global_step, unit="step",
                    unit_scale=True, dynamic_ncols=True, mininterval=2.0)
     try:
-        while trainer.update_index < cfg.num_updates:
+        while trainer.update_index < cfg.num_updates and (stop_at is None or trainer.global_step < stop_at):
             row = trainer.update()
             if csv_writer:
                 csv_writer.writerow(row)
@@ -662,7 +695,8 @@ def train(cfg: PPOConfig | None = None, out_dir=None, resume=None, total_steps: 
                 bar.set_postfix(ret=f"{row['episode_return']:.2f}", succ=f"{row['success']:.2f}",
                                 coll=f"{row['collision']:.3f}", r_c=row["r_c"], sps=f"{row['steps_per_s']:.0f}")
             last = trainer.update_index == cfg.num_updates
-            if out is not None and (last or trainer.update_index % cfg.checkpoint_every == 0):
+            pause = stop_at is not None and trainer.global_step >= stop_at
+            if out is not None and (last or pause or trainer.update_index % cfg.checkpoint_every == 0):
                 trainer.save(out / "checkpoints" / "latest.pt")
                 if last:
                     trainer.save(out / "checkpoints" / "final.pt")

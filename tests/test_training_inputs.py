@@ -1,0 +1,158 @@
+"""The contract's optional inputs (controller/contract.py OPTIONAL_INPUTS): their layout, the
+training environment supplying them, the ONNX export recording them, and the controller
+refusing at start a policy whose inputs it cannot supply."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+pytest.importorskip("torch")
+pytest.importorskip("onnx")
+
+import torch  # noqa: E402
+
+from mapless.controller import contract  # noqa: E402
+from mapless.controller.policy import PolicyError, load_policy  # noqa: E402
+from mapless.training.env import VectorAUVEnv  # noqa: E402
+from mapless.training.export import export_onnx  # noqa: E402
+from mapless.training.ppo import PPOConfig, Trainer  # noqa: E402
+from mapless.training.randomisation import Randomisation  # noqa: E402
+
+BOTH = "current_estimate,prev_action"
+
+
+def test_contract_layout_of_the_optional_inputs():
+    assert contract.observation_names() == contract.OBSERVATION_NAMES and contract.observation_dim() == 15
+    names = contract.observation_names("prev_action, current_estimate")  # the contract's order, whatever given
+    assert names[15:] == ("current_x_body", "current_y_body", "prev_surge_cmd", "prev_yaw_cmd")
+    assert contract.observation_dim(["prev_action"]) == 17
+    with pytest.raises(ValueError, match="optional input 'wind'"):
+        contract.check_inputs("wind")
+    with pytest.raises(ValueError, match="named twice"):
+        contract.check_inputs(["prev_action", "prev_action"])
+    # a current from the north seen heading east (psi = 90 deg) comes from port: (0, -c) in the body
+    x, y = contract.current_in_body(0.5, 0.0, math.pi / 2)
+    assert x == pytest.approx(0.0, abs=1e-12) and y == pytest.approx(-0.5)
+    obs = np.zeros((3, 15), dtype=np.float32)
+    full = contract.append_inputs(obs, ("current_estimate", "prev_action"), [[0.1, -0.2]] * 3, [[2.0, -3.0]] * 3)
+    assert full.shape == (3, 19) and full.dtype == np.float32
+    np.testing.assert_array_equal(full[0, 15:], np.float32([0.1, -0.2, 1.0, -1.0]))  # the action clipped to its range
+    with pytest.raises(ValueError, match="'prev_action' is taken but not given"):
+        contract.append_inputs(obs, ("prev_action",))
+    assert contract.policy_inputs({}) == () and contract.policy_inputs({"mapless.inputs": ""}) == ()
+    assert contract.unsupplied_inputs(("current_estimate", "prev_action"), ("prev_action",)) == ["current_estimate"]
+
+
+def test_env_supplies_the_true_current_in_the_body_frame_and_the_previous_action():
+    env = VectorAUVEnv("training", 6, seed=3, randomisation=Randomisation(random_current=0.75), inputs=BOTH,
+                       current_estimate_noise=0.0)
+    obs, _ = env.reset()
+    assert obs.shape == (6, 19) and env.single_observation_space.shape == (19,)
+    np.testing.assert_array_equal(obs[:, 17:], 0.0)  # no previous action at an episode's start
+    ix = env.plant.index
+    rng = np.random.default_rng(0)
+    for _ in range(10):
+        a = rng.uniform(-1.5, 1.5, (6, 2)).astype(np.float32)
+        obs, *_ , info = env.step(a)
+        live = ~info["done"]
+        np.testing.assert_allclose(obs[live, 17:], contract.clip_action(a)[live], atol=1e-7)
+        psi = env._out[:, ix["ins_psi"]]
+        cur = np.array([ep.current for ep in env.episodes])
+        x, y = contract.current_in_body(cur[:, 0], cur[:, 1], psi)
+        np.testing.assert_allclose(obs[:, 15], x, atol=1e-6)
+        np.testing.assert_allclose(obs[:, 16], y, atol=1e-6)
+
+
+def test_env_current_estimate_has_an_estimators_error():
+    """The estimate's error: a bias per episode and white noise per step, 0.05 m/s each."""
+    env = VectorAUVEnv("training", 32, seed=5, randomisation=Randomisation(random_current=0.5), inputs="current_estimate")
+    env.reset()
+    ix = env.plant.index
+    errs = []
+    for _ in range(40):
+        obs, *_ = env.step(np.tile([0.3, 0.0], (32, 1)))
+        cur = np.array([ep.current for ep in env.episodes])
+        x, y = contract.current_in_body(cur[:, 0], cur[:, 1], env._out[:, ix["ins_psi"]])
+        errs.append(np.stack([obs[:, 15] - x, obs[:, 16] - y], -1))
+    errs = np.array(errs)  # (steps, vehicles, 2)
+    bias = errs.mean(axis=0)
+    white = errs - bias
+    assert np.std(bias) == pytest.approx(0.05, rel=0.3)
+    assert np.std(white) == pytest.approx(0.05, rel=0.15)
+    np.testing.assert_allclose(bias, np.array([ep.estimate_bias for ep in env.episodes]), atol=0.035)
+
+
+def _tiny(**kw):
+    base = dict(scenario="training", curriculum="model2", total_steps=2 * 8 * 32, seed=7, num_envs=8, num_steps=32,
+                update_epochs=1, num_minibatches=4, hidden=32, layers=2, progress=False)
+    base.update(kw)
+    return PPOConfig(**base)
+
+
+def test_export_records_the_inputs_and_the_controller_refuses_what_it_cannot_supply(tmp_path):
+    t = Trainer(_tiny(inputs=BOTH, random_current=0.5))
+    t.update()
+    t.save(tmp_path / "c.pt")
+    path = export_onnx(tmp_path / "c.pt", tmp_path / "p.onnx")
+    import onnx
+
+    model = onnx.load(str(path))
+    meta = {p.key: p.value for p in model.metadata_props}
+    assert meta["mapless.inputs"] == BOTH
+    assert meta["mapless.observation"].split(",")[15:] == ["current_x_body", "current_y_body", "prev_surge_cmd",
+                                                           "prev_yaw_cmd"]
+    assert model.graph.input[0].type.tensor_type.shape.dim[1].dim_value == 19
+    # the controller (and mapless eval, check-policy) supply none of them: refused, naming them, in one line
+    with pytest.raises(PolicyError) as refused:
+        load_policy(path)
+    msg = str(refused.value)
+    assert "\n" not in msg and str(path) in msg and "current_estimate, prev_action" in msg and "cannot supply" in msg
+    with pytest.raises(PolicyError, match="current_estimate"):
+        load_policy(path, supplies=("prev_action",))
+    # a caller that supplies both runs it, with the trained network's actions
+    policy = load_policy(path, supplies=("current_estimate", "prev_action"))
+    with torch.no_grad():
+        want = t.agent.deterministic_action(torch.as_tensor(t.next_obs)).numpy()
+    np.testing.assert_allclose(policy.run(t.next_obs), want, atol=1e-5)
+
+
+def test_the_controller_refuses_at_start_a_policy_it_cannot_feed(tmp_path, capsys):
+    from mapless.cli import main
+
+    t = Trainer(_tiny(inputs="current_estimate"))
+    t.save(tmp_path / "c.pt")
+    path = export_onnx(tmp_path / "c.pt", tmp_path / "p.onnx")
+    for argv in (["controller", "--connect", "udpin:127.0.0.1:1", "--policy", str(path)], ["check-policy", str(path)]):
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "optional input(s) current_estimate" in err[0] and "cannot supply" in err[0], err
+
+
+def test_a_baseline_policy_declares_no_inputs_and_loads(tmp_path):
+    t = Trainer(_tiny())
+    t.save(tmp_path / "c.pt")
+    path = export_onnx(tmp_path / "c.pt", tmp_path / "p.onnx")
+    policy = load_policy(path)
+    assert policy.metadata["mapless.inputs"] == "" and policy.obs_dim == 15
+
+
+def test_run_options_are_checked(tmp_path, capsys):
+    from mapless.cli import main
+
+    out = str(tmp_path / "r")
+    assert main(["train", "--inputs", "current_estimate,wind", "--out", out]) == 2
+    assert "--inputs current_estimate,wind: optional input 'wind'" in capsys.readouterr().err
+    assert main(["train", "--recurrent", "gru", "--prev-action", "--inputs", "prev_action", "--out", out]) == 2
+    assert main(["train", "--current-variation", "0.3", "--out", out]) == 2
+    assert "--current-variation: only with --random-current" in capsys.readouterr().err
+    assert main(["train", "--nav", "stack", "--route", "--out", out]) == 2
+    with pytest.raises(ValueError, match="prev_action twice"):
+        _tiny(recurrent="gru", prev_action=True, inputs="prev_action").check()
+    a = Trainer(_tiny(inputs="prev_action"))
+    a.save(tmp_path / "a.pt")
+    from mapless.errors import UserError
+
+    with pytest.raises(UserError, match="optional inputs 'prev_action', this run ''"):
+        Trainer(_tiny(init_from=str(tmp_path / "a.pt")))
