@@ -42,7 +42,7 @@ from mapless.controller.mission import Mission
 from mapless.controller.mission_files import load_mission_file
 from mapless.controller.policy import load_policy
 from mapless.errors import UserError
-from mapless.mavlink import wire
+from mapless.mavlink import mission_protocol, wire
 from mapless.signals import Stopped, StopSignals
 
 log = logging.getLogger(__name__)
@@ -556,30 +556,12 @@ class Controller:
                         return m
             return None
 
-        try:
-            count = None
-            for _ in range(3):
-                self.conn.mav.mission_request_list_send(ts, tc, mavlink.MAV_MISSION_TYPE_MISSION)
-                m = wait_for(lambda m: m.get_type() == "MISSION_COUNT", timeout)
-                if m is not None:
-                    count = m.count
-                    break
-            if count is None:
-                return None
-            items = []
-            for seq in range(count):
-                got = None
-                for _ in range(3):
-                    self.conn.mav.mission_request_int_send(ts, tc, seq, mavlink.MAV_MISSION_TYPE_MISSION)
-                    got = wait_for(lambda m, s=seq: m.get_type() == "MISSION_ITEM_INT" and m.seq == s, timeout)
-                    if got is not None:
-                        break
-                if got is None:
-                    return None
-                items.append(got)
-            self.conn.mav.mission_ack_send(ts, tc, mavlink.MAV_MISSION_ACCEPTED, mavlink.MAV_MISSION_TYPE_MISSION)
+        try:  # the asking end of the mission protocol (mavlink/mission_protocol.py)
+            items = mission_protocol.download(self.conn, (ts, tc), wait_for, timeout)
         finally:
             self._mission_rx = None
+        if items is None:
+            return None
         from mapless.controller.mission_files import mission_from_items
 
         try:  # seq 0 is the home (ArduPilot, QGC, MAVProxy), not a target; global items wait for HOME_POSITION

@@ -39,6 +39,7 @@ from mapless.errors import UserError
 from mapless.mavlink import link, validate, wire
 from mapless.mavlink.guided import GUIDED_TIMEOUT_S, SURGE_LIMITS, YAW_LIMITS, Setpoint, SpeedHeadingController
 from mapless.mavlink.link import LocalOrigin, mavlink
+from mapless.mavlink.mission_protocol import SERVER_KINDS, MissionServer
 from mapless.vehicle import N_SONARS
 
 logger = logging.getLogger(__name__)
@@ -176,9 +177,7 @@ class PlantServer:
                           "SET_POSITION_TARGET_GLOBAL_INT": self.handle_setpoint}
         for kind in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"):
             self._handlers[kind] = self.handle_param
-        for kind in ("MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_REQUEST_LIST",
-                     "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_CLEAR_ALL", "MISSION_SET_CURRENT",
-                     "MISSION_ACK"):
+        for kind in SERVER_KINDS:
             self._handlers[kind] = self.handle_mission
         self.refused: dict[str, int] = {}  # messages refused by their field rules, by type
         self.handler_errors = 0  # exceptions caught while handling one message (each logged)
@@ -220,7 +219,7 @@ class PlantServer:
         self.mission_current = 0
         self.reached: list[int] = []
         self.skipped: list[int] = []
-        self.upload = None  # {"count", "items", "peer", "last_t"}
+        self.mission_server = MissionServer(self.conn, self)  # the mission protocol's vehicle end
         radius = getattr(scenario, "target_radius", 3.0)
         if config.preload_mission and scenario.target_points:
             for n, e in scenario.target_points:
@@ -479,8 +478,7 @@ class PlantServer:
         if kind in ("COMMAND_LONG", "COMMAND_INT"):
             self.ack(msg, mavlink.MAV_RESULT_DENIED)
         elif kind in ("MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_COUNT"):
-            self.upload = None  # as ArduPilot: an error ends the transaction
-            self.conn.mav.mission_ack_send(peer[0], peer[1], r.mission_result, mavlink.MAV_MISSION_TYPE_MISSION)
+            self.mission_server.end_upload(peer, r.mission_result)  # as ArduPilot: an error ends the transaction
         elif kind == "PARAM_SET":
             if msg.param_id in self.param_specs:
                 self._param_value(msg.param_id)  # the value in force: the ground station sees its write did not take
@@ -737,77 +735,47 @@ class PlantServer:
         self.send_mission_current()
 
     def handle_mission(self, msg):
-        R = mavlink
-        kind = msg.get_type()
-        mtype = getattr(msg, "mission_type", 0)
-        peer = (msg.get_srcSystem(), msg.get_srcComponent())
-        if mtype != R.MAV_MISSION_TYPE_MISSION and kind != "MISSION_ACK":
-            self.conn.mav.mission_ack_send(peer[0], peer[1], R.MAV_MISSION_UNSUPPORTED, mtype)
-            return
-        if kind == "MISSION_COUNT":
-            if msg.count == 0:
-                self._clear_mission()
-                self.conn.mav.mission_ack_send(peer[0], peer[1], R.MAV_MISSION_ACCEPTED, 0)
-                return
-            self.upload = {"count": msg.count, "items": [], "peer": peer, "last": time.monotonic(), "tries": 0}
-            self.conn.mav.mission_request_int_send(peer[0], peer[1], 0, 0)
-        elif kind in ("MISSION_ITEM_INT", "MISSION_ITEM"):
-            up = self.upload
-            if up is None or peer != up["peer"]:
-                self.conn.mav.mission_ack_send(peer[0], peer[1], R.MAV_MISSION_DENIED, 0)
-                return
-            if msg.seq != len(up["items"]):
-                if msg.seq < len(up["items"]):
-                    return  # a repeat
-                self.conn.mav.mission_ack_send(peer[0], peer[1], R.MAV_MISSION_INVALID_SEQUENCE, 0)
-                return
-            if kind == "MISSION_ITEM":  # float lat/lon: convert to the INT form
-                msg = R.MAVLink_mission_item_int_message(
-                    msg.target_system, msg.target_component, msg.seq, msg.frame, msg.command, msg.current,
-                    msg.autocontinue, msg.param1, msg.param2, msg.param3, msg.param4,
-                    int(round(msg.x * (1e7 if msg.frame in link.GLOBAL_FRAMES else 1e4))),
-                    int(round(msg.y * (1e7 if msg.frame in link.GLOBAL_FRAMES else 1e4))), msg.z, 0)
-            if msg.command != R.MAV_CMD_NAV_WAYPOINT:
-                self.upload = None
-                self.conn.mav.mission_ack_send(peer[0], peer[1], R.MAV_MISSION_UNSUPPORTED, 0)
-                self.status(f"mission refused: item {msg.seq} command {msg.command} (only NAV_WAYPOINT)",
-                            R.MAV_SEVERITY_WARNING)
-                return
-            if link.item_to_local(msg, self.cfg.origin) is None:
-                self.upload = None
-                self.conn.mav.mission_ack_send(peer[0], peer[1], R.MAV_MISSION_UNSUPPORTED_FRAME, 0)
-                return
-            up["items"].append(msg)
-            up["last"] = time.monotonic()
-            up["tries"] = 0
-            if len(up["items"]) < up["count"]:
-                self.conn.mav.mission_request_int_send(peer[0], peer[1], len(up["items"]), 0)
-            else:
-                self._clear_mission()
-                for item in up["items"][1:]:  # seq 0 is home: the vehicle keeps its own, as ArduPilot
-                    n, e = link.item_to_local(item, self.cfg.origin)
-                    self._add_item(n, e, item.param2 if item.param2 > 0 else self.cfg.wp_radius, item)
-                self.upload = None
-                self.conn.mav.mission_ack_send(peer[0], peer[1], R.MAV_MISSION_ACCEPTED, 0)
-                self._set_current(0)
-                self.status(f"mission received: {len(self.mission)} waypoints")
-        elif kind == "MISSION_REQUEST_LIST":
-            self.conn.mav.mission_count_send(peer[0], peer[1], len(self.mission_items) + 1, 0)  # + home
-        elif kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
-            if 0 <= msg.seq <= len(self.mission_items):
-                it = self.mission_items[msg.seq - 1] if msg.seq else self._home_item()
-                self.conn.mav.mission_item_int_send(peer[0], peer[1], it.seq, it.frame, it.command,
-                                                    1 if it.seq == self.mission_current + 1 else 0, it.autocontinue,
-                                                    it.param1, it.param2, it.param3, it.param4, it.x, it.y, it.z, 0)
-            else:
-                self.conn.mav.mission_ack_send(peer[0], peer[1], R.MAV_MISSION_INVALID_SEQUENCE, 0)
-        elif kind == "MISSION_CLEAR_ALL":
-            self._clear_mission()
-            self.conn.mav.mission_ack_send(peer[0], peer[1], R.MAV_MISSION_ACCEPTED, 0)
-        elif kind == "MISSION_SET_CURRENT":
-            index = self._index_of_seq(msg.seq)
-            if index is not None:
-                self._set_current(index, skipped=True)
+        self.mission_server.handle(msg)
+
+    # -- the mission as the protocol's server sees it (mission_protocol.MissionStore) --------
+    def mission_count(self) -> int:
+        return len(self.mission_items) + 1  # + home
+
+    def mission_item(self, seq: int):
+        if not 0 <= seq <= len(self.mission_items):
+            return None
+        return self.mission_items[seq - 1] if seq else self._home_item()
+
+    def mission_current_seq(self) -> int:
+        return self.mission_current + 1
+
+    def mission_item_problem(self, item) -> int | None:
+        if item.command != mavlink.MAV_CMD_NAV_WAYPOINT:
+            self.status(f"mission refused: item {item.seq} command {item.command} (only NAV_WAYPOINT)",
+                        mavlink.MAV_SEVERITY_WARNING)
+            return mavlink.MAV_MISSION_UNSUPPORTED
+        if link.item_to_local(item, self.cfg.origin) is None:
+            return mavlink.MAV_MISSION_UNSUPPORTED_FRAME
+        return None
+
+    def mission_uploaded(self, items: list) -> None:
+        self._clear_mission()
+        for item in items[1:]:  # seq 0 is home: the vehicle keeps its own, as ArduPilot
+            n, e = link.item_to_local(item, self.cfg.origin)
+            self._add_item(n, e, item.param2 if item.param2 > 0 else self.cfg.wp_radius, item)
+        self._set_current(0)
+        self.status(f"mission received: {len(self.mission)} waypoints")
+
+    def mission_cleared(self) -> None:
+        self._clear_mission()
+
+    def mission_set_current(self, seq: int) -> None:
+        index = self._index_of_seq(seq)
+        if index is not None:
+            self._set_current(index, skipped=True)
+
+    def mission_status(self, text: str, severity: int) -> None:
+        self.status(text, severity)
 
     def _clear_mission(self):
         self.mission, self.mission_items = [], []
@@ -817,15 +785,7 @@ class PlantServer:
         self._set_target_inputs()
 
     def _check_upload_timeout(self):
-        up = self.upload
-        if up and time.monotonic() - up["last"] > 0.5:
-            up["tries"] += 1
-            up["last"] = time.monotonic()
-            if up["tries"] > 5:
-                self.upload = None
-                self.status("mission upload timed out", mavlink.MAV_SEVERITY_WARNING)
-            else:
-                self.conn.mav.mission_request_int_send(up["peer"][0], up["peer"][1], len(up["items"]), 0)
+        self.mission_server.check_timeout()
 
     # -- plant ------------------------------------------------------------------------------
     def _thrust(self, out, h: float) -> tuple[float, float]:
