@@ -1,6 +1,7 @@
 """One episode flown through SITL (`mapless sitl`: plant-server and controller as two processes
 over MAVLink, lockstep) and through `mapless eval`'s batch path takes the same path, bit for bit,
-with the shipped policy straight at the target and through the navigation stack (--nav stack).
+with the shipped policy straight at the targets (multi-target) and through the navigation stack
+(--nav stack, single-target).
 
 Same scenario, start and targets, no sensor noise. The batch path models what the link carries
 and what the controller makes of it (EvalSpec.mavlink, mapless/evaluation/over_mavlink.py:
@@ -28,14 +29,15 @@ from mapless.vehicle import SURGE_CMD_RANGE, YAW_CMD_RANGE
 
 REPO = Path(__file__).resolve().parent.parent
 SHIPPED = REPO / "controller" / "policies" / "default.onnx"
-SCENARIO = "single-target"
-NAV_FLAGS = {"none": ["--no-route"], "stack": ["--nav", "stack"]}
+# (scenario, the controller's navigation flags): ten targets straight at each (the mission's
+# target switching), and one target through the stack (its behaviours, RECOVER among them)
+CASES = {"none": ("multi-target", ["--no-route"]), "stack": ("single-target", ["--nav", "stack"])}
 
 needs_policy = pytest.mark.skipif(not SHIPPED.exists(), reason="controller/policies/default.onnx is not there")
 
 
 def _eval(nav: str, mavlink: bool):
-    spec = EvalSpec(scenario=load_scenario(SCENARIO), policy=str(SHIPPED), episodes=1, seed=0, jitter_m=0.0,
+    spec = EvalSpec(scenario=load_scenario(CASES[nav][0]), policy=str(SHIPPED), episodes=1, seed=0, jitter_m=0.0,
                     jitter_deg=0.0, sonar_noise_std=0.0, record=1, optimum=False,
                     route=None if nav == "none" else {}, navigation="stack" if nav == "stack" else "routing",
                     mavlink=mavlink)
@@ -43,14 +45,15 @@ def _eval(nav: str, mavlink: bool):
     return episode
 
 
-@pytest.fixture(scope="module", params=sorted(NAV_FLAGS))
+@pytest.fixture(scope="module", params=sorted(CASES))
 def flown(request, tmp_path_factory):
     """(nav, SITL summary, plant ground truth, controller summary) of one lockstep SITL run."""
     nav = request.param
-    scn = load_scenario(SCENARIO)
+    scenario, flags = CASES[nav]
+    scn = load_scenario(scenario)
     out = tmp_path_factory.mktemp(f"sitl-{nav}")
     s = run_sitl(scn, str(SHIPPED), out_dir=str(out), show_progress=False, png=False,
-                 controller_extra=["--mission", str(scn.path), *NAV_FLAGS[nav]])
+                 controller_extra=["--mission", str(scn.path), *flags])
     return nav, s, json.loads(Path(s["plant_json"]).read_text()), json.loads(Path(s["controller_json"]).read_text())
 
 
