@@ -86,6 +86,7 @@ class CurrentEstimator:
         self._s, self._w_ss = 0.0, 0.0  # the command held: effective surge and its steady speed
         self.x = np.zeros(3)
         self.P = np.diag([0.0, self.config.initial_std ** 2, self.config.initial_std ** 2])
+        self.R = np.diag([self.config.along_std ** 2, self.config.across_std ** 2])  # of (u, v) over ground
         self.t: float | None = None
         self.updates = 0
 
@@ -129,7 +130,7 @@ class CurrentEstimator:
         self.t = t
         cp, sp = math.cos(psi), math.sin(psi)
         H = np.array([[1.0, cp, sp], [0.0, -sp, cp]])
-        R = np.diag([c.along_std ** 2, c.across_std ** 2])
+        R = self.R
         y = np.array([u, v]) - H @ self.x
         PHT = self.P @ H.T
         K = PHT @ np.linalg.inv(H @ PHT + R)

@@ -78,12 +78,14 @@ def main() -> None:
     p.add_argument("--current", default="-0.25,0", help="N,E m/s (default -0.25,0: the paper's)")
     p.add_argument("--ins-noise", action="store_true", help="the noisy INS of `mapless sitl --ins-noise`")
     p.add_argument("--policy", default=str(REPO / "controller" / "policies" / "default.onnx"))
+    p.add_argument("--out", help="keep each run's logs, .tlog and JSON under OUT/<scenario> (default: a temporary folder)")
     args = p.parse_args()
     logging.basicConfig(level=logging.WARNING)
     current = tuple(float(x) for x in args.current.split(","))
     with tempfile.TemporaryDirectory() as tmp:
         for name in args.scenarios:
-            print(json.dumps(measure(name, current, args.ins_noise, Path(tmp) / name, args.policy)), flush=True)
+            out = Path(args.out or tmp) / name
+            print(json.dumps(measure(name, current, args.ins_noise, out, args.policy)), flush=True)
 
 
 if __name__ == "__main__":

@@ -11,9 +11,10 @@ from mapless.controller.navigation.stack import NavigationStack
 FENCE = (0.0, 100.0, 0.0, 100.0)
 
 
-def stack_with(current=(0.0, 0.0), wall_behind_m=None, seen_behind=True):
+def stack_with(current=(0.0, 0.0), wall_behind_m=None, seen_behind=True, wall_abeam_m=None):
     """A stack with a vehicle at (50, 50) heading north; the water round it seen clear (or the
-    strip astern left unseen), and a remembered wall wall_behind_m astern of its centre."""
+    strip astern left unseen), and a remembered wall wall_behind_m astern of its centre (or
+    wall_abeam_m to starboard)."""
     stack = NavigationStack(1, fence=FENCE, current=current)
     g = stack.grids
     g.seen[0][20:32, 20:32] = True  # north and east 38 .. 62 m
@@ -23,6 +24,9 @@ def stack_with(current=(0.0, 0.0), wall_behind_m=None, seen_behind=True):
     if wall_behind_m is not None:
         i, _ = g.cell_of([0], [50.0 - wall_behind_m], [50.0])
         g.logodds[0][int(i[0]), 20:32] = g.l_max
+    if wall_abeam_m is not None:
+        _, j = g.cell_of([0], [50.0], [50.0 + wall_abeam_m])
+        g.logodds[0][20:32, int(j[0])] = g.l_max
     stack.costs.reset(0, FENCE)
     return stack
 
@@ -57,6 +61,20 @@ def test_a_current_setting_the_vehicle_onto_a_wall_astern_is_met_with_thrust():
         assert a[0] == pytest.approx(hold) and a[1] == cmd[1] and acted == 2
     # a command stronger than the hold is the policy's to give
     assert filtered(stack, [0.8, 0.0]) == (pytest.approx([0.8, 0.0]), 0)
+
+
+def test_a_set_the_hold_cannot_meet_leaves_the_command_alone():
+    """0.4 m/s abeam (setting east, a little ahead) onto a wall 3 m to starboard: surge along the
+    heading cannot stop that drift, so the policy's command (its surge, its turn) stands rather
+    than being cut to the hold astern; with a current from ahead and a little abeam, the wall
+    astern is still met by the hold."""
+    abeam = stack_with(current=(0.05, 0.4), wall_abeam_m=3.0)
+    for cmd in ([0.0, 0.2], [0.3, -0.5]):
+        assert filtered(abeam, cmd) == (pytest.approx(cmd), 0)
+    ahead = stack_with(current=(-0.4, 0.1), wall_behind_m=3.0)
+    hold, _ = velocity_to_action(0.4, 0.0)
+    a, acted = filtered(ahead, [0.0, 0.2])
+    assert a[0] == pytest.approx(hold) and acted == 2
 
 
 def test_no_hazard_without_a_current_or_without_a_wall_in_its_way():

@@ -12,7 +12,11 @@ Both act on the normalised action (surge in [-0.2, 1], yaw in [-1, 1]) of N vehi
   would let it drift (surge at or under the current's own push along the heading) is a hazard:
   the surge is raised to hold station along the heading against the current, u = -v_c . e_psi
   (contract.velocity_to_action), astern only where the reverse guard allows it. The current's
-  cross component cannot be met by surge; the policy's yaw stands.
+  cross component cannot be met by surge, so the hold is given only where it removes the hazard:
+  where the cross component alone (p + v_x t, v_x = v_c - (v_c . e_psi) e_psi) also reaches the
+  wall, only a turn helps, which is the policy's (and the planner's), and the command stands
+  (taking the policy's surge away there left it without steerage and measured worse: SITL
+  multi-target under 0.5 m/s abeam, docs/navigation.md "Current"). The policy's yaw stands.
 
 The current (north, east, m/s) is not measured here: onboard it is the controller's estimate
 (controller/current_estimate.py, handed over each tick by Autonomy.set_current), in `mapless
@@ -86,6 +90,13 @@ def filter_actions(action, grids, fence_cells, lanes, north, east, psi, current,
     acted[block] = 1
     hazard = drift_hazard(grids, fence_cells, lanes, north, east, psi, current, cfg)
     cur = np.broadcast_to(np.asarray(current, dtype=np.float64), (len(lanes), 2))
+    if hazard.any():
+        # the hold meets only the current along the heading: where its cross component alone
+        # still sets the shell onto the wall, holding along the heading does not help
+        k = np.flatnonzero(hazard)
+        e = np.stack([np.cos(psi[k]), np.sin(psi[k])], axis=1)
+        cross = cur[k] - np.sum(cur[k] * e, axis=1, keepdims=True) * e
+        hazard[k] &= ~drift_hazard(grids, fence_cells, lanes[k], north[k], east[k], psi[k], cross, cfg)
     for k in np.flatnonzero(hazard):
         # hold station along the heading: speed through the water that cancels the current's push
         hold = -(cur[k, 0] * math.cos(psi[k]) + cur[k, 1] * math.sin(psi[k]))
