@@ -104,7 +104,8 @@ def observation_problems(obs) -> list[str]:
 # controller that cannot supply one of them refuses the policy at start (unsupplied_inputs).
 OPTIONAL_INPUTS = {
     # the water current's velocity [m/s] in the body frame (ahead, to starboard) as the navigation
-    # filter estimates it: the ground velocity against the commanded speed through the water
+    # estimates it (controller/current_estimate.py: the ground velocity against the commanded speed
+    # through the water), turned into the body frame by the measured heading
     "current_estimate": ("current_x_body", "current_y_body"),
     # the action applied at the previous control step (zero at a mission's or episode's start)
     "prev_action": ("prev_surge_cmd", "prev_yaw_cmd"),

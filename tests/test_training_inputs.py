@@ -14,7 +14,9 @@ pytest.importorskip("onnx")
 import torch  # noqa: E402
 
 from mapless.controller import contract  # noqa: E402
+from mapless.controller.current_estimate import CurrentEstimator  # noqa: E402
 from mapless.controller.policy import PolicyError, load_policy  # noqa: E402
+from mapless.plant.scenario import parse_scenario  # noqa: E402
 from mapless.training.env import VectorAUVEnv  # noqa: E402
 from mapless.training.export import export_onnx  # noqa: E402
 from mapless.training.ppo import PPOConfig, Trainer  # noqa: E402
@@ -45,43 +47,48 @@ def test_contract_layout_of_the_optional_inputs():
     assert contract.unsupplied_inputs(("current_estimate", "prev_action"), ("prev_action",)) == ["current_estimate"]
 
 
-def test_env_supplies_the_true_current_in_the_body_frame_and_the_previous_action():
-    env = VectorAUVEnv("training", 6, seed=3, randomisation=Randomisation(random_current=0.75), inputs=BOTH,
-                       current_estimate_noise=0.0)
+def _open_water():
+    return parse_scenario({
+        "format": 1, "name": "open-water", "world": {"north": 600.0, "east": 600.0, "walls": False},
+        "start": {"north": 300.0, "east": 300.0, "heading_deg": 0.0},
+        "targets": {"radius": 3.0, "points": [[590.0, 590.0]], "min_clearance": 0.0},
+        "episode": {"max_steps_per_target": 1000}, "obstacles": [],
+    }, "open-water")
+
+
+def test_env_supplies_the_controllers_current_estimate_and_the_previous_action():
+    """The current estimate is the controller's CurrentEstimator fed as onboard: within a minute of
+    flying (straight, then turning) it holds the drawn current, in the body frame; the previous
+    action is the clipped applied one, zero at a start."""
+    env = VectorAUVEnv(_open_water(), 6, seed=3, randomisation=Randomisation(random_current=0.75), inputs=BOTH)
     obs, _ = env.reset()
     assert obs.shape == (6, 19) and env.single_observation_space.shape == (19,)
-    np.testing.assert_array_equal(obs[:, 17:], 0.0)  # no previous action at an episode's start
+    assert all(isinstance(e, CurrentEstimator) for e in env.estimators)
+    np.testing.assert_array_equal(obs[:, 17:], 0.0)  # no previous action at a start
     ix = env.plant.index
+    # at rest, the first sample already tells the estimator much of the current (ground velocity = current)
+    cur = np.array([ep.current for ep in env.episodes])
+    x, y = contract.current_in_body(cur[:, 0], cur[:, 1], env._out[:, ix["ins_psi"]])
+    assert (np.hypot(obs[:, 15] - x, obs[:, 16] - y) < 0.5 * np.hypot(x, y) + 1e-3).all()
     rng = np.random.default_rng(0)
-    for _ in range(10):
-        a = rng.uniform(-1.5, 1.5, (6, 2)).astype(np.float32)
-        obs, *_ , info = env.step(a)
-        live = ~info["done"]
-        np.testing.assert_allclose(obs[live, 17:], contract.clip_action(a)[live], atol=1e-7)
-        psi = env._out[:, ix["ins_psi"]]
-        cur = np.array([ep.current for ep in env.episodes])
-        x, y = contract.current_in_body(cur[:, 0], cur[:, 1], psi)
-        np.testing.assert_allclose(obs[:, 15], x, atol=1e-6)
-        np.testing.assert_allclose(obs[:, 16], y, atol=1e-6)
-
-
-def test_env_current_estimate_has_an_estimators_error():
-    """The estimate's error: a bias per episode and white noise per step, 0.05 m/s each."""
-    env = VectorAUVEnv("training", 32, seed=5, randomisation=Randomisation(random_current=0.5), inputs="current_estimate")
-    env.reset()
-    ix = env.plant.index
-    errs = []
-    for _ in range(40):
-        obs, *_ = env.step(np.tile([0.3, 0.0], (32, 1)))
-        cur = np.array([ep.current for ep in env.episodes])
-        x, y = contract.current_in_body(cur[:, 0], cur[:, 1], env._out[:, ix["ins_psi"]])
-        errs.append(np.stack([obs[:, 15] - x, obs[:, 16] - y], -1))
-    errs = np.array(errs)  # (steps, vehicles, 2)
-    bias = errs.mean(axis=0)
-    white = errs - bias
-    assert np.std(bias) == pytest.approx(0.05, rel=0.3)
-    assert np.std(white) == pytest.approx(0.05, rel=0.15)
-    np.testing.assert_allclose(bias, np.array([ep.estimate_bias for ep in env.episodes]), atol=0.035)
+    for k in range(120):
+        a = np.column_stack([rng.uniform(0.2, 1.5, 6), rng.uniform(-0.3, 0.3, 6) * (k > 60)]).astype(np.float32)
+        obs, *_, info = env.step(a)
+        assert not info["done"].any()
+        np.testing.assert_allclose(obs[:, 17:], contract.clip_action(a), atol=1e-7)
+    cur = np.array([ep.current for ep in env.episodes])
+    x, y = contract.current_in_body(cur[:, 0], cur[:, 1], env._out[:, ix["ins_psi"]])
+    assert np.hypot(cur[:, 0], cur[:, 1]).max() > 0.3  # some strong currents among the six
+    np.testing.assert_allclose(obs[:, 15], x, atol=0.1)
+    np.testing.assert_allclose(obs[:, 16], y, atol=0.1)
+    # exactly the estimator's own number, turned by the measured heading
+    n, e = env.estimators[0].current()
+    bx, by = contract.current_in_body(n, e, env._out[0, ix["ins_psi"]])
+    np.testing.assert_allclose(obs[0, 15:17], np.float32([bx, by]), rtol=0, atol=1e-6)
+    # a checkpoint's replay rebuilds every estimator exactly
+    b = VectorAUVEnv(_open_water(), 6, seed=3, randomisation=Randomisation(random_current=0.75), inputs=BOTH)
+    np.testing.assert_array_equal(b.load_state_dict(env.state_dict()), obs)
+    assert [e.current() for e in b.estimators] == [e.current() for e in env.estimators]
 
 
 def _tiny(**kw):

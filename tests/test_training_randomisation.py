@@ -133,3 +133,27 @@ def test_laws_refuse_bad_ranges():
         Randomisation(random_sonar_dropout=float("nan"))
     with pytest.raises(ValueError, match="random_current and randomisation"):
         VectorAUVEnv("training", 2, random_current=0.5, randomisation=Randomisation(random_current=0.5))
+
+
+def test_a_new_episode_starts_at_rest_in_its_own_current():
+    """The first INS sample of an episode is taken at the plant's reset: at rest, its velocity over
+    ground is the new episode's current (in the body frame), not the one the vehicle flew before."""
+    from mapless.controller import contract
+    from mapless.plant.scenario import parse_scenario
+
+    scn = parse_scenario({
+        "format": 1, "name": "short", "world": {"north": 200.0, "east": 200.0, "walls": False},
+        "start": {"north": 100.0, "east": 100.0, "heading_deg": 30.0},
+        "targets": {"radius": 3.0, "points": [[190.0, 190.0]], "min_clearance": 0.0},
+        "episode": {"max_steps_per_target": 3}, "obstacles": [],
+    }, "short")
+    env = VectorAUVEnv(scn, 4, seed=6, randomisation=Randomisation(random_current=0.75))
+    obs, _ = env.reset()
+    for k in range(7):  # episodes of 3 steps: new ones after steps 3 and 6
+        if k in (0, 3, 6):
+            cur = np.array([ep.current for ep in env.episodes])
+            x, y = contract.current_in_body(cur[:, 0], cur[:, 1], math.radians(30.0))
+            np.testing.assert_allclose(obs[:, 12], x, atol=1e-6)
+            np.testing.assert_allclose(obs[:, 13], y, atol=1e-6)
+        obs, *_, info = env.step(np.zeros((4, 2)))
+        assert info["done"].all() == (k in (2, 5))

@@ -79,7 +79,6 @@ class PPOConfig:
     navigation: str = "routing"  # with route: the layer, "routing" (controller/routing.py) or "stack"
     # (controller/navigation/; route then holds the stack's overrides)
     inputs: str = ""  # the contract's optional inputs beyond the paper's 15, e.g. "current_estimate,prev_action"
-    current_estimate_noise: float = 0.05  # m/s, the training current estimate's bias and white noise (env.py)
     init_from: str | None = None  # warm start: a checkpoint whose networks, observation normalisation and
     # curriculum state this run starts from (a new run otherwise: fresh optimiser, step count and streams)
     # rollout
@@ -359,7 +358,7 @@ class Trainer:
                                 worlds=world_pool(cfg.worlds, cfg.world_pool, cfg.seed),
                                 near_wall_targets=cfg.near_wall_targets, route=cfg.route,
                                 randomisation=Randomisation.from_config(cfg), navigation=cfg.navigation,
-                                inputs=cfg.inputs, current_estimate_noise=cfg.current_estimate_noise)
+                                inputs=cfg.inputs)
         with torch.random.fork_rng():
             torch.manual_seed(cfg.seed)
             self.agent = make_agent(cfg)
