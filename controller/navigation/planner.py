@@ -63,7 +63,7 @@ class DStarLite:
         self.queue: list = []  # heap of (k1, k2, vertex)
         self._k1: list = [None] * n  # the open key of each vertex in the queue (None: not in it)
         self._k2: list = [None] * n
-        self._edges: list = [None] * n  # per vertex [(v, c(u, v))], None until needed or after a change
+        self._edges: list = [None] * n  # per vertex ((v, c(u, v)), ...), None until needed or after a change
         self._pending: set[int] = set()  # vertices whose edges changed, rhs not yet recomputed
         self.expanded = 0  # vertices expanded by the last plan() (a measure of its work)
         self.settled = False  # the last plan() finished: rhs(start) is the cost-to-go
@@ -82,18 +82,18 @@ class DStarLite:
             edges = self._edges[u] = self._edges_of(u)
         return edges
 
-    def _edges_of(self, u: int) -> list:
+    def _edges_of(self, u: int) -> tuple:
+        # a tuple of (int, float) tuples: the cyclic garbage collector stops tracking it after one
+        # pass, so that a full collection need not walk the cache (lists stay tracked: ~20 ms each)
         cost = self.cost
         cu = cost[u]
         if cu == _INF:
-            return []
-        half = self._half_axis
-        edges = [(v, half * (cu + cost[v])) for v in self._axis[u] if cost[v] != _INF]
+            return ()
+        half, half_diagonal = self._half_axis, self._half_diagonal
         # a diagonal's corner cells a, b are the two cells it cuts between
-        half = self._half_diagonal
-        edges += [(v, half * (cu + cost[v])) for v, a, b in self._diagonal[u]
-                  if cost[v] != _INF and cost[a] != _INF and cost[b] != _INF]
-        return edges
+        return (*[(v, half * (cu + cost[v])) for v in self._axis[u] if cost[v] != _INF],
+                *[(v, half_diagonal * (cu + cost[v])) for v, a, b in self._diagonal[u]
+                  if cost[v] != _INF and cost[a] != _INF and cost[b] != _INF])
 
     def _best_rhs(self, u: int) -> float:
         """min over the edges out of u of c(u, v) + g(v) (inf: none)."""
