@@ -2,14 +2,15 @@
 velocity over ground less the velocity through the water.
 
 State x = [w, c_n, c_e]: w the vehicle's surge through the water (m/s, body x), c = (c_n, c_e)
-the current (m/s, earth frame NED). The current is the textbook slowly varying disturbance
-(Fossen, *Handbook of Marine Craft Hydrodynamics and Motion Control*, 2011, Sec. 8.3 and 11.3:
-the current as a random-walk state of the navigation filter), c' = w_c.
+the current (m/s, earth frame NED). The current is the textbook slowly varying disturbance, a
+random-walk state of the navigation filter, c' = w_c (Fossen, *Handbook of Marine Craft
+Hydrodynamics and Motion Control*, 2011: ch. 8 for the current, ch. 11 for the filter).
 
 Where the velocity through the water comes from. The vehicle reports none: the plant-server's
 VFR_HUD airspeed is the INS surge over ground (mavlink/plant_server.py, send_slow) and there is
-no DVL-like message; ArduSub has no water-speed sensor to fill it from either. The onboard
-install has no plant, so the controller cannot run the C core's Eq. (1)-(9). What it has is the
+no DVL-like message (a vehicle with a speed-through-water sensor would measure w directly and
+need no model; not done here). The onboard install has no plant, so the controller cannot run
+the C core's Eq. (1)-(9). What it has is the
 contract's steady state of the commanded surge (controller/contract.py, action_to_velocity:
 the damping of Eq. (8)-(9), checked there against the C core). Steady state alone is wrong for
 seconds after each change of command at low speed (the time constant is 4.7 s at rest, 0.25 s
@@ -23,8 +24,8 @@ contract too), and T the vehicle's surge inertia per unit of command: mass m = 4
 mass X_udot = -1.37 kg, thrust_max F = 98.0665 N (plant/csrc/auv_variables.h; the one constant
 the contract lacks, checked against the C core by tests/test_current_estimate.py). This is the
 surge row of Eq. (2) with the sway-yaw coupling of Eq. (6)-(7) dropped; the sway through the
-water is taken as zero (no sway force: in turns the hull slips at up to ~0.1 m/s, which
-across_std carries as measurement noise). The model error along the heading is the process
+water is taken as zero (no sway force: in steady turns the hull slips at up to 0.06 m/s in the
+plant, which across_std carries as measurement noise). The model error along the heading is the process
 noise of w (surge_std), so the filter corrects w from the measurements as well.
 
 Measurement (each INS sample, 10 Hz): the velocity over ground in the body frame (u, v), from
@@ -60,7 +61,7 @@ class CurrentEstimateConfig:
     drift_std: float = 0.005  # m/s per sqrt(s): how fast the current may change (random walk)
     surge_std: float = 0.05  # m/s per sqrt(s): the surge model's error (process noise of w)
     along_std: float = 0.05  # m/s: noise of the measured surge over ground (the INS's ins_vel_std)
-    across_std: float = 0.1  # m/s: of the sway over ground: the INS's plus the hull's slip in turns
+    across_std: float = 0.1  # m/s: of the sway over ground: the INS's 0.05 plus the hull's slip in turns
     initial_std: float = 0.5  # m/s: the current before any measurement (still water, this sure)
     max_gap_s: float = 2.0  # a longer gap between samples restarts w from the command's steady state
 
