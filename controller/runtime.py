@@ -42,7 +42,7 @@ from mapless.controller.mission import Mission
 from mapless.controller.mission_files import load_mission_file
 from mapless.controller.policy import load_policy
 from mapless.errors import UserError
-from mapless.mavlink import mission_protocol, wire
+from mapless.mavlink import fence, mission_protocol, wire
 from mapless.signals import Stopped, StopSignals
 
 log = logging.getLogger(__name__)
@@ -156,6 +156,9 @@ class Controller:
             pass
         self.mission = load_mission_file(cfg.mission) if cfg.mission else Mission()
         self.mission_from_file = bool(cfg.mission)
+        # the operating area's origin and extent, as the --json summary reports it (download_fence)
+        self.fence_report = {"source": "file" if cfg.mission else None,
+                             "box": list(self.mission.fence) if self.mission.fence is not None else None}
         if cfg.max_steps_per_target and not self.mission.max_steps_per_target:
             self.mission.max_steps_per_target = cfg.max_steps_per_target
         self.filter = NavFilter(cfg.filter)
@@ -538,29 +541,36 @@ class Controller:
         # whose MANUAL_CONTROL it takes (ArduSub: SYSID_MYGCS); the answer, if any, is read in _handle
         self.conn.mav.param_request_read_send(self.cfg.target_system, self.cfg.target_component, b"SYSID_MYGCS", -1)
 
-    def download_mission(self, timeout: float = 1.0) -> Mission | None:
-        """The vehicle's mission (MISSION_REQUEST_LIST ... MISSION_ACK); None if it fails."""
-        from mapless.mavlink.link import mavlink
+    def _mission_reply(self, pred, seconds: float):
+        """The first mission-protocol message from the vehicle that satisfies `pred` within
+        `seconds` (None if none came), the loop's duties kept meanwhile (download's wait_for)."""
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.pump(0.02)
+            self._hold_stream()
+            for i, m in enumerate(self._mission_rx):
+                if pred(m):
+                    del self._mission_rx[: i + 1]
+                    return m
+        return None
 
-        ts, tc = self.cfg.target_system, self.cfg.target_component
+    def _download(self, mission_type: int, timeout: float = 1.0):
+        """The vehicle's plan of that type: the asking end of the mission protocol
+        (mavlink/mission_protocol.py): items, Refused, or None without an answer."""
         self._mission_rx = []
-
-        def wait_for(pred, t):
-            end = time.monotonic() + t
-            while time.monotonic() < end:
-                self.pump(0.02)
-                self._hold_stream()
-                for i, m in enumerate(self._mission_rx):
-                    if pred(m):
-                        del self._mission_rx[: i + 1]
-                        return m
-            return None
-
-        try:  # the asking end of the mission protocol (mavlink/mission_protocol.py)
-            items = mission_protocol.download(self.conn, (ts, tc), wait_for, timeout)
+        try:
+            return mission_protocol.download(self.conn, (self.cfg.target_system, self.cfg.target_component),
+                                             self._mission_reply, timeout, mission_type=mission_type)
         finally:
             self._mission_rx = None
-        if items is None:
+
+    def download_mission(self, timeout: float = 1.0) -> Mission | None:
+        """The vehicle's mission (MISSION_REQUEST_LIST ... MISSION_ACK) and, when it has targets,
+        its fence as the navigation layer's operating area; None if the mission's download fails."""
+        from mapless.mavlink.link import mavlink
+
+        items = self._download(mission_protocol.MISSION, timeout)
+        if not isinstance(items, list):
             return None
         from mapless.controller.mission_files import mission_from_items
 
@@ -572,7 +582,50 @@ class Controller:
         m.max_steps_per_target = self.cfg.max_steps_per_target
         if m.needs_home:
             self.station.place(m)  # at the vehicle's HOME_POSITION now, or asked for and placed before flying
+        if m.total:
+            m.fence = self.download_fence()
         return m
+
+    def download_fence(self) -> tuple[float, float, float, float] | None:
+        """The vehicle's fence (MAV_MISSION_TYPE_FENCE) as the navigation layer's box, or None: no
+        fence, one the layer cannot take (mavlink/fence.py says which), or a vehicle that refuses
+        the type or does not answer for it (then it is not asked again). Logged, and the --json
+        summary's "fence"."""
+        from mapless.mavlink.link import mavlink
+
+        if self.fence_report.get("answer") in ("refused", "no answer"):
+            return None
+        got = self._download(mission_protocol.FENCE)
+        if isinstance(got, list):
+            result = fence.navigation_fence(got, self._local_frame() if got else None)
+        elif got is None:
+            result = fence.NavigationFence(None, "the vehicle does not answer for its fence: flying without one",
+                                           answer="no answer")
+        else:
+            result = fence.NavigationFence(None, f"the vehicle refuses the fence (MISSION_ACK result {got.result}): "
+                                                 "flying without one", answer="refused")
+        self.fence_report = result.report()
+        unused = result.box is None and result.items > 0
+        self.log(result.text, status=result.items > 0,
+                 severity=mavlink.MAV_SEVERITY_WARNING if unused else mavlink.MAV_SEVERITY_INFO)
+        return result.box
+
+    def _local_frame(self):
+        """(lat, lon) -> (north, east) in the vehicle's local frame: from its GPS_GLOBAL_ORIGIN (the
+        origin of ArduPilot's LOCAL_POSITION_NED), asked for when not heard yet, else from its
+        HOME_POSITION (whose x, y are the home's local position); None when neither is known."""
+        from mapless.mavlink.link import LocalOrigin, mavlink
+
+        if self.v.origin is None:
+            self.command(mavlink.MAV_CMD_REQUEST_MESSAGE, (mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN, 0, 0, 0, 0, 0, 0),
+                         timeout=0.5, tries=1)
+            end = time.monotonic() + 0.3  # the message follows its COMMAND_ACK
+            while self.v.origin is None and time.monotonic() < end:
+                self.pump(0.02)
+                self._hold_stream()
+        if self.v.origin is not None:
+            return LocalOrigin(self.v.origin[0], self.v.origin[1]).to_local
+        return self.v.home.to_local if self.v.home is not None else None
 
     # -- the loop ---------------------------------------------------------------------------
     def _send_manual(self, surge: float, yaw: float, z: int = 500) -> None:
@@ -913,6 +966,7 @@ class Controller:
                       if self.router is not None else None),
             # the stack's last state, ticks per state and transitions (None: not flown through it)
             "navigation": self.nav_stack.summary() if self.nav_stack is not None else None,
+            "fence": self.fence_report,  # the operating area the navigation layer was given, and from where
             # the water current (north, east m/s) as estimated onboard, and its standard deviations
             "current_estimate": self.current_estimate.summary(),
             "command": self.cfg.command,

@@ -35,8 +35,9 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from mapless.controller.mission import scenario_fence
 from mapless.errors import UserError
-from mapless.mavlink import link, validate, wire
+from mapless.mavlink import fence, link, validate, wire
 from mapless.mavlink.guided import GUIDED_TIMEOUT_S, SURGE_LIMITS, YAW_LIMITS, Setpoint, SpeedHeadingController
 from mapless.mavlink.link import LocalOrigin, mavlink
 from mapless.mavlink.mission_protocol import SERVER_KINDS, MissionServer
@@ -62,7 +63,8 @@ SENSORS = (S.MAV_SYS_STATUS_SENSOR_3D_GYRO | S.MAV_SYS_STATUS_SENSOR_3D_ACCEL | 
            | S.MAV_SYS_STATUS_SENSOR_BATTERY | S.MAV_SYS_STATUS_SENSOR_RC_RECEIVER | S.MAV_SYS_STATUS_PREARM_CHECK)
 POSITION_CONTROL = S.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL | S.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
 CAPABILITIES = (S.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | S.MAV_PROTOCOL_CAPABILITY_MISSION_INT
-                | S.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | S.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                | S.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | S.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
+                | S.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
                 | S.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT | S.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
                 | S.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT)
 BATTERY_V = 16.0  # the plant models no battery: a full 4S pack, so battery failsafes stay quiet
@@ -219,7 +221,11 @@ class PlantServer:
         self.mission_current = 0
         self.reached: list[int] = []
         self.skipped: list[int] = []
-        self.mission_server = MissionServer(self.conn, self)  # the mission protocol's vehicle end
+        # the fence (MAV_MISSION_TYPE_FENCE, mavlink/fence.py): the operating area the navigation
+        # layer is given (scenario_fence: a walled world's boundary; an open world has none)
+        area = scenario_fence(scenario)
+        self.fence = fence.StoredFence(fence.box_items(area, config.origin) if area is not None else ())
+        self.mission_server = MissionServer(self.conn, self, self.fence)  # the mission protocol's vehicle end
         radius = getattr(scenario, "target_radius", 3.0)
         if config.preload_mission and scenario.target_points:
             for n, e in scenario.target_points:
@@ -332,7 +338,8 @@ class PlantServer:
         enabled = SENSORS | (POSITION_CONTROL if self.mode in (GUIDED, AUTO) else 0)
         health |= R.MAV_SYS_STATUS_GEOFENCE | (enabled & POSITION_CONTROL)  # no fence: healthy, as ArduPilot
         rejected = self.signing.rejected if self.signing else 0
-        self.conn.mav.sys_status_send(SENSORS | POSITION_CONTROL, enabled, health, 100, int(BATTERY_V * 1000), -1, 100,
+        present = SENSORS | POSITION_CONTROL | (R.MAV_SYS_STATUS_GEOFENCE if self.fence.items else 0)  # held, not enforced
+        self.conn.mav.sys_status_send(present, enabled, health, 100, int(BATTERY_V * 1000), -1, 100,
                                       0, 0, min(rejected, 65535), 0, 0, 0, 0)
         o = self.cfg.origin
         self.conn.mav.gps_global_origin_send(int(round(o.lat * 1e7)), int(round(o.lon * 1e7)),
@@ -478,7 +485,8 @@ class PlantServer:
         if kind in ("COMMAND_LONG", "COMMAND_INT"):
             self.ack(msg, mavlink.MAV_RESULT_DENIED)
         elif kind in ("MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_COUNT"):
-            self.mission_server.end_upload(peer, r.mission_result)  # as ArduPilot: an error ends the transaction
+            # as ArduPilot: an error ends the transaction
+            self.mission_server.end_upload(peer, r.mission_result, getattr(msg, "mission_type", 0))
         elif kind == "PARAM_SET":
             if msg.param_id in self.param_specs:
                 self._param_value(msg.param_id)  # the value in force: the ground station sees its write did not take
