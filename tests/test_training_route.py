@@ -152,3 +152,23 @@ def test_train_cli_route_runs_records_and_resumes(tmp_path):
     assert main(["export", str(out), "--out", str(onnx_path)]) == 0
     meta = load_policy(onnx_path).metadata
     assert json.loads(meta["mapless.route"]) == {"inflate_m": 3.0}  # the card can say how it was trained
+    assert meta["mapless.navigation"] == "routing"
+
+
+def test_train_cli_nav_stack_flies_the_stack_and_records_it(tmp_path):
+    import json
+
+    from mapless.cli import main
+    from mapless.controller.navigation.stack import NavigationBackend
+
+    out = tmp_path / "run"
+    assert main(["train", "--nav", "stack", "--steps", "128", "--seed", "4", "--out", str(out), "--envs", "4",
+                 "--rollout", "32", "--minibatches", "4", "--epochs", "1", "--no-progress"]) == 0
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["navigation"] == "stack" and cfg["route"] == {}
+    assert main(["train", "--resume", str(out / "checkpoints" / "final.pt"), "--nav", "stack", "--out", str(out)]) == 2
+    assert main(["export", str(out), "--out", str(tmp_path / "p.onnx")]) == 0
+    assert load_policy(tmp_path / "p.onnx").metadata["mapless.navigation"] == "stack"
+    env = VectorAUVEnv("training", 2, route={}, navigation="stack")
+    assert all(isinstance(n, NavigationBackend) for n in env.autonomy.navigators)
+    assert env.estimators is not None  # its safety filter takes the controller's current estimate
