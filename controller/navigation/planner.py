@@ -96,16 +96,36 @@ class DStarLite:
                   if cost[v] != _INF and cost[a] != _INF and cost[b] != _INF])
 
     def _best_rhs(self, u: int) -> float:
-        """min over the edges out of u of c(u, v) + g(v) (inf: none)."""
+        """min over the edges out of u of c(u, v) + g(v) (inf: none). Without cached edges the
+        costs are read in line and no cache is built: most vertices whose rhs a change makes
+        recompute are never expanded after it."""
         g = self.g
         edges = self._edges[u]
-        if edges is None:
-            edges = self._edges[u] = self._edges_of(u)
         best = _INF
-        for v, c in edges:
-            t = c + g[v]
-            if t < best:
-                best = t
+        if edges is not None:
+            for v, c in edges:
+                t = c + g[v]
+                if t < best:
+                    best = t
+            return best
+        cost = self.cost
+        cu = cost[u]
+        if cu == _INF:
+            return best
+        half = self._half_axis
+        for v in self._axis[u]:
+            cv = cost[v]
+            if cv != _INF:
+                t = half * (cu + cv) + g[v]
+                if t < best:
+                    best = t
+        half = self._half_diagonal
+        for v, a, b in self._diagonal[u]:
+            cv = cost[v]
+            if cv != _INF and cost[a] != _INF and cost[b] != _INF:
+                t = half * (cu + cv) + g[v]
+                if t < best:
+                    best = t
         return best
 
     # -- the queue --------------------------------------------------------------------------
@@ -128,7 +148,7 @@ class DStarLite:
         s is computed in line as [m + h(start, s) + k_m ; m], m = min(g(s), rhs(s)), with h the
         octile distance; the start's h is 0."""
         g, rhs, k1s, k2s, queue = self.g, self.rhs, self._k1, self._k2, self.queue
-        row, col, edges_cache, edges_of = self._row, self._col, self._edges, self._edges_of
+        row, col, edges_cache, edges_of, best_rhs = self._row, self._col, self._edges, self._edges_of, self._best_rhs
         heappush, heappop = heapq.heappush, heapq.heappop
         start, goal, km, cm, cq = self.start, self.goal, self.km, self.cell_m, _SQ2 - 1.0
         sr, sc = row[start], col[start]
@@ -174,15 +194,7 @@ class DStarLite:
                 g[u] = _INF
                 for v, c in edges:
                     if v != goal and rhs[v] == c + gu:
-                        ev = edges_cache[v]
-                        if ev is None:
-                            ev = edges_cache[v] = edges_of(v)
-                        best = _INF
-                        for x, cx in ev:
-                            t = cx + g[x]
-                            if t < best:
-                                best = t
-                        rhs[v] = best
+                        rhs[v] = best_rhs(v)
                 changed = [v for v, c in edges]
                 if u != goal:
                     best = _INF
@@ -223,22 +235,14 @@ class DStarLite:
         work = 0
         pending = self._pending
         limit = _INF if max_work is None else max_work
-        g, rhs, k1s, k2s, queue, edges_cache, edges_of = self.g, self.rhs, self._k1, self._k2, self.queue, self._edges, self._edges_of
+        g, rhs, k1s, k2s, queue, best_rhs = self.g, self.rhs, self._k1, self._k2, self.queue, self._best_rhs
         goal, km, cm, cq, heappush = self.goal, self.km, self.cell_m, _SQ2 - 1.0, heapq.heappush
         sr, sc, row, col = self._row[s], self._col[s], self._row, self._col
         while pending and work < limit:
             u = pending.pop()
             work += 1
             if u != goal:
-                edges = edges_cache[u]
-                if edges is None:
-                    edges = edges_cache[u] = edges_of(u)
-                best = _INF
-                for v, c in edges:
-                    t = c + g[v]
-                    if t < best:
-                        best = t
-                rhs[u] = best
+                rhs[u] = best_rhs(u)
             gu, ru = g[u], rhs[u]
             if gu != ru:  # UpdateVertex, in line (as in _compute_shortest_path)
                 m = gu if gu < ru else ru
