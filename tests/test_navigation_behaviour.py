@@ -15,7 +15,7 @@ CFG = BehaviourConfig(stall_s=10.0, verdict_s=20.0)
 
 
 def run(beh, ticks, t0=0.0, target=(1.0, 1.0), **kw):
-    args = dict(outside_fence=False, cost_to_go=100.0, headway_m=0.0, new_cells=5, in_sight=False)
+    args = dict(outside_fence=False, cost_to_go=100.0, headway_m=0.0, new_cells=5, detour_m=math.inf)
     args.update(kw)
     states = []
     for k in range(ticks):
@@ -27,9 +27,9 @@ def run(beh, ticks, t0=0.0, target=(1.0, 1.0), **kw):
 
 def test_line_of_sight_chooses_between_policy_and_route():
     beh = Behaviour(CFG)
-    assert run(beh, 1, headway_m=0.5, in_sight=True) == [NavState.FOLLOW_POLICY]
+    assert run(beh, 1, headway_m=0.5, detour_m=0.0) == [NavState.FOLLOW_POLICY]
     assert run(beh, 1, t0=DT, headway_m=0.5) == [NavState.FOLLOW_ROUTE]
-    assert run(beh, 1, t0=2 * DT, headway_m=0.5, in_sight=True) == [NavState.FOLLOW_POLICY]
+    assert run(beh, 1, t0=2 * DT, headway_m=0.5, detour_m=0.0) == [NavState.FOLLOW_POLICY]
     assert [(t.old, t.new) for t in beh.log] == [(NavState.FOLLOW_POLICY, NavState.FOLLOW_ROUTE),
                                                 (NavState.FOLLOW_ROUTE, NavState.FOLLOW_POLICY)]
     assert beh.log[0].reason == "route round an obstacle"
@@ -70,6 +70,25 @@ def test_recover_goes_on_while_it_gets_on_up_to_a_lookahead():
     assert (end - start) * DT == pytest.approx(24.0, abs=1.0)  # 12 m at 0.5 m/s, then the policy
 
 
+def test_recover_flies_on_to_a_target_within_the_lookahead():
+    head = lambda t: 0.0 if t < 10.0 else 0.25  # noqa: E731  (RECOVER at 10 s, then half a metre a second)
+    far = run(Behaviour(CFG, handback_m=12.0), int(60 / DT), headway_m=head, distance_m=30.0)
+    near = run(Behaviour(CFG, handback_m=12.0), int(60 / DT), headway_m=head, distance_m=8.0)
+    assert far.index(NavState.FOLLOW_ROUTE, far.index(NavState.RECOVER)) * DT == pytest.approx(34.0, abs=1.0)
+    # the policy flies past a target that near: the recovery holds the approach while it gets on
+    assert set(near[far.index(NavState.RECOVER):]) == {NavState.RECOVER}
+
+
+def test_ticks_of_an_unsettled_search_stop_the_stall_clock():
+    beh = Behaviour(CFG)
+    states = run(beh, int(8 / DT))
+    for _ in range(int(5 / DT)):  # the search went on for 5 s: the vehicle kept the last goal
+        beh.hold(DT)
+    states += run(beh, int(10 / DT), t0=13.0)
+    assert NavState.RECOVER not in states[: int(8 / DT)]
+    assert 13.0 + (states[int(8 / DT):].index(NavState.RECOVER)) * DT == 15.0  # 10 s of stall_s, 5 s later
+
+
 def test_cut_off_recovers_then_is_unreachable_after_verdict_s_until_a_new_target():
     beh = Behaviour(CFG)
     states = run(beh, int(25 / DT), cost_to_go=math.inf)
@@ -77,9 +96,9 @@ def test_cut_off_recovers_then_is_unreachable_after_verdict_s_until_a_new_target
     assert states.index(NavState.UNREACHABLE) * DT == 20.0
     assert beh.log[-1].reason == "cut off for 20 s"
     # the verdict holds for this target even if a way seems to open
-    assert run(beh, 1, t0=30.0, cost_to_go=50.0, headway_m=1.0, in_sight=True) == [NavState.UNREACHABLE]
+    assert run(beh, 1, t0=30.0, cost_to_go=50.0, headway_m=1.0, detour_m=0.0) == [NavState.UNREACHABLE]
     # a new target starts afresh
-    assert run(beh, 1, t0=31.0, target=(5.0, 5.0), in_sight=True) == [NavState.FOLLOW_POLICY]
+    assert run(beh, 1, t0=31.0, target=(5.0, 5.0), detour_m=0.0) == [NavState.FOLLOW_POLICY]
     assert beh.log[-1].reason == "target in line of sight" or beh.log[-1].reason == "new target"
 
 
@@ -185,3 +204,54 @@ def test_a_target_sealed_inside_walls_is_unreachable_within_five_minutes_on_the_
     assert verdicts and verdicts[0]["t_s"] <= 300.0
     assert verdicts[0]["t_s"] >= 60.0  # it looked first: at least verdict_s cut off
     assert result.navigation["state"] == "UNREACHABLE"
+
+
+def test_the_policy_keeps_the_target_until_the_straight_way_costs_a_lookahead_more():
+    beh = Behaviour(CFG, handback_m=12.0)
+    # beside a wall the straight segment and the route trade places by a few metres each tick
+    sway = lambda t: 3.0 if int(t / DT) % 2 else -1.0  # noqa: E731
+    states = run(beh, int(20 / DT), headway_m=0.5, detour_m=sway)
+    assert set(states) == {NavState.FOLLOW_POLICY} and beh.log == []
+    # a wall across the straight way: the route takes over, and holds until the target is in sight
+    states = run(beh, int(10 / DT), t0=20.0, headway_m=0.5, detour_m=lambda t: 12.5 if t < 25.0 else 3.0)
+    assert set(states) == {NavState.FOLLOW_ROUTE}
+    assert [(t.old, t.new) for t in beh.log] == [(NavState.FOLLOW_POLICY, NavState.FOLLOW_ROUTE)]
+    assert run(beh, 1, t0=30.0, headway_m=0.5, detour_m=0.0) == [NavState.FOLLOW_POLICY]
+
+
+def wall_sonar(north, east, psi, wall_north, east0, east1):
+    """The ten ranges of the sonar cones to the straight wall north = wall_north, east0..east1."""
+    from mapless.controller.contract import SONAR_BEARING_DEG, SONAR_CONE_DEG
+
+    pts_e = np.arange(east0, east1, 0.05)
+    dn, de = wall_north - north, pts_e - east
+    r = np.hypot(dn, de)
+    bearing = np.degrees(np.arctan2(de, dn) - psi)
+    bearing = (bearing + 180.0) % 360.0 - 180.0
+    out = np.full(10, SONAR_RANGE_M)
+    for k, b in enumerate(SONAR_BEARING_DEG):
+        inside = np.abs(bearing - b) <= SONAR_CONE_DEG / 2.0
+        if inside.any():
+            out[k] = min(SONAR_RANGE_M, float(r[inside].min()))
+    return out
+
+
+def flown_along_a_wall(handback_m: float) -> list:
+    """A scripted wall follow: 8 m off a straight wall (north = 10 m, east -10..120 m), along it
+    at 1 m/s, towards a target beyond its end and 18 m off it; the machine's transitions."""
+    stack = NavigationStack(1, fence=(-60.0, 60.0, -20.0, 200.0))
+    stack.behaviours[0].handback_m = handback_m
+    north, psi = 2.0, math.pi / 2  # heading east, the wall to port
+    for k in range(int(110 / DT)):
+        east = 1.0 * k * DT
+        scan = wall_sonar(north, east, psi, 10.0, -10.0, 120.0) + 0.1 * np.sin(1.7 * k)  # a little range noise
+        stack.look([0], [np.minimum(scan, SONAR_RANGE_M)], [north], [east], [psi], [(-8.0, 130.0)])
+    return [t for t in stack.behaviours[0].log if {t.old, t.new} == {NavState.FOLLOW_POLICY, NavState.FOLLOW_ROUTE}]
+
+
+def test_no_flapping_between_policy_and_route_along_a_wall():
+    """Line of sight and route trade places as the wall comes into view: with the hand-over's
+    hysteresis (a lookahead: the default) the machine hands over twice, without it (0 m) it
+    switches back and forth."""
+    assert len(flown_along_a_wall(NavigationConfig().planner.lookahead_m)) <= 2
+    assert len(flown_along_a_wall(0.0)) >= 4  # the same flight without hysteresis flaps

@@ -4,37 +4,45 @@ episode by `mapless eval --nav stack`).
 
 States (the integer is what telemetry carries):
 
-    0 FOLLOW_POLICY  the target is in line of sight on the costmap (the straight segment is no
-                     costlier than the route): the policy gets the real target, as without the stack
+    0 FOLLOW_POLICY  the target is in line of sight on the costmap: the policy gets the real
+                     target, as without the stack
     1 FOLLOW_ROUTE   otherwise: the policy gets the route's subgoal (planner.pull_subgoal)
-    2 RECOVER        (a) no progress along the route for stall_s: until stall_s pass without
-                     progress, or it has made lookahead_m of headway, the stack flies the vehicle
-                     itself along the route, slowly (stack.py, the adaptor: the wall-shy
-                     policy holds station short of a target near a wall, and turns back from a
-                     channel much narrower than its sonar range); (b) no way on the grid: the
-                     policy flies at the target and its sonars look again at what closes the
-                     way (a smeared arc is taken back)
+    2 RECOVER        (a) no progress along the route for stall_s: the stack flies the vehicle
+                     itself along the route (stack.py, the adaptor: the wall-shy policy holds
+                     station short of a target near a wall, turns back from a channel much
+                     narrower than its sonar range, and flies past a target inside its turning
+                     circle); (b) no way on the grid: the policy flies at the target and its
+                     sonars look again at what closes the way (a smeared arc is taken back)
     3 UNREACHABLE    the verdict, kept until the target changes: the target lies outside the
                      fence; or the grid and the fence have held it cut off from the vehicle
-                     (under the freespace assumption) for verdict_s in all since the last
-                     progress; or for verdict_s no new
-                     water was seen and no progress made
+                     (under the freespace assumption) for verdict_s in all since the vehicle was
+                     last nearer the target than ever; or for verdict_s no new water was seen and
+                     no progress made
 
 Transitions, checked in this order every tick (t the mission time, s):
 
     any              -> FOLLOW_POLICY   new target (the machine starts afresh)
     any              -> UNREACHABLE     target outside the fence
-    any              -> UNREACHABLE     cut off for verdict_s in all since the last progress, or explored
-                                        nothing and made no progress for verdict_s
+    any              -> UNREACHABLE     cut off for verdict_s in all since the nearest approach, or
+                                        explored nothing and made no progress for verdict_s
     any              -> RECOVER (b)     cut off (no route), not yet for verdict_s
     RECOVER (a)      stays              until stall_s pass without progress, or lookahead_m of headway
+                                        is made while the target lies farther than lookahead_m
     FOLLOW_*         -> RECOVER (a)     no progress for stall_s
-    any              -> FOLLOW_POLICY / FOLLOW_ROUTE   by line of sight
+    FOLLOW_POLICY    stays              while the straight segment costs less than the route + lookahead_m
+    any              -> FOLLOW_POLICY   the straight segment costs no more than the route (Theta*'s test)
+    any              -> FOLLOW_ROUTE    otherwise
+
+The hand-over's hysteresis is a lookahead: the route brings its subgoal no farther than
+lookahead_m ahead, so a straight way that costs less than a lookahead more than the route is
+kept, and the line of sight flickering by a few metres of cost beside a wall does not switch
+the goal every tick.
 
 Progress is headway along the route: each tick is credited with the fall of the cost-to-go from
 the last tick's cell to this one's, both on the map as it is now (so a dead end found costs no
 credit, and flying back out of it under the new map is headway). Credit of at least a cell since
-the last progress is progress.
+the last progress is progress; a loss must be made good first. Ticks on which the bounded search
+went on (the vehicle kept the last goal) stop the stall clock (hold).
 """
 from __future__ import annotations
 
@@ -89,7 +97,8 @@ class Behaviour:
         self._progress_t = t_s  # the last progress
         self._stall_t = t_s  # the stall window's start: the last progress or the end of a recovery
         self._explored_t = t_s
-        self._cut_s = 0.0  # time cut off since the last progress
+        self._cut_s = 0.0  # time cut off since the vehicle was last nearer the target than ever
+        self._nearest_m = math.inf  # the nearest it has been to the target
         self._last_t = None
         self._recover_until = None
         self._recovered_m = 0.0  # headway made by this recovery
@@ -106,19 +115,34 @@ class Behaviour:
         return new
 
     def step(self, t_s: float, target, *, outside_fence: bool, cost_to_go: float, headway_m: float,
-             new_cells: int, in_sight: bool) -> NavState:
+             new_cells: int, detour_m: float, distance_m: float = math.inf) -> NavState:
         """The state for this tick. cost_to_go: the vehicle cell's (inf: cut off); headway_m: the
         fall of the cost-to-go since the last tick, on the present map; new_cells: cells seen for
-        the first time."""
+        the first time; detour_m: what the straight segment to the target costs over the route
+        (m of open water; <= 0: in line of sight, inf: no straight way); distance_m: the
+        straight distance to the target."""
         cfg = self.cfg
         if target != self.target:
             self._new_target(target, t_s)
             self._go(NavState.FOLLOW_POLICY, t_s, "new target")
-        state = self._decide(t_s, outside_fence, cost_to_go, headway_m, new_cells, in_sight, cfg)
+        if distance_m < self._nearest_m - self.cell_m:
+            # Bug algorithms' progress (Lumelsky & Stepanov 1987): nearer the target than ever
+            # before, by a cell. Only this restarts the cut-off time: headway towards a way
+            # that flickers open through a sealing wall's smeared arc proves nothing
+            self._nearest_m = distance_m
+            self._cut_s = 0.0
+        state = self._decide(t_s, outside_fence, cost_to_go, headway_m, new_cells, detour_m, distance_m, cfg)
         self.counts[state.name] += 1
         return state
 
-    def _decide(self, t_s, outside_fence, cost_to_go, headway_m, new_cells, in_sight, cfg) -> NavState:
+    def hold(self, dt_s: float) -> None:
+        """A tick on which the bounded search went on and the vehicle kept the last goal: the
+        stall clock and a recovery's time stand still (they judge the route, which was not there)."""
+        self._stall_t += dt_s
+        if self._recover_until is not None:
+            self._recover_until += dt_s
+
+    def _decide(self, t_s, outside_fence, cost_to_go, headway_m, new_cells, detour_m, distance_m, cfg) -> NavState:
         if self.state == NavState.UNREACHABLE:
             return self.state
         if outside_fence:
@@ -132,7 +156,6 @@ class Behaviour:
             if self._credit >= self.cell_m:
                 self._credit = 0.0
                 self._progress_t = self._stall_t = t_s
-                self._cut_s = 0.0  # a way that was flown: the cut-off time counts afresh
         else:
             # the time cut off adds up until progress is made: a way that seems to open for a tick
             # (a cell of the sealing wall seen clear through a cone's edge) proves nothing
@@ -150,7 +173,9 @@ class Behaviour:
             if self._progress_t == t_s:
                 self._recover_until = t_s + cfg.stall_s  # it gets on: it flies on while it does ...
                 self._recovered_m += self.cell_m
-            if t_s < self._recover_until and self._recovered_m < self.handback_m:  # ... for a lookahead's worth
+            # ... for a lookahead's worth, or to the target once it lies within the lookahead (the
+            # approach it began: handed back, the policy would fly past a target that near)
+            if t_s < self._recover_until and (self._recovered_m < self.handback_m or distance_m <= self.handback_m):
                 return self._go(NavState.RECOVER, t_s, f"no progress for {cfg.stall_s:g} s")
             self._recover_until = None
             self._stall_t = t_s  # a whole window before the next recovery
@@ -159,7 +184,10 @@ class Behaviour:
             self._recover_until = t_s + cfg.stall_s
             self._recovered_m = 0.0
             return self._go(NavState.RECOVER, t_s, f"no progress for {cfg.stall_s:g} s")
-        if in_sight:
+        # hysteresis: the policy takes over when the straight way is no dearer than the route,
+        # and keeps it until the straight way costs a lookahead more (the route's own reach)
+        hold = self.handback_m if self.state == NavState.FOLLOW_POLICY else 0.0
+        if detour_m <= hold + 1e-9:
             return self._go(NavState.FOLLOW_POLICY, t_s, "target in line of sight")
         return self._go(NavState.FOLLOW_ROUTE, t_s, "route round an obstacle")
 

@@ -55,8 +55,8 @@ class PlannerConfig:
 
 @dataclass(frozen=True)
 class BehaviourConfig:
-    stall_s: float = 15.0  # s: no progress along the route this long -> RECOVER, which lasts as long
-    recover_speed_mps: float = 0.5  # m/s: speed through the water at which RECOVER flies the route itself
+    stall_s: float = 20.0  # s: no progress along the route this long -> RECOVER, which lasts as long (> a turn about, 17 s)
+    recover_speed_mps: float = 1.0  # m/s: speed through the water at which RECOVER flies the route itself
     verdict_s: float = 60.0  # s: cut off this long, or nothing explored and no progress this long -> UNREACHABLE
 
     def __post_init__(self):

@@ -24,12 +24,13 @@ from mapless.controller.navigation.behaviour import Behaviour, NavState
 from mapless.controller.navigation.config import NavigationConfig
 from mapless.controller.navigation.costmap import LETHAL, Costmaps
 from mapless.controller.navigation.grid import OccupancyGrids
-from mapless.controller.navigation.planner import DStarLite, pull_subgoal, segment_cost
+from mapless.controller.navigation.planner import DStarLite, line_of_sight, pull_subgoal, segment_cost
 from mapless.controller.navigation.safety import filter_actions
 
 _FORWARD = np.abs(np.asarray(SONAR_BEARING_DEG)) <= 30.0  # the sonars within 30 deg of the bow
 
 
+_PASSABLE = float(np.finfo(np.float64).max)  # a line-of-sight ceiling that only a lethal cell exceeds
 _TURN_ON_SPOT = math.radians(60.0)  # RECOVER turns on the spot while its aim lies further off the bow
 
 
@@ -37,6 +38,15 @@ def _bearing_error(aim, north: float, east: float, psi: float) -> float:
     """The aim's bearing off the bow (rad, -pi..pi, positive to starboard)."""
     err = math.atan2(aim[1] - east, aim[0] - north) - psi
     return (err + math.pi) % (2 * math.pi) - math.pi
+
+
+def _cost_to_go(planner, cell) -> float:
+    """A cell's cost-to-go on the search's present map: min(g, rhs). D* Lite stops once the
+    start's key is the least (Fig. 4), which may leave a vertex overconsistent (g = inf, rhs
+    its cost): the last tick's start, one cell behind the vehicle, usually is."""
+    g = planner.cost_to_go(cell)
+    rhs = getattr(planner, "rhs", None)
+    return min(g, rhs[cell[0] * planner.w + cell[1]]) if rhs is not None else g
 
 
 def grid_shape_for(fence, cell_m: float):
@@ -154,25 +164,33 @@ class NavigationStack:
             if not planner.settled:
                 # the search goes on next tick: this tick keeps the last one's goal and verdicts
                 self.unsettled_ticks[k] += 1
+                beh.hold(CONTROL_PERIOD_S)
                 last = self._last_goal[k]
                 return last[2:] if last is not None and last[:2] == target else target
             route = planner.route(here, max_cells=int(math.ceil(2 * cfg.planner.lookahead_m / c)) + 8) if to_go < math.inf else []
             cost = self._planning_cost(cost, goal)
-        # Theta*'s test: the target is in sight when the straight segment is no dearer than the route
-        in_sight = bool(route) and segment_cost(cost, here_f, goal_f, c) <= to_go + 1e-9
+        # Theta*'s test: the target is in sight when the straight segment is no dearer than the
+        # route; the behaviour holds the policy on it with hysteresis (behaviour.py)
+        detour = segment_cost(cost, here_f, goal_f, c) - to_go if route else math.inf
         if not on_grid and not outside:
-            to_go, in_sight = 0.0, True  # off the grid: the policy flies at the target
+            to_go, detour = 0.0, 0.0  # off the grid: the policy flies at the target
         prev = self._prev_cell[k]
         headway = 0.0
         if prev is not None and on_grid and not outside and math.isfinite(to_go) and prev != here:
-            then = planner.cost_to_go(prev)  # on the map as it is now
+            then = _cost_to_go(planner, prev)  # on the map as it is now
             headway = then - to_go if math.isfinite(then) else 0.0
         self._prev_cell[k] = here
         state = beh.step(t_s, target, outside_fence=outside, cost_to_go=to_go, headway_m=headway,
-                         new_cells=self._new_cells[k], in_sight=in_sight)
+                         new_cells=self._new_cells[k], detour_m=detour,
+                         distance_m=math.hypot(target[0] - north, target[1] - east))
+        in_sight = detour <= 1e-9
         self._new_cells[k] = 0
         self.states[k] = state
         self.routes[k] = route or None
+        near = math.hypot(target[0] - north, target[1] - east) <= cfg.planner.lookahead_m and bool(route) \
+            and line_of_sight(cost, here_f, goal_f, _PASSABLE)
+        if state == NavState.FOLLOW_ROUTE and near:
+            return target  # within a lookahead and no wall between: the route's end itself, not a point past it
         if state == NavState.FOLLOW_ROUTE:
             i = pull_subgoal(cost, here_f, route, cfg.planner.lookahead_m / c)
             pi, pj = route[i]
@@ -182,7 +200,7 @@ class NavigationStack:
             return self._pushed(north, east, point, target)
         if state == NavState.RECOVER and beh.stalled and route:
             # the adaptor (docs/navigation.md): the stack flies the route itself this tick
-            if in_sight:
+            if in_sight or near:
                 aim = target
             else:
                 pi, pj = route[pull_subgoal(cost, here_f, route, cfg.planner.lookahead_m / c)]
