@@ -40,6 +40,7 @@ from mapless.controller.filter import NavFilter, NavFilterConfig, ins_measuremen
 from mapless.controller.loop import FixedRateLoop, LoopStats, TickRecord
 from mapless.controller.mission import Mission
 from mapless.controller.mission_files import load_mission_file
+from mapless.controller.navigation.grid import OPEN_EXTENT_M
 from mapless.controller.policy import load_policy
 from mapless.errors import UserError
 from mapless.mavlink import fence, mission_protocol, wire
@@ -597,7 +598,9 @@ class Controller:
             return None
         got = self._download(mission_protocol.FENCE)
         if isinstance(got, list):
-            result = fence.navigation_fence(got, self._local_frame() if got else None)
+            # the layer's grid spans its fence: one larger than its open grid would cost more than flying without
+            # (a 1000 m square: about 300 MB traced, grid, costmap and D* Lite, measured in the stack)
+            result = fence.navigation_fence(got, self._local_frame() if got else None, OPEN_EXTENT_M ** 2)
         elif got is None:
             result = fence.NavigationFence(None, "the vehicle does not answer for its fence: flying without one",
                                            answer="no answer")

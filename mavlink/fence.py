@@ -54,9 +54,6 @@ RADIUS = Rule(0.0, 1e7)  # m, and positive (checked apart)
 # (north; 3.8 mm east at 47 deg), so an operating area given in decimetres (the scenarios give
 # theirs in metres) comes back as exactly the box that was sent, the same grid to the cell.
 EDGE_STEPS_PER_M = 10
-# The navigation layer's grid spans the fence (controller/navigation/stack.py): a side of more
-# than this (1000 cells of 2 m, about 40 MB over grid, costmap and planner) is not taken onboard.
-MAX_SIDE_M = 2000.0
 
 
 def vertex_item(seq: int, lat: float, lon: float, count: int, command: int = VERTEX_INCLUSION,
@@ -254,9 +251,11 @@ class NavigationFence:
                 "box": list(self.box) if self.box is not None else None, "text": self.text}
 
 
-def navigation_fence(items: list, to_local: Callable[[float, float], tuple[float, float]] | None) -> NavigationFence:
+def navigation_fence(items: list, to_local: Callable[[float, float], tuple[float, float]] | None,
+                     max_area_m2: float = math.inf) -> NavigationFence:
     """The navigation layer's box from the vehicle's fence items (seq 0..n-1). `to_local(lat, lon)`
-    places a point in the vehicle's local frame (None: not known yet). The vehicle must stay in
+    places a point in the vehicle's local frame (None: not known yet); a box of more than
+    `max_area_m2` is not taken (the layer's grid spans its fence). The vehicle must stay in
     every inclusion fence, so the box is the intersection of the inclusion rectangles; the rest
     (exclusions, circles, a polygon that is no rectangle along north and east) is named in the
     text, not taken: the autopilot enforces its own fence, the layer only plans inside it."""
@@ -289,9 +288,9 @@ def navigation_fence(items: list, to_local: Callable[[float, float], tuple[float
     if box[0] >= box[1] or box[2] >= box[3]:
         return NavigationFence(None, f"the vehicle's fence is not used: its inclusion rectangles do not overlap{note}",
                                n, plan.vertices)
-    if max(box[1] - box[0], box[3] - box[2]) > MAX_SIDE_M or not all(math.isfinite(x) for x in box):
+    if (box[1] - box[0]) * (box[3] - box[2]) > max_area_m2:
         return NavigationFence(None, f"the vehicle's fence is not used: {box[1] - box[0]:.0f} x {box[3] - box[2]:.0f} m "
-                                     f"is more than the navigation grid's {MAX_SIDE_M:.0f} m a side{note}",
+                                     f"is more than the navigation grid's {max_area_m2 / 1e6:g} km2{note}",
                                n, plan.vertices)
     text = (f"fence from the vehicle: north {box[0]:g}..{box[1]:g} m, east {box[2]:g}..{box[3]:g} m "
             f"({n} items, {plan.vertices} vertices){note}")

@@ -268,8 +268,8 @@ def test_a_polygon_that_is_no_rectangle_along_north_and_east_is_not_taken(points
 
 
 def test_a_fence_too_large_for_the_grid_or_without_a_frame_is_not_taken():
-    big = fence.navigation_fence(_items((fence.VERTEX_INCLUSION, _corners((0, 100, 0, 2500)))), _local)
-    assert big.box is None and "more than the navigation grid's 2000 m" in big.text
+    big = fence.navigation_fence(_items((fence.VERTEX_INCLUSION, _corners((0, 500, 0, 2500)))), _local, 1e6)
+    assert big.box is None and "500 x 2500 m is more than the navigation grid's 1 km2" in big.text
     lost = fence.navigation_fence(_items((fence.VERTEX_INCLUSION, _corners((0, 1, 0, 1)))), None)
     assert lost.box is None and "local frame is not known" in lost.text
 
