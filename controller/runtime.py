@@ -4,7 +4,8 @@
 
 Start-up: load and check the policy (refused before anything moves), connect, wait for the
 vehicle's HEARTBEAT, get the mission (--mission FILE, or download it from the vehicle with the
-mission protocol), set MANUAL mode, arm, then every tick:
+mission protocol, and its fence as the navigation layer's operating area: mavlink/fence.py),
+set MANUAL mode, arm, then every tick:
 
     INS samples -> Kalman filter (every sample, as it arrives) -> estimate
     mission: reach detection on the estimate, next target

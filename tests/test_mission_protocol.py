@@ -1,6 +1,7 @@
 """The mission protocol's edges (mavlink/mission_protocol.py) against the plant-server over UDP:
 the item asked for again and the upload given up, repeats and items ahead of the request, a
-second sender, the float MISSION_ITEM, and the controller's download() end."""
+second sender, the float MISSION_ITEM, and the controller's download() end, which takes only
+answers of its own mission_type (the fence's edges: tests/test_fence_mavlink.py)."""
 from __future__ import annotations
 
 import threading
@@ -96,3 +97,16 @@ def test_download_reads_the_vehicles_mission_home_first(vehicle):
     assert link.item_to_local(items[1], LocalOrigin()) == pytest.approx(scn.target_points[0], abs=0.02)
     assert items[1].current == 1  # the target flown to
     assert mission_protocol.download(gcs, (7, 1), wait_for, timeout=0.3) is None  # no such vehicle
+
+
+def test_download_takes_only_answers_of_its_own_mission_type(vehicle):
+    srv, gcs = vehicle
+
+    def wait_for(pred, seconds):
+        return _recv(gcs, None, seconds, pred)
+
+    gcs.mav.mission_request_list_send(1, 1, mission_protocol.FENCE)  # its MISSION_COUNT 4 comes first
+    items = mission_protocol.download(gcs, (1, 1), wait_for)
+    assert [(it.seq, it.mission_type) for it in items] == [(0, 0), (1, 0)]
+    fence_items = mission_protocol.download(gcs, (1, 1), wait_for, mission_type=mission_protocol.FENCE)
+    assert [(it.seq, it.mission_type) for it in fence_items] == [(k, mission_protocol.FENCE) for k in range(4)]
