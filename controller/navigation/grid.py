@@ -76,7 +76,11 @@ class OccupancyGrids:
         # the patch of cells any sonar can reach from a vehicle's cell, as offsets from it
         reach = int(math.ceil(SONAR_RANGE_M / c)) + 1
         di, dj = np.mgrid[-reach : reach + 1, -reach : reach + 1]
-        self._di, self._dj = di.ravel(), dj.ravel()
+        # a cell's centre lies at least c (|offset| - sqrt(2)/2) from a vehicle anywhere in its own
+        # cell; beyond the sonar range no cone says anything of it. The disc is centrally symmetric,
+        # so its middle entry is still the offset (0, 0)
+        near = c * (np.hypot(di, dj) - 0.7072) <= SONAR_RANGE_M
+        self._di, self._dj = di[near], dj[near]
 
     # -- lanes ---------------------------------------------------------------------------------
     def reset(self, lanes, origins=None) -> None:
