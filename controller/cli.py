@@ -147,13 +147,17 @@ def _reading(surge: float, yaw: float) -> str:
 def _check(args) -> int:
     from mapless.controller.contract import ACTION_HIGH, ACTION_LOW
     from mapless.controller.policy import load_policy, probe_observations, probe_situations
+    from mapless.controller.runtime import CONTROLLER_INPUTS
 
-    policy = load_policy(args.policy)
+    policy = load_policy(args.policy, supplies=CONTROLLER_INPUTS)  # what `mapless controller` would fly
     batch = "batch fixed at 1 (run one observation at a time, as onboard)" if policy.batch_one else "any batch size"
     log.info(f"ok: {policy.describe()}")
     log.info(f"actions inside the contract's ranges on {len(probe_observations())} probe observations; {batch}")
     speed = 0.5
-    situations = probe_situations(speed)
+    if policy.inputs:
+        log.info(f"optional inputs {', '.join(policy.inputs)} (the controller supplies them); probed in still water, "
+                 f"the previous action the one that holds {speed:g} m/s")
+    situations = probe_situations(speed, policy.inputs)
     actions = policy.act_batch([obs for _, obs in situations])
     width = max(len(name) for name, _ in situations)
     (s_lo, y_lo), (s_hi, y_hi) = ACTION_LOW, ACTION_HIGH

@@ -77,12 +77,14 @@ def clip_action(action) -> np.ndarray:
     return np.clip(np.asarray(action, dtype=np.float32), ACTION_LOW, ACTION_HIGH)
 
 
-def observation_problems(obs) -> list[str]:
-    """What is wrong with one observation (NaN, out of physical range); empty if fine."""
+def observation_problems(obs, inputs=()) -> list[str]:
+    """What is wrong with one observation (NaN, out of physical range); empty if fine. `inputs`:
+    the optional inputs it carries after the 15 (append_inputs clips them to their limits)."""
     obs = np.asarray(obs, dtype=np.float64).reshape(-1)
-    if obs.shape != (OBS_DIM,):
-        return [f"observation has {obs.size} values, expected {OBS_DIM}"]
-    problems = [f"{OBSERVATION_NAMES[i]} is not finite" for i in np.flatnonzero(~np.isfinite(obs))]
+    names = observation_names(inputs)
+    if obs.shape != (len(names),):
+        return [f"observation has {obs.size} values, expected {len(names)}"]
+    problems = [f"{names[i]} is not finite" for i in np.flatnonzero(~np.isfinite(obs))]
     if problems:
         return problems
     lo, hi = OBSERVATION_LIMITS["sonar"]
@@ -107,7 +109,8 @@ OPTIONAL_INPUTS = {
     # estimates it (controller/current_estimate.py: the ground velocity against the commanded speed
     # through the water), turned into the body frame by the measured heading
     "current_estimate": ("current_x_body", "current_y_body"),
-    # the action applied at the previous control step (zero at a mission's or episode's start)
+    # the action applied over the previous control step: zero from rest (an episode's start);
+    # onboard the command last sent to the thrusters (zero also after a failsafe or a pause)
     "prev_action": ("prev_surge_cmd", "prev_yaw_cmd"),
 }
 OPTIONAL_INPUT_LIMITS = {"current_estimate": (-5.0, 5.0), "prev_action": (ACTION_LOW, ACTION_HIGH)}
@@ -157,6 +160,21 @@ def append_inputs(obs, inputs=(), current_estimate=None, prev_action=None) -> np
         lo, hi = OPTIONAL_INPUT_LIMITS[x]
         parts.append(np.clip(np.broadcast_to(np.asarray(given[x], dtype=np.float32), obs.shape[:-1] + (2,)), lo, hi))
     return np.concatenate(parts, axis=-1).astype(np.float32)
+
+
+def add_optional_inputs(obs, inputs, psi, current=None, prev_action=None) -> np.ndarray:
+    """The policy's observation: `obs` (..., 15) of build_observation with the optional `inputs`
+    appended, from what the vehicle has: `current` (..., 2) the current estimate (north, east)
+    [m/s] in the earth frame, as CurrentEstimator.current() gives it, turned into the body frame
+    by the measured heading `psi` (...,) [rad]; `prev_action` (..., 2) the command applied over
+    the previous control step. The one place the training environment and the controller build
+    them (append_inputs for the layout)."""
+    inputs = check_inputs(inputs)
+    body = None
+    if "current_estimate" in inputs and current is not None:
+        c = np.asarray(current, dtype=np.float64)
+        body = np.stack(current_in_body(c[..., 0], c[..., 1], psi), -1)
+    return append_inputs(obs, inputs, body, prev_action)
 
 
 def policy_inputs(metadata: dict) -> tuple[str, ...]:

@@ -20,7 +20,7 @@ import numpy as np
 from mapless.controller.contract import (ACTION_DIM, ACTION_HIGH, ACTION_LOW, N_SONARS, OBS_DIM, ONNX_INPUT_NAME,
                                          ONNX_INPUTS_KEY, ONNX_METADATA, ONNX_OUTPUT_NAME, SONAR_BEARING_DEG,
                                          SONAR_CONE_DEG, SONAR_RANGE_M, append_inputs, observation_names,
-                                         policy_inputs, unsupplied_inputs)
+                                         policy_inputs, unsupplied_inputs, velocity_to_action)
 from mapless.errors import UserError
 
 DEFAULT_POLICY = Path(__file__).resolve().parent / "policies" / "default.onnx"
@@ -64,10 +64,11 @@ def _wall_ranges(distance_m: float, bearing_deg: float) -> np.ndarray:
     return ranges
 
 
-def probe_situations(speed: float = 0.5) -> list[tuple[str, np.ndarray]]:
+def probe_situations(speed: float = 0.5, inputs=()) -> list[tuple[str, np.ndarray]]:
     """Named observations that say what a policy does (`mapless check-policy` prints its action
     in each): the target ahead, astern, to port, to starboard and close, a wall ahead and beside;
-    the vehicle moving ahead at `speed` m/s, no sway or yaw rate."""
+    the vehicle moving ahead at `speed` m/s, no sway or yaw rate. With the optional `inputs`:
+    still water, and the previous action the command that holds `speed` (velocity_to_action)."""
     clear = np.full(N_SONARS, SONAR_RANGE_M)
     cases = [
         ("open water, target 50 m ahead", clear, 50.0, 0.0),
@@ -83,7 +84,7 @@ def probe_situations(speed: float = 0.5) -> list[tuple[str, np.ndarray]]:
     for name, sonar, x, y in cases:
         obs = np.zeros(OBS_DIM, dtype=np.float32)
         obs[:N_SONARS], obs[10], obs[11], obs[12] = sonar, x, y, speed
-        out.append((name, obs))
+        out.append((name, append_inputs(obs, inputs, np.zeros(2), velocity_to_action(speed, 0.0))))
     return out
 
 
@@ -97,6 +98,9 @@ def _batch_axis(shape) -> int | None:
 
 class Policy:
     """A checked ONNX policy run on a batch of vehicles (lanes), each with its own recurrent state.
+
+    Observations are the contract's (15,), or wider by the optional inputs the policy takes
+    (``inputs``; contract.add_optional_inputs builds them, ``obs_dim`` is the width).
 
     * ``act(obs (15,)) -> (2,)``: one vehicle, as onboard (lane 0 of a batch of one; the time of
       the inference in ``last_inference_s``);
@@ -120,6 +124,7 @@ class Policy:
         self.path = str(path)
         self.session = session
         self.metadata = metadata
+        self.inputs = policy_inputs(metadata)  # the contract's optional inputs it takes (checked by load_policy)
         self.batch_one = batch_one  # the graph's batch is fixed at 1: one observation per run, as onboard
         self.last_inference_s = 0.0
         self.state_pairs = list(state_pairs)  # (input name, output name, shape with batch 1)

@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from mapless.controller.autonomy import build_autonomy
-from mapless.controller.contract import CONTROL_PERIOD_S, N_SONARS, observation_problems
+from mapless.controller.contract import CONTROL_PERIOD_S, N_SONARS, add_optional_inputs, observation_problems
 from mapless.controller.current_estimate import CurrentEstimator
 from mapless.controller.failsafe import Failsafe, FailsafeConfig, VehicleFailsafe, check_ages, ins_problems
 from mapless.controller.filter import NavFilter, NavFilterConfig, ins_measurement
@@ -48,6 +48,10 @@ from mapless.mavlink import fence, mission_protocol, wire
 from mapless.signals import Stopped, StopSignals
 
 log = logging.getLogger(__name__)
+
+# the contract's optional inputs the tick feeds a policy that takes them (policy_observation):
+# the current estimator's estimate and the command last sent
+CONTROLLER_INPUTS = ("current_estimate", "prev_action")
 
 
 @dataclass
@@ -137,7 +141,7 @@ class Controller:
         if cfg.sysid is None:
             cfg.sysid = cfg.target_system  # MAVProxy and QGC show a component of the vehicle's own system
         # the policy first: a wrong model is refused before a connection is even opened
-        self.policy = load_policy(cfg.policy)
+        self.policy = load_policy(cfg.policy, supplies=CONTROLLER_INPUTS)
         from mapless.mavlink.link import ARDUSUB_MODES
 
         if cfg.mode not in ARDUSUB_MODES:
@@ -722,12 +726,12 @@ class Controller:
                 self.policy.reset_state()  # the first tick after a failsafe: from a zero state
             tracks = self.router.tracks if self.router is not None else 0
             # the target, or a route's subgoal, and the ranges as the policy is to see them
-            obs = self.autonomy.observe_one(v.sonar, est[0], est[1], est[2], est[3], est[4], est[5], target)
+            obs = self.policy_observation(self.autonomy.observe_one(v.sonar, *est[:6], target), est[2])
             if self.router is not None and self.router.tracks > tracks:
                 secs = self.router.cfg.track_after_ticks * CONTROL_PERIOD_S
                 self.log(f"route: no progress in {secs:.0f} s, the tracker flies", status=True)
             self._report_transitions()
-            problems = observation_problems(obs)
+            problems = observation_problems(obs, self.policy.inputs)
             if problems:
                 reasons["observation"] = "bad observation: " + "; ".join(problems[:3])
             else:
@@ -756,6 +760,16 @@ class Controller:
         self._failsafe_events(events)
         work = time.perf_counter() - t_work0
         self.loop_stats.add(TickRecord(k, now, lateness, sensor_age, filter_s, infer_s, send_s, work))
+
+    def policy_observation(self, obs, psi: float) -> np.ndarray:
+        """The tick's observation (15,) with the optional inputs the policy takes, as training
+        builds them (contract.add_optional_inputs): the current estimator's estimate, turned
+        into the body frame by the heading `psi` the observation was built with, and the
+        command sent at the last tick as the thrusters got it (zero after a failsafe or pause)."""
+        if not self.policy.inputs:
+            return obs
+        prev = np.array(self.last_cmd, dtype=np.float64) / wire.STICK_FULL
+        return add_optional_inputs(obs, self.policy.inputs, psi, self.current_estimate.current(), prev)
 
     def _report_transitions(self) -> None:
         """Each new transition of the navigation stack's behaviour: one STATUSTEXT."""

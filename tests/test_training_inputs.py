@@ -111,7 +111,7 @@ def test_export_records_the_inputs_and_the_controller_refuses_what_it_cannot_sup
     assert meta["mapless.observation"].split(",")[15:] == ["current_x_body", "current_y_body", "prev_surge_cmd",
                                                            "prev_yaw_cmd"]
     assert model.graph.input[0].type.tensor_type.shape.dim[1].dim_value == 19
-    # the controller (and mapless eval, check-policy) supply none of them: refused, naming them, in one line
+    # a caller that supplies none of them refuses it, naming them, in one line
     with pytest.raises(PolicyError) as refused:
         load_policy(path)
     msg = str(refused.value)
@@ -125,16 +125,19 @@ def test_export_records_the_inputs_and_the_controller_refuses_what_it_cannot_sup
     np.testing.assert_allclose(policy.run(t.next_obs), want, atol=1e-5)
 
 
-def test_the_controller_refuses_at_start_a_policy_it_cannot_feed(tmp_path, capsys):
-    from mapless.cli import main
+def test_a_caller_refuses_at_start_a_policy_it_cannot_feed(tmp_path):
+    """The controller supplies both inputs (tests/test_optional_inputs_flown.py flies such a policy and
+    has the controller refuse an input it does not know); a caller without the estimator refuses."""
+    from mapless.controller.runtime import Controller, ControllerConfig
 
     t = Trainer(_tiny(inputs="current_estimate"))
     t.save(tmp_path / "c.pt")
     path = export_onnx(tmp_path / "c.pt", tmp_path / "p.onnx")
-    for argv in (["controller", "--connect", "udpin:127.0.0.1:1", "--policy", str(path)], ["check-policy", str(path)]):
-        assert main(argv) == 2
-        err = capsys.readouterr().err.strip().splitlines()
-        assert len(err) == 1 and "optional input(s) current_estimate" in err[0] and "cannot supply" in err[0], err
+    with pytest.raises(PolicyError) as refused:
+        load_policy(path, supplies=("prev_action",))
+    msg = str(refused.value)
+    assert "\n" not in msg and "optional input(s) current_estimate" in msg and "(it supplies prev_action)" in msg
+    assert Controller(ControllerConfig(policy=str(path))).policy.inputs == ("current_estimate",)
 
 
 def test_a_baseline_policy_declares_no_inputs_and_loads(tmp_path):
