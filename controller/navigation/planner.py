@@ -128,6 +128,40 @@ class DStarLite:
                     best = t
         return best
 
+    def _relax(self, u: int, gu: float) -> list:
+        """rhs(v) = min(rhs(v), c(v, u) + g(u)) over the neighbours v of u but the goal; those
+        lowered. Without cached edges the costs are read in line (a first search expands each
+        vertex once, overconsistent, and never needs them again)."""
+        rhs, goal, out = self.rhs, self.goal, []
+        edges = self._edges[u]
+        if edges is not None:
+            for v, c in edges:
+                if v != goal and c + gu < rhs[v]:
+                    rhs[v] = c + gu
+                    out.append(v)
+            return out
+        cost = self.cost
+        cu = cost[u]
+        if cu == _INF:
+            return out
+        half = self._half_axis
+        for v in self._axis[u]:
+            cv = cost[v]
+            if cv != _INF and v != goal:
+                t = half * (cu + cv) + gu
+                if t < rhs[v]:
+                    rhs[v] = t
+                    out.append(v)
+        half = self._half_diagonal
+        for v, a, b in self._diagonal[u]:
+            cv = cost[v]
+            if cv != _INF and cost[a] != _INF and cost[b] != _INF and v != goal:
+                t = half * (cu + cv) + gu
+                if t < rhs[v]:
+                    rhs[v] = t
+                    out.append(v)
+        return out
+
     # -- the queue --------------------------------------------------------------------------
     def _update_vertex(self, u: int) -> None:
         """UpdateVertex of Fig. 4: u is in the queue, with its key, exactly when inconsistent."""
@@ -148,7 +182,8 @@ class DStarLite:
         s is computed in line as [m + h(start, s) + k_m ; m], m = min(g(s), rhs(s)), with h the
         octile distance; the start's h is 0."""
         g, rhs, k1s, k2s, queue = self.g, self.rhs, self._k1, self._k2, self.queue
-        row, col, edges_cache, edges_of, best_rhs = self._row, self._col, self._edges, self._edges_of, self._best_rhs
+        row, col, edges_cache, edges_of = self._row, self._col, self._edges, self._edges_of
+        best_rhs, relax = self._best_rhs, self._relax
         heappush, heappop = heapq.heappush, heapq.heappop
         start, goal, km, cm, cq = self.start, self.goal, self.km, self.cell_m, _SQ2 - 1.0
         sr, sc = row[start], col[start]
@@ -179,18 +214,14 @@ class DStarLite:
                 k1s[u], k2s[u] = n1, mu
                 heappush(queue, (n1, mu, u))
                 continue
-            edges = edges_cache[u]
-            if edges is None:
-                edges = edges_cache[u] = edges_of(u)
             if gu > ru:  # overconsistent: u's cost-to-go is final; its neighbours may lower theirs
                 g[u] = ru
                 k1s[u] = None
-                changed = []
-                for v, c in edges:
-                    if v != goal and c + ru < rhs[v]:
-                        rhs[v] = c + ru
-                        changed.append(v)
+                changed = relax(u, ru)
             else:  # underconsistent: u's cost-to-go rose; neighbours that went through it look again
+                edges = edges_cache[u]
+                if edges is None:
+                    edges = edges_cache[u] = edges_of(u)
                 g[u] = _INF
                 for v, c in edges:
                     if v != goal and rhs[v] == c + gu:
