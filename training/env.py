@@ -115,7 +115,8 @@ class VectorAUVEnv:
     ``info["final_observation"]`` holds the last observation of the ended one (rows where
     ``info["done"]``). Per-episode results of the ended episodes are in ``info`` too:
     ``episode_return``, ``episode_length``, ``success`` (all targets reached), ``collision``,
-    ``targets_reached``, ``path_m``.
+    ``targets_reached``, ``path_m``; ``flown`` flags the vehicles whose applied action this step
+    was the navigation's own, not the policy's (the stack's RECOVER pursuit).
 
     ``r_c`` (the curriculum's intermediate-reward weight) may be changed between steps.
     """
@@ -291,12 +292,9 @@ class VectorAUVEnv:
         tgt = np.array([self.episodes[i].targets[self.episodes[i].target_index] for i in rows]).reshape(-1, 2)
         n, e, psi, u, v, r = (out[:, c] for c in self._c_ins)
         obs = self.autonomy.observe(out[:, self._sonar], n, e, psi, u, v, r, tgt, rows)
-        if self.inputs_taken:
-            estimate = None
-            if self.estimators is not None:
-                cur = np.array([self.estimators[i].current() for i in rows]).reshape(-1, 2)
-                estimate = np.stack(contract.current_in_body(cur[:, 0], cur[:, 1], psi), -1)
-            obs = contract.append_inputs(obs, self.inputs_taken, estimate, self.inputs[rows, 0:2])
+        if self.inputs_taken:  # as the controller builds them (Controller.policy_observation)
+            cur = None if self.estimators is None else np.array([self.estimators[i].current() for i in rows]).reshape(-1, 2)
+            obs = contract.add_optional_inputs(obs, self.inputs_taken, psi, cur, self.inputs[rows, 0:2])
         return np.clip(obs, self._obs_low, self._obs_high)
 
     def _command(self, actions: np.ndarray) -> np.ndarray:
@@ -325,6 +323,10 @@ class VectorAUVEnv:
     def step(self, actions: np.ndarray):
         a = contract.clip_action(np.asarray(actions, dtype=np.float32).reshape(self.num_envs, contract.ACTION_DIM))
         self.inputs[:, 0:2] = contract.clip_action(self._command(a))  # the guard's brake is clipped too, as onboard
+        # where the navigation flew the vehicle in the policy's place (the stack's RECOVER): the
+        # applied action does not depend on the policy's (PPO leaves these steps out of its loss)
+        navs = self.autonomy.navigators
+        flown = np.array([nav.tracking for nav in navs], dtype=bool) if navs else np.zeros(self.num_envs, dtype=bool)
         for i, ep in enumerate(self.episodes):
             if ep.current_law:  # a varying current, at this step's start
                 self.inputs[i, 2:4] = CurrentLaw(*ep.current_law).at(ep.steps * contract.CONTROL_PERIOD_S)
@@ -374,6 +376,7 @@ class VectorAUVEnv:
             "targets_reached": n_reached,
             "path_m": np.array([ep.path_m for ep in self.episodes]),
             "cos_phi": cos_phi,
+            "flown": flown,
         }
         if self.autoreset and done.any():
             idx = np.flatnonzero(done)

@@ -9,7 +9,9 @@ the defaults that decide the wall time (see PPOConfig): lr 3e-4 with linear anne
 Additions that the paper does not describe but every PPO implementation needs: generalised
 advantage estimation (GAE), per-minibatch advantage normalisation, running observation
 normalisation (carried into the exported ONNX graph), bootstrapping from the critic at time-outs
-(a truncated episode is not a terminal state), gradient-norm clipping.
+(a truncated episode is not a terminal state), gradient-norm clipping. Steps on which the
+navigation flew the vehicle in the policy's place (the stack's RECOVER) are left out of the
+policy-gradient terms and kept in the critic's (ppo_loss; docs/training.md).
 
 A policy with memory (``recurrent="gru"``, issue #7): observation normalisation -> an encoder
 layer -> a GRU -> the actor's and the critic's heads (encoder and GRU shared by both). The hidden
@@ -334,11 +336,56 @@ def compute_gae(rewards, values, ends, next_value, gamma: float, lam: float):
     return adv, adv + values
 
 
+# ------------------------------------------------------------------------------- loss ---
+MB_KEYS = ("act", "logp", "adv", "ret", "val", "policy")  # what ppo_loss takes of a minibatch
+
+
+def ppo_loss(cfg: PPOConfig, mean: torch.Tensor, log_std: torch.Tensor, newv: torch.Tensor, mb: dict):
+    """PPO's loss on one minibatch (the clipped surrogate, Schulman et al. 2017, Eq. 7; the value
+    loss; the entropy bonus) and its statistics. `mean` (B, 2) and `newv` (B,) are the network's
+    at the minibatch's observations; `mb` holds the rollout's MB_KEYS for them.
+
+    The policy-gradient terms (the ratio, the advantage normalisation, the entropy, the KL and
+    clip fraction) use only the steps whose applied action was the policy's sample (mb["policy"]):
+    where the navigation flew the vehicle itself, the sampled action had no effect on what
+    followed, so its log-probability carries no credit (docs/training.md, "Steps the navigation
+    flies"). The value loss uses every step: those states, rewards and returns are real.
+    Returns (loss, stats) with stats' pg_loss, v_loss, entropy, approx_kl as tensors, clipfrac as
+    a float and policy_steps the count of steps the policy gradient used."""
+    keep = mb["policy"]
+    every = bool(keep.all())
+    act, logp, adv = (mb[k] if every else mb[k][keep] for k in ("act", "logp", "adv"))
+    mean = mean if every else mean[keep]
+    n = int(act.shape[0])
+    if n:
+        dist = torch.distributions.Normal(mean, log_std.exp().expand_as(mean))
+        logratio = dist.log_prob(act).sum(-1) - logp
+        ratio = logratio.exp()
+        with torch.no_grad():
+            approx_kl = ((ratio - 1) - logratio).mean()
+            clipfrac = ((ratio - 1.0).abs() > cfg.clip_coef).float().mean().item()
+        if cfg.norm_adv:
+            adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+        pg_loss = torch.max(-adv * ratio, -adv * torch.clamp(ratio, 1 - cfg.clip_coef, 1 + cfg.clip_coef)).mean()
+        entropy = dist.entropy().sum(-1).mean()
+    else:  # the navigation flew every step of this minibatch: nothing for the policy to learn from
+        pg_loss = entropy = approx_kl = torch.zeros(())
+        clipfrac = float("nan")
+    if cfg.clip_vloss:
+        v_clip = mb["val"] + torch.clamp(newv - mb["val"], -cfg.clip_coef, cfg.clip_coef)
+        v_loss = 0.5 * torch.max((newv - mb["ret"]) ** 2, (v_clip - mb["ret"]) ** 2).mean()
+    else:
+        v_loss = 0.5 * ((newv - mb["ret"]) ** 2).mean()
+    loss = pg_loss - cfg.ent_coef * entropy + cfg.vf_coef * v_loss
+    return loss, {"pg_loss": pg_loss, "v_loss": v_loss, "entropy": entropy, "approx_kl": approx_kl,
+                  "clipfrac": clipfrac, "policy_steps": n}
+
+
 # ------------------------------------------------------------------------------ trainer ---
 LOG_FIELDS = (
     "update", "global_step", "wall_s", "steps_per_s", "episodes", "episode_return", "episode_length",
     "success", "collision", "timeout", "r_c", "r_pe", "curriculum_class", "policy_loss", "value_loss",
-    "entropy", "approx_kl", "clipfrac", "explained_variance", "learning_rate", "action_std",
+    "entropy", "approx_kl", "clipfrac", "explained_variance", "masked_share", "learning_rate", "action_std",
     "rollout_s", "update_s",
 )
 
@@ -424,6 +471,7 @@ class Trainer:
         rew_b = torch.zeros((T, N))
         end_b = torch.zeros((T, N))
         val_b = torch.zeros((T, N))
+        flown_b = torch.zeros((T, N), dtype=torch.bool)  # the navigation flew, not the policy (env info "flown")
         if cfg.recurrent:  # what the update needs to re-run each vehicle's sequence
             h0 = self.h.clone()
             start_b = torch.zeros((T, N))
@@ -453,6 +501,7 @@ class Trainer:
                     reward[idx] += cfg.gamma * self._final_value(fin, idx, applied)
                 rew_b[t] = reward
                 end_b[t] = torch.as_tensor((terminated | truncated).astype(np.float32))
+                flown_b[t] = torch.as_tensor(info["flown"])
                 if cfg.recurrent:
                     self.starts = end_b[t].clone()
                     self.prev_act = applied * (1.0 - self.starts).unsqueeze(-1)
@@ -468,6 +517,7 @@ class Trainer:
         batch = {
             "obs": obs_b.reshape(-1, env.obs_dim), "act": act_b.reshape(-1, contract.ACTION_DIM),
             "logp": logp_b.reshape(-1), "adv": adv.reshape(-1), "ret": ret.reshape(-1), "val": val_b.reshape(-1),
+            "policy": ~flown_b.reshape(-1),  # the steps whose applied action follows from the sampled one (ppo_loss)
         }
         if cfg.recurrent:  # flat index t * N + i: step t of vehicle i
             batch.update({"h0": h0, "starts": start_b.reshape(-1), "prev_act": prev_b.reshape(-1, contract.ACTION_DIM)})
@@ -510,25 +560,10 @@ class Trainer:
             for mb, envs in self.minibatches():
                 with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.bf16):
                     mean, newv = self.forward(batch, mb, envs)
-                mean, newv = mean.float(), newv.float()
-                dist = torch.distributions.Normal(mean, agent.log_std.exp().expand_as(mean))
-                newlogp = dist.log_prob(batch["act"][mb]).sum(-1)
-                entropy = dist.entropy().sum(-1).mean()
-                logratio = newlogp - batch["logp"][mb]
-                ratio = logratio.exp()
-                with torch.no_grad():
-                    approx_kl = ((ratio - 1) - logratio).mean()
-                    clipfracs.append(((ratio - 1.0).abs() > cfg.clip_coef).float().mean().item())
-                adv = batch["adv"][mb]
-                if cfg.norm_adv:
-                    adv = (adv - adv.mean()) / (adv.std() + 1e-8)
-                pg_loss = torch.max(-adv * ratio, -adv * torch.clamp(ratio, 1 - cfg.clip_coef, 1 + cfg.clip_coef)).mean()
-                if cfg.clip_vloss:
-                    v_clip = batch["val"][mb] + torch.clamp(newv - batch["val"][mb], -cfg.clip_coef, cfg.clip_coef)
-                    v_loss = 0.5 * torch.max((newv - batch["ret"][mb]) ** 2, (v_clip - batch["ret"][mb]) ** 2).mean()
-                else:
-                    v_loss = 0.5 * ((newv - batch["ret"][mb]) ** 2).mean()
-                loss = pg_loss - cfg.ent_coef * entropy + cfg.vf_coef * v_loss
+                loss, stats = ppo_loss(cfg, mean.float(), agent.log_std, newv.float(), {k: batch[k][mb] for k in MB_KEYS})
+                approx_kl = stats["approx_kl"]
+                if stats["policy_steps"]:
+                    clipfracs.append(stats["clipfrac"])
                 self.optimizer.zero_grad()
                 loss.backward()
                 nn.utils.clip_grad_norm_(agent.parameters(), cfg.max_grad_norm)
@@ -538,9 +573,11 @@ class Trainer:
         y, v = batch["ret"], batch["val"]
         var_y = torch.var(y)
         return {
-            "policy_loss": pg_loss.item(), "value_loss": v_loss.item(), "entropy": entropy.item(),
-            "approx_kl": approx_kl.item(), "clipfrac": float(np.mean(clipfracs)),
+            "policy_loss": stats["pg_loss"].item(), "value_loss": stats["v_loss"].item(), "entropy": stats["entropy"].item(),
+            "approx_kl": approx_kl.item(), "clipfrac": float(np.mean(clipfracs)) if clipfracs else float("nan"),
             "explained_variance": float("nan") if var_y == 0 else float(1 - torch.var(y - v) / var_y),
+            # the share of the update's steps left out of the policy-gradient loss (the navigation flew them)
+            "masked_share": float(1.0 - batch["policy"].float().mean()),
         }
 
     def update(self) -> dict:
