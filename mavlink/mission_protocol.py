@@ -289,8 +289,8 @@ class MissionServer:
         if problem is not None:
             self._refuse(peer, problem, mission_type)
             return
+        plan.uploaded(up.items)  # stored before the ACK, as ArduPilot (transfer_is_complete): ACCEPTED means held
         self._ack(peer, mavlink.MAV_MISSION_ACCEPTED, mission_type)
-        plan.uploaded(up.items)
 
     def check_timeout(self) -> None:
         """Ask again for an upload's item that did not come; end the upload after ITEM_RETRIES."""
