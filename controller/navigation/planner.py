@@ -42,7 +42,8 @@ class DStarLite:
     Written for CPython without a compiler (the onboard install): vertices are flat cell ids,
     g, rhs, the costs, each vertex's open key and its cached edges are lists indexed by them,
     the grid's geometry (neighbours, the 3 x 3 block round a cell, rows and columns) comes from
-    tables built once per grid shape, and the hot loops work on local names. The queue is a
+    tables built once per grid shape, and the hot loops work on local names; the edge cache
+    is filled only for vertices expanded underconsistent or on a route. The queue is a
     heap of (k1, k2, vertex) with lazy deletion: an entry is current while it equals the
     vertex's open key (k1, k2), and a vertex is pushed again only when its key changes."""
 
@@ -74,8 +75,8 @@ class DStarLite:
         di, dj = abs(a // self.w - b // self.w), abs(a % self.w - b % self.w)
         return self.cell_m * (max(di, dj) + (_SQ2 - 1.0) * min(di, dj))
 
-    def neighbours(self, u: int) -> list:
-        """[(v, c(u, v))] for every edge out of u (the graph is undirected: also its predecessors);
+    def neighbours(self, u: int) -> tuple:
+        """((v, c(u, v)), ...) for every edge out of u (the graph is undirected: also its predecessors);
         kept until a cost it depends on changes (update_cells)."""
         edges = self._edges[u]
         if edges is None:
