@@ -50,6 +50,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mapless.controller.contract import STEADY_SURGE_DAMPING, action_to_velocity
+from mapless.mavlink import wire
 
 # the vehicle's surge inertia per unit of normalised command, (m - X_udot) / (2 F), in s
 SURGE_TIME_S = (45.0 + 1.37) / (2 * 98.0665)
@@ -95,6 +96,16 @@ class CurrentEstimator:
         """The command applied from the last sample on (0, 0 while the vehicle is disarmed)."""
         if math.isfinite(surge_cmd) and math.isfinite(yaw_cmd):
             self._s, self._w_ss = _effective_surge(surge_cmd, yaw_cmd)
+
+    def command_sent(self, x: int, r: int, armed: bool) -> None:
+        """The command as MANUAL_CONTROL carries it (x, r per mille of full stick): what the
+        thrusters do from the last sample on, nothing while the vehicle is disarmed. The
+        controller's way of feeding command() (controller/runtime.py), and `mapless eval
+        --mavlink`'s (mapless/evaluation/over_mavlink.py)."""
+        if armed:
+            self.command(x / wire.STICK_FULL, r / wire.STICK_FULL)
+        else:
+            self.command(0.0, 0.0)
 
     def _predict(self, dt: float) -> None:
         c = self.config

@@ -652,7 +652,7 @@ class Controller:
                 self.conn.mav.manual_control_send(self.cfg.target_system, x, 0, int(max(0, min(1000, z))), r, 0)
         self.last_cmd = (x, r)
         # what the thrusters do from now on (nothing while disarmed), for the current's estimate
-        self.current_estimate.command(x / 1000.0 if self.v.armed else 0.0, r / 1000.0 if self.v.armed else 0.0)
+        self.current_estimate.command_sent(x, r, self.v.armed)
         self.last_cmd_wall = time.monotonic()
 
     def _hold_stream(self) -> None:

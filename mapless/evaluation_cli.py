@@ -53,6 +53,10 @@ def register(sub) -> None:
     p.add_argument("--no-default-policy", action="store_true", help="--suite: leave the shipped policy out")
     p.add_argument("--seed", type=seed, default=0, help="seed of the episodes' jitter, targets and sensor noise (default 0)")
     p.add_argument("--current", metavar="NORTH,EAST", help="constant current in m/s, e.g. -0.25,0 (default: the scenario's)")
+    p.add_argument("--oracle-current", action="store_true",
+                   help="ablation, not what the vehicle has: with --nav stack, give the safety filter the scenario's "
+                        "true current instead of the onboard estimate (controller/current_estimate.py, the default; "
+                        "docs/evaluation.md)")
     p.add_argument("--json", metavar="OUT.json", help="write the summary and every episode as JSON")
     p.add_argument("--workers", type=_positive_int, default=None, help="worker processes (default: all cores)")
     p.add_argument("--ray", nargs="?", const="", default=None, metavar="ADDRESS",
@@ -193,11 +197,14 @@ def _eval(args) -> int:
     out_png = Path(args.plot) if args.plot else None
     record = max(args.record, 1 if out_png else 0)
     route = route_settings(args)  # refuses --nav stack with --route
+    if args.oracle_current and args.nav != "stack":
+        raise UserError("--oracle-current: only with --nav stack (its safety filter is what takes a current)")
     spec = EvalSpec(
         scenario=scenario, policy=policy, planner=planner, episodes=args.episodes, seed=args.seed,
         jitter_m=args.jitter_m, jitter_deg=args.jitter_deg, sonar_noise_std=args.sonar_noise, record=record,
         optimum=not args.no_optimum, route={} if args.nav == "stack" else route,
         navigation="stack" if args.nav == "stack" else "routing", mavlink=args.mavlink,
+        navigation_current="oracle" if args.oracle_current else "estimated",
     )
     progress = not args.no_progress and sys.stderr.isatty()
     if args.ray is not None:
@@ -210,7 +217,7 @@ def _eval(args) -> int:
     else:
         summary, results = evaluate(spec, workers=args.workers, progress=progress)
     print(f"{scenario.name} ({scenario.source}), {spec.controller_name()}, seed {args.seed}, current "
-          f"{scenario.current_north:g},{scenario.current_east:g} m/s")
+          f"{scenario.current_north:g},{scenario.current_east:g} m/s, navigation's current: {spec.current_seen()}")
     print(format_summary(summary))
     if out_json is not None:
         write_json(out_json, summary, results, record)
@@ -254,7 +261,8 @@ def _eval_suite(args) -> int:
     if args.scenario is not None:
         raise UserError(f"--scenario {args.scenario}: not with --suite (the suite brings its own worlds)")
     for flag, given in (("--episodes", args.episodes is not None), ("--current", args.current is not None),
-                        ("--record", args.record > 0), ("--plot", args.plot is not None), ("--mavlink", args.mavlink)):
+                        ("--record", args.record > 0), ("--plot", args.plot is not None), ("--mavlink", args.mavlink),
+                        ("--oracle-current", args.oracle_current)):
         if given:
             hint = " (use --episodes-per-family N)" if flag == "--episodes" else ""
             raise UserError(f"{flag}: not with --suite{hint}")

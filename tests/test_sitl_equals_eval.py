@@ -1,7 +1,7 @@
 """One episode flown through SITL (`mapless sitl`: plant-server and controller as two processes
 over MAVLink, lockstep) and through `mapless eval`'s batch path takes the same path, bit for bit,
 with the shipped policy straight at the targets (multi-target) and through the navigation stack
-(--nav stack, single-target).
+(--nav stack, single-target), in still water and under a current.
 
 Same scenario, start and targets, no sensor noise. The batch path models what the link carries
 and what the controller makes of it (EvalSpec.mavlink, mapless/evaluation/over_mavlink.py:
@@ -11,6 +11,12 @@ the batch path has it (targets in metres and the operating area; a mission downl
 MAVLink carries its waypoints in 1e-7 degrees and no fence). Without that model the two part
 after the first step (test_without_the_link_...): the comparison is sharp enough to see one
 per mille of thrust.
+
+Under a current the controller's safety filter assumes its own estimate of it
+(controller/current_estimate.py); the batch path runs the same estimator, fed the same samples
+and commands. The case: single-target under 0.5 m/s to the north, where the safety filter
+acts and the estimate, not the true current, decides the path (the batch path given the true
+current parts from SITL: test_the_true_current_...).
 """
 from __future__ import annotations
 
@@ -29,18 +35,27 @@ from mapless.vehicle import SURGE_CMD_RANGE, YAW_CMD_RANGE
 
 REPO = Path(__file__).resolve().parent.parent
 SHIPPED = REPO / "controller" / "policies" / "default.onnx"
-# (scenario, the controller's navigation flags): ten targets straight at each (the mission's
-# target switching), and one target through the stack (its behaviours, RECOVER among them)
-CASES = {"none": ("multi-target", ["--no-route"]), "stack": ("single-target", ["--nav", "stack"])}
+# (scenario, the controller's navigation flags, current north, east m/s): ten targets straight
+# at each (the mission's target switching), one target through the stack (its behaviours,
+# RECOVER among them), and that one under a cross current (the current's estimator)
+CASES = {"none": ("multi-target", ["--no-route"], (0.0, 0.0)),
+         "stack": ("single-target", ["--nav", "stack"], (0.0, 0.0)),
+         "stack-current": ("single-target", ["--nav", "stack"], (0.5, 0.0))}
 
 needs_policy = pytest.mark.skipif(not SHIPPED.exists(), reason="controller/policies/default.onnx is not there")
 
 
-def _eval(nav: str, mavlink: bool):
-    spec = EvalSpec(scenario=load_scenario(CASES[nav][0]), policy=str(SHIPPED), episodes=1, seed=0, jitter_m=0.0,
+def _scenario(nav: str):
+    scenario, _, current = CASES[nav]
+    return load_scenario(scenario).with_current(*current)
+
+
+def _eval(nav: str, mavlink: bool, navigation_current: str = "estimated"):
+    stack = nav.startswith("stack")
+    spec = EvalSpec(scenario=_scenario(nav), policy=str(SHIPPED), episodes=1, seed=0, jitter_m=0.0,
                     jitter_deg=0.0, sonar_noise_std=0.0, record=1, optimum=False,
-                    route=None if nav == "none" else {}, navigation="stack" if nav == "stack" else "routing",
-                    mavlink=mavlink)
+                    route={} if stack else None, navigation="stack" if stack else "routing",
+                    mavlink=mavlink, navigation_current=navigation_current)
     _, (episode,) = evaluate(spec, workers=1)
     return episode
 
@@ -49,8 +64,8 @@ def _eval(nav: str, mavlink: bool):
 def flown(request, tmp_path_factory):
     """(nav, SITL summary, plant ground truth, controller summary) of one lockstep SITL run."""
     nav = request.param
-    scenario, flags = CASES[nav]
-    scn = load_scenario(scenario)
+    flags = CASES[nav][1]
+    scn = _scenario(nav)
     out = tmp_path_factory.mktemp(f"sitl-{nav}")
     s = run_sitl(scn, str(SHIPPED), out_dir=str(out), show_progress=False, png=False,
                  controller_extra=["--mission", str(scn.path), *flags])
@@ -72,7 +87,7 @@ def test_sitl_and_eval_fly_the_same_path(flown):
     np.testing.assert_array_equal(sitl[: len(batch)], batch)
     assert ep.targets_reached == s["targets_reached"] and (ep.outcome == "collision") == s["collided"]
     assert (ep.outcome == "success") == (s["mission_state"] == "complete"), (ep.outcome, s["mission_state"])
-    if nav == "stack":  # the behaviour's states and transitions, tick for tick
+    if nav.startswith("stack"):  # the behaviour's states and transitions, tick for tick
         assert ep.navigation["transitions"] and ep.navigation["transitions"] == ctrl["navigation"]["transitions"]
         assert ep.navigation["ticks"] == ctrl["navigation"]["ticks"]
 
@@ -83,6 +98,17 @@ def test_without_the_link_the_batch_path_parts_from_sitl(flown):
     sitl, batch = _track(plant), np.asarray(_eval(nav, mavlink=False).trajectory)
     assert np.array_equal(sitl[0], batch[0])  # the same start
     assert not np.array_equal(sitl[1], batch[1])  # MANUAL_CONTROL's per mille already moves the first step
+
+
+@needs_policy
+@pytest.mark.parametrize("flown", ["stack-current"], indirect=True)
+def test_the_true_current_is_not_what_sitl_flies_on(flown):
+    nav, _, plant, _ = flown
+    ep = _eval(nav, mavlink=True, navigation_current="oracle")
+    assert ep.navigation["safety_ticks"] > 0  # the safety filter acts here, so the current it assumes matters
+    sitl, batch = _track(plant), np.asarray(ep.trajectory)
+    n = min(len(sitl), len(batch))
+    assert not np.array_equal(sitl[:n], batch[:n])
 
 
 def test_sonar_on_the_link_is_what_the_two_ends_make_of_it():

@@ -10,7 +10,10 @@ same way, through the same functions:
                    -> the INS measurement                        (controller.filter.ins_measurement)
                    -> the Kalman filter, one per vehicle, updated at the sample's time_boot_ms
                       and read there                             (controller.filter.NavFilter)
+                   -> and the current's estimator, the same sample at the same time
+                                                  (controller.current_estimate.CurrentEstimator)
     action         -> MANUAL_CONTROL per mille, the thrusters' ranges (wire.action_on_link)
+                   -> the per mille sent, to the current's estimator (CurrentEstimator.command_sent)
 
 so that an episode here and the same episode flown through `mapless sitl` (lockstep, the
 controller given the scenario as its mission file) take the same path, bit for bit
@@ -24,20 +27,27 @@ from __future__ import annotations
 import numpy as np
 
 from mapless.controller.contract import CONTROL_PERIOD_S
+from mapless.controller.current_estimate import CurrentEstimator
 from mapless.controller.filter import NavFilter, NavFilterConfig, ins_measurement
 from mapless.mavlink import wire
 
 
 class MavlinkView:
-    """`lanes` vehicles' sensing and actuation through the link and the controller's filter."""
+    """`lanes` vehicles' sensing and actuation through the link and the controller's filter;
+    with `estimate_current` their current estimators too, fed as the controller feeds its own
+    (controller/runtime.py: each INS sample as the filter gets it, each command as sent)."""
 
-    def __init__(self, lanes: int, filter_config: NavFilterConfig | None = None):
+    def __init__(self, lanes: int, filter_config: NavFilterConfig | None = None, estimate_current: bool = False):
         self.filters = [NavFilter(filter_config) for _ in range(lanes)]
+        self.estimators = [CurrentEstimator() for _ in range(lanes)] if estimate_current else None
 
     def start(self, lanes) -> None:
-        """New episodes on `lanes`: their filters start again from the next sample."""
+        """New episodes on `lanes`: their filters start again from the next sample, their
+        current estimators from still water (a new controller, as `mapless sitl` starts one)."""
         for i in lanes:
             self.filters[i].reset()
+            if self.estimators is not None:
+                self.estimators[i] = CurrentEstimator()
 
     def sense(self, sonar, ins, steps) -> tuple[np.ndarray, np.ndarray]:
         """(sonar (k, 10), state (k, 6)) as the controller has them at its tick: the ranges after
@@ -53,10 +63,20 @@ class MavlinkView:
             z = ins_measurement(*wire.nav_on_link(ms, *(float(x) for x in ins[i])))
             f = self.filters[i]
             f.update(ms / 1000.0, z)
+            if self.estimators is not None:
+                self.estimators[i].update(ms / 1000.0, z)
             est[i] = f.estimate(ms / 1000.0)
         return wire.sonar_on_link(sonar), est
 
-    @staticmethod
-    def act(actions) -> np.ndarray:
-        """The actions (k, 2) the thrusters get after MANUAL_CONTROL."""
+    def act(self, actions, running=None) -> np.ndarray:
+        """The actions (k, 2) the thrusters get after MANUAL_CONTROL; the current estimators of
+        the `running` lanes (indices, None for an idle lane; default all) learn what was sent."""
+        if self.estimators is not None:
+            for i in range(len(actions)) if running is None else running:
+                if i is not None:
+                    self.estimators[i].command_sent(wire.stick(float(actions[i][0])), wire.stick(float(actions[i][1])), True)
         return wire.action_on_link(actions)
+
+    def current(self, lane: int) -> tuple[float, float]:
+        """Lane `lane`'s estimate of the current (north, east m/s)."""
+        return self.estimators[lane].current()

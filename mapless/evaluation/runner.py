@@ -14,6 +14,12 @@ Episode variation (defaults; docs/evaluation.md):
   the scenario's random targets (``targets.random``) drawn per episode;
 * the INS is exact unless ``ins_pos_std`` etc. are given.
 
+The navigation stack's safety filter assumes the current as onboard: each vehicle runs the
+controller's estimator (controller/current_estimate.py), fed the INS sample the controller's
+filter gets and the command applied, and its estimate is handed to the tick as the controller
+hands it (``navigation_current="estimated"``, the default). ``"oracle"`` gives the filter the
+scenario's true current instead, which no vehicle has: an ablation, not the product.
+
 The observation is built as onboard (contract.build_observation from the INS outputs and the
 sonars) and the episode ends as in training: success when the last target is reached,
 collision when the safety shell touches, timeout after ``max_steps_per_target`` steps
@@ -32,11 +38,13 @@ import numpy as np
 
 from mapless.controller import contract
 from mapless.controller.autonomy import build_autonomy
+from mapless.controller.current_estimate import CurrentEstimator
 from mapless.controller.mission import scenario_fence
 from mapless.evaluation.metrics import EpisodeResult, set_optimum_times, summarize
 from mapless.evaluation.over_mavlink import MavlinkView
 
 BLOCK = 128  # episodes per work unit
+NAVIGATION_CURRENTS = ("estimated", "oracle")
 LANES = 64  # vehicles stepped together in a block (64: 1.5x the policy throughput of 32)
 
 
@@ -73,6 +81,19 @@ class EvalSpec:
     route: dict | None = None  # run controller.routing's planner in front of the controller (its overrides; {} = defaults)
     navigation: str = "routing"  # with route: "routing" (controller/routing.py) or "stack" (controller/navigation/)
     mavlink: bool = False  # sense and act through the MAVLink fields and the controller's filter, as SITL (over_mavlink.py)
+    # the current the navigation stack's safety filter assumes: "estimated" (onboard's estimator)
+    # or "oracle" (the scenario's true current: an ablation, not what the vehicle has)
+    navigation_current: str = "estimated"
+
+    def __post_init__(self):
+        if self.navigation_current not in NAVIGATION_CURRENTS:
+            raise ValueError(f"navigation_current {self.navigation_current!r}: expected one of "
+                             f"{', '.join(NAVIGATION_CURRENTS)}")
+
+    def current_seen(self) -> str:
+        """Which current the navigation sees: "estimated", "oracle", or "none" (no navigation
+        stack: the policy alone and the route planner take no current)."""
+        return self.navigation_current if self.route is not None and self.navigation == "stack" else "none"
 
     def controller_name(self) -> str:
         if self.controller is not None:
@@ -171,6 +192,42 @@ class _Lane:
     navigation: dict | None = None  # the navigation stack's states and transitions (None: not flown through it)
 
 
+class PlantView:
+    """`lanes` vehicles' sensing and actuation on the batch path as the plant gives them (no
+    link: MavlinkView's counterpart); with `estimate_current` their current estimators, fed as
+    the controller feeds its own: each INS sample at its time, each command applied."""
+
+    def __init__(self, lanes: int, estimate_current: bool = False):
+        self.estimators = [CurrentEstimator() for _ in range(lanes)] if estimate_current else None
+
+    def start(self, lanes) -> None:
+        """New episodes on `lanes`: their estimators start from still water."""
+        if self.estimators is not None:
+            for i in lanes:
+                self.estimators[i] = CurrentEstimator()
+
+    def sense(self, sonar, ins, steps) -> tuple[np.ndarray, np.ndarray]:
+        """The sonar and INS rows unchanged; `steps` as MavlinkView.sense's."""
+        if self.estimators is not None:
+            for i, k in enumerate(steps):
+                if k is not None:
+                    self.estimators[i].update(k * contract.CONTROL_PERIOD_S, ins[i])
+        return sonar, ins
+
+    def act(self, actions, running=None) -> np.ndarray:
+        """The actions the thrusters get (clipped to their ranges), told to the estimators of
+        the `running` lanes (None for an idle lane; default all)."""
+        applied = contract.clip_action(actions)
+        if self.estimators is not None:
+            for i in range(len(applied)) if running is None else running:
+                if i is not None:
+                    self.estimators[i].command(float(applied[i, 0]), float(applied[i, 1]))
+        return applied
+
+    def current(self, lane: int) -> tuple[float, float]:
+        return self.estimators[lane].current()
+
+
 # ---------------------------------------------------------------------------- one block ---
 def run_block(spec: EvalSpec, setups: list[Setup], progress: Callable[[int], None] | None = None) -> list[EpisodeResult]:
     """Run `setups` on min(LANES, len) vehicles; a lane whose episode ends takes the next one."""
@@ -193,11 +250,13 @@ def run_block(spec: EvalSpec, setups: list[Setup], progress: Callable[[int], Non
     results: list[EpisodeResult] = []
     max_steps = int(scn.max_steps_per_target)
     stack = spec.route is not None and spec.navigation == "stack"  # controller/navigation/ instead of routing.py
-    autonomy = build_autonomy(spec.route, lanes, fence=scenario_fence(scn), navigation=spec.navigation,
-                              current=(scn.current_north, scn.current_east))
+    seen = spec.current_seen()
+    oracle = (scn.current_north, scn.current_east) if seen == "oracle" else (0.0, 0.0)
+    autonomy = build_autonomy(spec.route, lanes, fence=scenario_fence(scn), navigation=spec.navigation, current=oracle)
     settings = autonomy.settings
     tracker = settings.route is not None and settings.route.track_after_ticks > 0  # count the steps it flies
-    link = MavlinkView(lanes) if spec.mavlink else None
+    estimate = seen == "estimated"
+    view = MavlinkView(lanes, estimate_current=estimate) if spec.mavlink else PlantView(lanes, estimate_current=estimate)
 
     def start(idx: list[int]) -> None:
         poses, seeds = [], []
@@ -214,8 +273,7 @@ def run_block(spec: EvalSpec, setups: list[Setup], progress: Callable[[int], Non
         plant.reset(np.asarray(idx), np.asarray(poses), np.asarray(seeds))
         ctrl.reset(idx)
         autonomy.start(idx, fence=scenario_fence(scn))
-        if link is not None:
-            link.start(idx)
+        view.start(idx)
 
     start(list(range(lanes)))
     out = plant.outputs(inputs).copy()
@@ -224,17 +282,20 @@ def run_block(spec: EvalSpec, setups: list[Setup], progress: Callable[[int], Non
             state[i].traj.append((out[i, c_n], out[i, c_e]))
     while any(s is not None for s in state):
         running = [i if s is not None else None for i, s in enumerate(state)]
-        sonar, ins = out[:, sonar_cols], out[:, c_ins]
-        if link is not None:
-            sonar, ins = link.sense(sonar, ins, [s.steps if s is not None else None for s in state])
+        sonar, ins = view.sense(out[:, sonar_cols], out[:, c_ins], [s.steps if s is not None else None for s in state])
         n, e, psi, u, v, r = ins.T
         obs = autonomy.observe(sonar, n, e, psi, u, v, r, inputs[:, 4:6], running)
-        act = autonomy.command(ctrl.act(obs), n, e, psi, u, running)
+        policy_act = ctrl.act(obs)
+        if estimate:  # as the controller: the safety filter assumes this tick's estimate
+            for i in running:
+                if i is not None:
+                    autonomy.set_current(view.current(i), i)
+        act = autonomy.command(policy_act, n, e, psi, u, running)
         if tracker:
             for i, s in enumerate(state):
                 if s is not None:
                     s.tracked = (s.tracked or 0) + int(autonomy.navigators[i].tracking)
-        inputs[:, 0:2] = contract.clip_action(act) if link is None else link.act(act)
+        inputs[:, 0:2] = view.act(act, running)
         for i, s in enumerate(state):
             if s is None:
                 inputs[i, 0:2] = 0.0
@@ -500,6 +561,7 @@ def summarize_run(spec: EvalSpec, results: list[EpisodeResult]) -> dict:
             "controller": spec.controller_name(),
             "seed": spec.seed,
             "current": [scn.current_north, scn.current_east],
+            "navigation_current": spec.current_seen(),  # which current the safety filter assumed
             "jitter_m": spec.jitter_m,
             "jitter_deg": spec.jitter_deg,
             "sonar_noise_std_m": spec.sonar_noise_std,
