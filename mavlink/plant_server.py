@@ -435,8 +435,11 @@ class PlantServer:
             self._next_home = now + 10.0
 
     # -- input ----------------------------------------------------------------------------
-    def pump(self) -> int:
-        """Handle every message waiting on the link; returns how many."""
+    def pump(self, on_command=None) -> int:
+        """Handle every message waiting on the link; returns how many. With `on_command` (lockstep)
+        the frame's command steps the plant before the next message is handled: a later command
+        tagged for the same frame (the controller's zero at a stop) then finds the frame gone,
+        whether it came in the same datagram batch or after the step."""
         msgs = link.recv_messages(self.conn)
         if msgs:
             self.last_rx_wall = time.monotonic()
@@ -448,6 +451,9 @@ class PlantServer:
             except Exception:  # noqa: BLE001 - the last line of defence: one message never ends the vehicle
                 logger.exception("plant-server: error while handling %s", msg)
                 self.handler_errors += 1  # after the log record: a watcher of the count finds the record
+            if on_command is not None and self.pending_command:
+                self.pending_command = False
+                on_command()
         return len(msgs)
 
     def _for_me(self, msg, field_sys="target_system", field_comp="target_component") -> bool:
@@ -929,15 +935,19 @@ class PlantServer:
         self._send_frame(out)
         last_send = time.monotonic()
         last_hb_wall = last_send
+
+        def step():  # one frame per command tagged for it, in the order the commands came
+            nonlocal out, last_send
+            out = self.advance(self.cfg.step)
+            self._send_frame(out)
+            last_send = time.monotonic()
+
         while not self._done():
             link.wait_readable([self.conn], 0.02)
-            self.pump()
+            sent = last_send
+            self.pump(on_command=step)
             self._check_upload_timeout()
-            if self.pending_command:
-                self.pending_command = False
-                out = self.advance(self.cfg.step)
-                self._send_frame(out)
-                last_send = time.monotonic()
+            if last_send != sent:
                 continue
             now = time.monotonic()
             if now - last_send > self.cfg.wait_timeout:  # nobody commanded this frame: send it again
