@@ -180,7 +180,12 @@ class Policy:
     # -- inference -----------------------------------------------------------------------
     def run(self, obs) -> np.ndarray:
         """Actions (B, 2) float32 for the observations (B, 15) of B lanes, one step each."""
-        obs = np.ascontiguousarray(obs, dtype=np.float32).reshape(-1, self.obs_dim)
+        obs = np.ascontiguousarray(obs, dtype=np.float32)
+        if obs.shape[-1] != self.obs_dim:  # a row of another width would be cut into wrong rows
+            taken = ", ".join(self.inputs) or "none"
+            raise ValueError(f"policy {self.path}: observations of {obs.shape[-1]} values, it takes {self.obs_dim} "
+                             f"(optional inputs: {taken})")
+        obs = obs.reshape(-1, self.obs_dim)
         b = obs.shape[0]
         if not self.state_pairs and not self.batch_one:
             return np.asarray(self.session.run([ONNX_OUTPUT_NAME], {ONNX_INPUT_NAME: obs})[0], dtype=np.float32)

@@ -102,3 +102,37 @@ def test_an_input_the_controller_does_not_know_is_refused_at_start(trained, tmp_
         assert main(argv) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and "mapless.inputs" in err[0] and "'water_depth'" in err[0], err
+
+
+_SHORT = """format = 1
+name = "short-leg"
+description = "Open water, one target 30 m ahead: a short episode."
+[world]
+north = 200.0
+east = 200.0
+walls = true
+[start]
+north = 60.0
+east = 100.0
+heading_deg = 0.0
+random = false
+[targets]
+radius = 3.0
+points = [[90.0, 100.0]]
+[episode]
+max_steps_per_target = 40
+"""
+
+
+@pytest.mark.parametrize("extra", [[], ["--mavlink"], ["--nav", "stack"]], ids=["plant", "mavlink", "stack"])
+def test_mapless_eval_flies_it(trained, tmp_path, extra):
+    """`mapless eval` feeds each lane its own current estimator's estimate and its last applied
+    command (a missing input would fail the policy's width check, not pass silently)."""
+    scn = tmp_path / "short.toml"
+    scn.write_text(_SHORT)
+    out = tmp_path / "eval.json"
+    assert main(["eval", "--scenario", str(scn), "--policy", str(trained), "--episodes", "1", "--workers", "1",
+                 "--current", "0.3,-0.2", "--no-optimum", "--no-progress", "--json", str(out), *extra]) == 0
+    res = json.loads(out.read_text())
+    [ep] = res["episode_results"]
+    assert ep["outcome"] in ("success", "timeout", "collision") and ep["steps"] > 0, ep

@@ -37,6 +37,7 @@ class Controller:
     """Interface: act(obs (B, 15) float32) -> (B, 2) float32; reset(lanes)."""
 
     name = "controller"
+    inputs: tuple[str, ...] = ()  # the contract's optional inputs it takes beyond the 15 (run_block appends them)
 
     def act(self, obs: np.ndarray) -> np.ndarray:  # pragma: no cover - interface
         raise NotImplementedError
@@ -53,12 +54,16 @@ class OnnxController(Controller):
 
     A recurrent policy (hidden state as extra inputs/outputs, e.g. h_in -> h_out) carries one
     state per lane across steps, zeroed when the lane starts an episode
-    (mapless.controller.policy.Policy.run)."""
+    (mapless.controller.policy.Policy.run). A policy taking the contract's optional inputs is fed
+    them as the controller feeds it (run_block: each lane's current estimator and its last
+    applied command)."""
 
     def __init__(self, path, threads: int = 1):
         from mapless.controller.policy import load_policy
+        from mapless.controller.runtime import CONTROLLER_INPUTS
 
-        self.policy = load_policy(path, intra_threads=threads)
+        self.policy = load_policy(path, intra_threads=threads, supplies=CONTROLLER_INPUTS)
+        self.inputs = self.policy.inputs
         self.path = str(path)
         self.name = f"policy:{self.path}"
 

@@ -256,7 +256,11 @@ def run_block(spec: EvalSpec, setups: list[Setup], progress: Callable[[int], Non
     settings = autonomy.settings
     tracker = settings.route is not None and settings.route.track_after_ticks > 0  # count the steps it flies
     estimate = seen == "estimated"
-    view = MavlinkView(lanes, estimate_current=estimate) if spec.mavlink else PlantView(lanes, estimate_current=estimate)
+    # the contract's optional inputs the policy takes, fed as the controller feeds them
+    # (Controller.policy_observation): each lane's current estimate and its last applied command
+    taken = tuple(getattr(ctrl, "inputs", ()))
+    estimators = estimate or "current_estimate" in taken
+    view = MavlinkView(lanes, estimate_current=estimators) if spec.mavlink else PlantView(lanes, estimate_current=estimators)
 
     def start(idx: list[int]) -> None:
         poses, seeds = [], []
@@ -285,6 +289,9 @@ def run_block(spec: EvalSpec, setups: list[Setup], progress: Callable[[int], Non
         sonar, ins = view.sense(out[:, sonar_cols], out[:, c_ins], [s.steps if s is not None else None for s in state])
         n, e, psi, u, v, r = ins.T
         obs = autonomy.observe(sonar, n, e, psi, u, v, r, inputs[:, 4:6], running)
+        if taken:
+            cur = np.array([view.current(i) for i in range(lanes)]) if "current_estimate" in taken else None
+            obs = contract.add_optional_inputs(obs, taken, psi, cur, inputs[:, 0:2])
         policy_act = ctrl.act(obs)
         if estimate:  # as the controller: the safety filter assumes this tick's estimate
             for i in running:

@@ -124,6 +124,7 @@ def resolve_controllers(policies=(), planners: str | None = "vfh", default_polic
     same controller flown through the route planner (a column NAME+route). Every policy is
     loaded and checked here (PolicyError: a UserError naming it)."""
     from mapless.controller.policy import DEFAULT_POLICY, load_policy
+    from mapless.controller.runtime import CONTROLLER_INPUTS
     from mapless.evaluation.planners import PLANNERS
 
     out: list[SuiteController] = []
@@ -137,7 +138,7 @@ def resolve_controllers(policies=(), planners: str | None = "vfh", default_polic
         return name
 
     def add_policy(path: Path, name: str) -> None:
-        pol = load_policy(path)
+        pol = load_policy(path, supplies=CONTROLLER_INPUTS)  # run_block feeds them as the controller does
         info = {"path": shown_path(path), "recurrent": pol.recurrent,
                 "state": [{"input": i, "output": o, "shape": list(sh)} for i, o, sh in pol.state_pairs],
                 "metadata": {k: v for k, v in pol.metadata.items()
