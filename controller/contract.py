@@ -219,19 +219,27 @@ STEADY_SURGE_DAMPING = (9.8 / (2 * _F), 44.1 / (2 * _F))  # s_eff = a1 u + a2 u 
 STEADY_YAW_DAMPING = (40.0 / (2 * _F * _D), 980.0 / (2 * _F * _D))  # y_eff = b1 r + b2 r |r|  (1/(rad/s), ...)
 
 
-def _steady(command: float, damping: tuple[float, float]) -> float:
-    """The root x of a1 x + a2 x|x| = command (the damping's steady state)."""
+def _steady(command: np.ndarray, damping: tuple[float, float]) -> np.ndarray:
+    """The root x of a1 x + a2 x|x| = command (the damping's steady state), elementwise."""
     a1, a2 = damping
-    c = abs(command)
-    return float(np.copysign((-a1 + np.sqrt(a1 * a1 + 4.0 * a2 * c)) / (2.0 * a2), command))
+    c = np.abs(command)
+    return np.copysign((-a1 + np.sqrt(a1 * a1 + 4.0 * a2 * c)) / (2.0 * a2), command)
+
+
+def actions_to_velocities(surge_cmd, yaw_cmd) -> tuple[np.ndarray, np.ndarray]:
+    """action_to_velocity elementwise over arrays of commands (arrays of their shape, in their precision)."""
+    cmd = np.array(np.broadcast_arrays(surge_cmd, yaw_cmd))  # (2, ...)
+    lim = (2,) + (1,) * (cmd.ndim - 1)
+    s, y = np.clip(cmd, ACTION_LOW.reshape(lim), ACTION_HIGH.reshape(lim))
+    port, starboard = np.clip(s + y, -1.0, 1.0), np.clip(s - y, -1.0, 1.0)  # the allocation's saturation
+    return _steady(0.5 * (port + starboard), STEADY_SURGE_DAMPING), _steady(0.5 * (port - starboard), STEADY_YAW_DAMPING)
 
 
 def action_to_velocity(surge_cmd: float, yaw_cmd: float) -> tuple[float, float]:
     """The action as (surge speed m/s, yaw rate rad/s): the steady state the plant reaches under it
     (see above; the full forward command is 2.0 m/s, the full yaw command 0.18 rad/s)."""
-    s, y = np.clip([surge_cmd, yaw_cmd], ACTION_LOW, ACTION_HIGH)
-    port, starboard = np.clip(s + y, -1.0, 1.0), np.clip(s - y, -1.0, 1.0)  # the allocation's saturation
-    return _steady(0.5 * (port + starboard), STEADY_SURGE_DAMPING), _steady(0.5 * (port - starboard), STEADY_YAW_DAMPING)
+    u, r = actions_to_velocities(surge_cmd, yaw_cmd)
+    return float(u), float(r)
 
 
 def velocity_to_action(surge_speed: float, yaw_rate: float) -> tuple[float, float]:

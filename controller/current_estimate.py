@@ -41,15 +41,28 @@ The current along the heading and w are told apart by the model and by turns: on
 straight leg only the model separates them, so an error in its steady state (a fouled hull, a
 weaker thruster) shows up as a current along the heading. The estimate starts at still water
 with initial_std, and the command is the one sent (zero while the vehicle is disarmed).
+
+One implementation for one vehicle and for many: BatchCurrentEstimator holds N vehicles'
+filters as arrays (x (N, 3), P (N, 3, 3)) and runs the equations above on all of them, or on a
+subset (the vehicles whose sample arrived), at once, as the training environment does for its
+128 vehicles (~6 us per vehicle and step against ~115 us with one Python filter each;
+BENCHMARKS.md). CurrentEstimator, the controller's, is its one-lane case with scalar arguments.
+A lane holds bit for bit what a one-lane filter fed the same holds, and what the filter in
+full matrices (F P F' with the full F, one vehicle per object) holds: F P F' here scales row
+and column 0, which rounds the same, and the rest is the same products, one per lane
+(tests/test_current_estimate.py; to 1e-12 there, since numpy's exp, cos and sin need not round
+as the C library's do on every CPU).
 """
 from __future__ import annotations
 
+import copy
 import math
+import operator
 from dataclasses import dataclass
 
 import numpy as np
 
-from mapless.controller.contract import STEADY_SURGE_DAMPING, action_to_velocity
+from mapless.controller.contract import STEADY_SURGE_DAMPING, actions_to_velocities
 from mapless.mavlink import wire
 
 # the vehicle's surge inertia per unit of normalised command, (m - X_udot) / (2 F), in s
@@ -67,35 +80,200 @@ class CurrentEstimateConfig:
     max_gap_s: float = 2.0  # a longer gap between samples restarts w from the command's steady state
 
 
-def _effective_surge(surge_cmd: float, yaw_cmd: float) -> tuple[float, float]:
-    """(s, w_ss): the effective surge command after the allocation and its steady surge speed."""
+def _effective_surge(surge_cmd, yaw_cmd) -> tuple[np.ndarray, np.ndarray]:
+    """(s, w_ss): the effective surge command after the allocation and its steady surge speed,
+    elementwise."""
     a1, a2 = STEADY_SURGE_DAMPING
-    w_ss, _ = action_to_velocity(surge_cmd, yaw_cmd)
-    return a1 * w_ss + a2 * w_ss * abs(w_ss), w_ss
+    w_ss, _ = actions_to_velocities(surge_cmd, yaw_cmd)
+    return a1 * w_ss + a2 * w_ss * np.abs(w_ss), w_ss
 
 
-def _surge_rate(w: float, s: float) -> float:
+def _surge_rate(w, s):
     a1, a2 = STEADY_SURGE_DAMPING
     return (s - a1 * w - a2 * w * abs(w)) / SURGE_TIME_S
 
 
+def _surge_rk4_step(w, s, h):
+    """w after one classical RK4 step h of the surge model, the command s held (floats, or
+    arrays elementwise)."""
+    k1 = _surge_rate(w, s)
+    k2 = _surge_rate(w + 0.5 * h * k1, s)
+    k3 = _surge_rate(w + 0.5 * h * k2, s)
+    k4 = _surge_rate(w + h * k3, s)
+    return w + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+def _per_lane(values, k: int) -> np.ndarray:
+    """(k,) float64: one value for all k lanes, or one per lane."""
+    a = np.asarray(values, dtype=np.float64)
+    return np.full(k, a) if a.ndim == 0 else a.reshape(k)
+
+
+def _transposed(a: np.ndarray) -> np.ndarray:
+    return a.transpose(0, 2, 1)
+
+
+class BatchCurrentEstimator:
+    """The filters of `n` vehicles ("lanes"), each the one of the module doc, as arrays: states x
+    (n, 3) = [w, c_n, c_e], covariances P (n, 3, 3). Each method takes `lanes`, an index array of
+    distinct lanes (None: all), and arrays over them: command(surge, yaw, lanes) when commands go
+    out; update(t, z, lanes) with the INS samples z (k, 6) = [north, east, psi, u, v, r] taken at
+    times t; current(lanes) -> (k, 2) north, east m/s. The lanes do not interact: every
+    operation is elementwise or a stack of one matrix product per lane, so a lane's numbers are
+    those of a one-lane filter fed the same."""
+
+    def __init__(self, n: int, config: CurrentEstimateConfig | None = None):
+        self.config = config or CurrentEstimateConfig()
+        self.n = int(n)
+        self.R = np.diag([self.config.along_std ** 2, self.config.across_std ** 2])  # of (u, v) over ground
+        self.x = np.zeros((self.n, 3))
+        self.P = np.zeros((self.n, 3, 3))
+        self.s = np.zeros(self.n)  # the command held: effective surge
+        self.w_ss = np.zeros(self.n)  # and its steady speed
+        self.t = np.full(self.n, np.nan)  # each lane's last sample (NaN: none yet)
+        self.updates = np.zeros(self.n, dtype=np.int64)
+        self.reset()
+
+    def __len__(self) -> int:
+        return self.n
+
+    def __getitem__(self, lane: int) -> CurrentEstimator:
+        """Lane `lane` as a one-vehicle filter on the same arrays (fed through either, it is one)."""
+        i = operator.index(lane)
+        if not -self.n <= i < self.n:
+            raise IndexError(f"lane {i} of {self.n}")
+        i %= self.n
+        one = copy.copy(self)
+        one.n = 1
+        for name in ("x", "P", "s", "w_ss", "t", "updates"):
+            setattr(one, name, getattr(self, name)[i:i + 1])  # views
+        return CurrentEstimator.of(one)
+
+    def _rows(self, lanes) -> np.ndarray:
+        return np.arange(self.n) if lanes is None else np.asarray(lanes, dtype=np.intp).reshape(-1)
+
+    def reset(self, lanes=None) -> None:
+        """Lanes back to a new mission: still water with initial_std, no command, no sample."""
+        rows = self._rows(lanes)
+        var = self.config.initial_std ** 2
+        self.x[rows] = 0.0
+        self.P[rows] = np.diag([0.0, var, var])
+        self.s[rows] = self.w_ss[rows] = 0.0
+        self.t[rows] = np.nan
+        self.updates[rows] = 0
+
+    def command(self, surge_cmd, yaw_cmd, lanes=None) -> None:
+        """The commands applied from each lane's last sample on (0, 0 while a vehicle is
+        disarmed); a lane whose command is not finite keeps the one it had."""
+        rows = self._rows(lanes)
+        surge, yaw = _per_lane(surge_cmd, len(rows)), _per_lane(yaw_cmd, len(rows))
+        ok = np.isfinite(surge) & np.isfinite(yaw)
+        if not ok.all():
+            rows, surge, yaw = rows[ok], surge[ok], yaw[ok]
+        self.s[rows], self.w_ss[rows] = _effective_surge(surge, yaw)
+
+    def _predict(self, rows: np.ndarray, dt: np.ndarray) -> None:
+        """Lanes `rows` forward by dt (k,) > 0 s, each with its held command."""
+        c = self.config
+        steps = np.maximum(1, np.ceil(dt / MAX_STEP_S)).astype(np.int64)
+        h = dt / steps
+        s = self.s[rows]
+        w0 = self.x[rows, 0]
+        if len(rows) == 1:  # one lane (the controller's): in floats, where numpy's cost per call dominates
+            w1, s1, h1 = float(w0[0]), float(s[0]), float(h[0])
+            for _ in range(int(steps[0])):
+                w1 = _surge_rk4_step(w1, s1, h1)
+            w = np.array([w1])
+        else:
+            w, same = w0, bool((steps == steps[0]).all())
+            for k in range(int(steps.max())):  # lane by lane its own number of steps
+                stepped = _surge_rk4_step(w, s, h)
+                w = stepped if same else np.where(k < steps, stepped, w)
+        a1, a2 = STEADY_SURGE_DAMPING
+        # F = diag(f, 1, 1), so F P F' scales row and column 0 by f
+        f = np.exp(-(a1 + 2 * a2 * np.abs(0.5 * (w + w0))) * dt / SURGE_TIME_S)
+        P = self.P[rows]
+        P[:, 0, :] *= f[:, None]
+        P[:, :, 0] *= f[:, None]
+        P[:, 0, 0] += c.surge_std ** 2 * dt
+        P[:, 1, 1] += c.drift_std ** 2 * dt
+        P[:, 2, 2] += c.drift_std ** 2 * dt
+        self.x[rows, 0] = w
+        self.P[rows] = P
+
+    def update(self, t, z, lanes=None) -> None:
+        """INS samples z (k, 6) = [north, east, psi, u, v, r] of lanes `lanes`, taken at times t
+        (s; one for all, or (k,)). A sample whose heading or velocity is not finite is ignored."""
+        rows = self._rows(lanes)
+        z = np.asarray(z, dtype=np.float64).reshape(len(rows), 6)
+        t = _per_lane(t, len(rows))
+        ok = np.isfinite(z[:, 2:5]).all(axis=1)
+        if not ok.all():
+            rows, z, t = rows[ok], z[ok], t[ok]
+        if not len(rows):
+            return
+        c = self.config
+        last = self.t[rows]
+        restart = np.isnan(last) | (t - last > c.max_gap_s) | (t < last - 1e-9)
+        ahead = ~restart & (t > last)
+        if ahead.any():
+            self._predict(rows[ahead], (t - last)[ahead])
+        if restart.any():  # (re)start: w at the held command's steady state, with the model's uncertainty
+            r = rows[restart]
+            self.x[r, 0] = self.w_ss[r]
+            self.P[r, 0, :] = 0.0
+            self.P[r, :, 0] = 0.0
+            self.P[r, 0, 0] = c.along_std ** 2 + (c.surge_std ** 2) * SURGE_TIME_S
+        self.t[rows] = t
+        cp, sp = np.cos(z[:, 2]), np.sin(z[:, 2])
+        H = np.zeros((len(rows), 2, 3))
+        H[:, 0, 0] = 1.0
+        H[:, 0, 1], H[:, 0, 2] = cp, sp
+        H[:, 1, 1], H[:, 1, 2] = -sp, cp
+        x, P, R = self.x[rows], self.P[rows], self.R
+        y = z[:, 3:5] - (H @ x[:, :, None])[:, :, 0]
+        PHT = P @ _transposed(H)
+        K = PHT @ np.linalg.inv(H @ PHT + R)
+        self.x[rows] = x + (K @ y[:, :, None])[:, :, 0]
+        I_KH = np.eye(3) - K @ H
+        self.P[rows] = I_KH @ P @ _transposed(I_KH) + K @ R @ _transposed(K)
+        self.updates[rows] += 1
+
+    def current(self, lanes=None) -> np.ndarray:
+        """The currents (k, 2) north, east in m/s; still water before a lane's first sample."""
+        return self.x[self._rows(lanes), 1:3].copy()
+
+    def std(self, lanes=None) -> np.ndarray:
+        """One standard deviation (k, 2) of the currents' north and east components (m/s)."""
+        rows = self._rows(lanes)
+        return np.sqrt(np.maximum(self.P[rows][:, [1, 2], [1, 2]], 0.0))
+
+
 class CurrentEstimator:
-    """command(surge, yaw) when a command goes out; update(t, z) with each INS sample z =
-    [north, east, psi, u, v, r] (u, v over ground, body frame); current() -> (north, east) m/s."""
+    """One vehicle's filter (the controller's): a BatchCurrentEstimator of one lane, with
+    scalar arguments and results. command(surge, yaw) when a command goes out; update(t, z) with
+    each INS sample z = [north, east, psi, u, v, r] (u, v over ground, body frame);
+    current() -> (north, east) m/s."""
 
     def __init__(self, config: CurrentEstimateConfig | None = None):
-        self.config = config or CurrentEstimateConfig()
-        self._s, self._w_ss = 0.0, 0.0  # the command held: effective surge and its steady speed
-        self.x = np.zeros(3)
-        self.P = np.diag([0.0, self.config.initial_std ** 2, self.config.initial_std ** 2])
-        self.R = np.diag([self.config.along_std ** 2, self.config.across_std ** 2])  # of (u, v) over ground
-        self.t: float | None = None
-        self.updates = 0
+        self.lane = BatchCurrentEstimator(1, config)
+
+    @classmethod
+    def of(cls, lane: BatchCurrentEstimator) -> CurrentEstimator:
+        """The one-vehicle filter of a BatchCurrentEstimator of one lane."""
+        if lane.n != 1:
+            raise ValueError(f"a CurrentEstimator is one lane, got {lane.n}")
+        est = cls.__new__(cls)
+        est.lane = lane
+        return est
+
+    @property
+    def config(self) -> CurrentEstimateConfig:
+        return self.lane.config
 
     def command(self, surge_cmd: float, yaw_cmd: float) -> None:
         """The command applied from the last sample on (0, 0 while the vehicle is disarmed)."""
-        if math.isfinite(surge_cmd) and math.isfinite(yaw_cmd):
-            self._s, self._w_ss = _effective_surge(surge_cmd, yaw_cmd)
+        self.lane.command(surge_cmd, yaw_cmd)
 
     def command_sent(self, x: int, r: int, armed: bool) -> None:
         """The command as MANUAL_CONTROL carries it (x, r per mille of full stick): what the
@@ -107,61 +285,42 @@ class CurrentEstimator:
         else:
             self.command(0.0, 0.0)
 
-    def _predict(self, dt: float) -> None:
-        c = self.config
-        n = max(1, int(math.ceil(dt / MAX_STEP_S)))
-        h = dt / n
-        w = float(self.x[0])
-        for _ in range(n):  # classical RK4, the command held
-            k1 = _surge_rate(w, self._s)
-            k2 = _surge_rate(w + 0.5 * h * k1, self._s)
-            k3 = _surge_rate(w + 0.5 * h * k2, self._s)
-            k4 = _surge_rate(w + h * k3, self._s)
-            w += h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
-        a1, a2 = STEADY_SURGE_DAMPING
-        F = np.eye(3)
-        F[0, 0] = math.exp(-(a1 + 2 * a2 * abs(0.5 * (w + self.x[0]))) * dt / SURGE_TIME_S)
-        Q = np.diag([c.surge_std ** 2 * dt, c.drift_std ** 2 * dt, c.drift_std ** 2 * dt])
-        self.x[0] = w
-        self.P = F @ self.P @ F.T + Q
-
     def update(self, t: float, z) -> None:
         """One INS sample z = [north, east, psi, u, v, r] taken at time t (s)."""
-        z = np.asarray(z, dtype=float).reshape(6)
-        psi, u, v = z[2], z[3], z[4]
-        if not (math.isfinite(psi) and math.isfinite(u) and math.isfinite(v)):
-            return
-        c = self.config
-        if self.t is None or t - self.t > c.max_gap_s or t < self.t - 1e-9:
-            # (re)start: w at the held command's steady state, with the model's uncertainty
-            self.x[0] = self._w_ss
-            self.P[0, :] = self.P[:, 0] = 0.0
-            self.P[0, 0] = c.along_std ** 2 + (c.surge_std ** 2) * SURGE_TIME_S
-        elif t > self.t:
-            self._predict(t - self.t)
-        self.t = t
-        cp, sp = math.cos(psi), math.sin(psi)
-        H = np.array([[1.0, cp, sp], [0.0, -sp, cp]])
-        R = self.R
-        y = np.array([u, v]) - H @ self.x
-        PHT = self.P @ H.T
-        K = PHT @ np.linalg.inv(H @ PHT + R)
-        self.x = self.x + K @ y
-        I_KH = np.eye(3) - K @ H
-        self.P = I_KH @ self.P @ I_KH.T + K @ R @ K.T
-        self.updates += 1
+        self.lane.update(t, np.asarray(z, dtype=np.float64).reshape(1, 6))
 
     def current(self) -> tuple[float, float]:
         """The current (north, east) in m/s; still water before the first sample."""
-        return float(self.x[1]), float(self.x[2])
+        n, e = self.lane.x[0, 1:3]
+        return float(n), float(e)
 
     def std(self) -> tuple[float, float]:
         """One standard deviation of the current's north and east components (m/s)."""
-        return float(math.sqrt(max(self.P[1, 1], 0.0))), float(math.sqrt(max(self.P[2, 2], 0.0)))
+        sn, se = self.lane.std()[0]
+        return float(sn), float(se)
+
+    @property
+    def x(self) -> np.ndarray:
+        """The state [w, c_n, c_e] (a view of the lane's)."""
+        return self.lane.x[0]
+
+    @property
+    def P(self) -> np.ndarray:
+        return self.lane.P[0]
+
+    @property
+    def t(self) -> float | None:
+        """The time of the last sample taken (None: none yet)."""
+        t = float(self.lane.t[0])
+        return None if math.isnan(t) else t
+
+    @property
+    def updates(self) -> int:
+        return int(self.lane.updates[0])
 
     @property
     def surge_through_water(self) -> float:
-        return float(self.x[0])
+        return float(self.lane.x[0, 0])
 
     def summary(self) -> dict:
         n, e = self.current()

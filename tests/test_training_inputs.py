@@ -98,6 +98,52 @@ def _tiny(**kw):
     return PPOConfig(**base)
 
 
+def test_the_envs_batched_estimator_is_each_vehicles_own_filter():
+    """Each vehicle's lane of the env's BatchCurrentEstimator holds, bit for bit, what the
+    controller's CurrentEstimator holds when restarted at each of its episode starts and fed, after
+    every step, the applied command and the INS sample: across automatic resets and through a
+    checkpoint's replay, and the observation carries it."""
+    n = 8
+    make = dict(randomisation=Randomisation(random_current=0.75, random_ins_noise=1.0), inputs="current_estimate")
+    env = VectorAUVEnv("training", n, seed=11, **make)
+    env.reset()
+    ix = [env.plant.index[c] for c in ("ins_north", "ins_east", "ins_psi", "ins_u", "ins_v", "ins_r")]
+    own = [CurrentEstimator() for _ in range(n)]
+    for i in range(n):
+        own[i].update(0.0, env._out[i, ix])
+    rng, ended = np.random.default_rng(0), 0
+    for _ in range(250):
+        obs, *_, info = env.step(rng.uniform(-1, 1, (n, 2)).astype(np.float32))
+        for i in range(n):
+            if info["done"][i]:  # a new episode: a new filter, its first sample at the reset
+                own[i] = CurrentEstimator()
+                own[i].update(0.0, env._out[i, ix])
+            else:
+                own[i].command(*env.inputs[i, 0:2])
+                own[i].update(env.episodes[i].steps * contract.CONTROL_PERIOD_S, env._out[i, ix])
+        ended += int(info["done"].sum())
+        np.testing.assert_array_equal(env.estimators.x, [e.x for e in own])
+        np.testing.assert_array_equal(env.estimators.P, [e.P for e in own])
+    assert ended >= 2
+    psi = env._out[:, env.plant.index["ins_psi"]]
+    cur = np.array([e.current() for e in own])
+    body = np.stack(contract.current_in_body(cur[:, 0], cur[:, 1], psi), -1).astype(np.float32)
+    np.testing.assert_array_equal(obs[:, 15:17], body)
+    b = VectorAUVEnv("training", n, seed=11, **make)
+    np.testing.assert_array_equal(b.load_state_dict(env.state_dict()), obs)
+    np.testing.assert_array_equal(b.estimators.x, env.estimators.x)
+    np.testing.assert_array_equal(b.estimators.P, env.estimators.P)
+
+
+def test_no_estimator_runs_where_nothing_takes_it():
+    """The paper's setup (the default `mapless train`), the route planner and the previous action
+    alone take no current estimate: the env runs no filter for them."""
+    assert Trainer(_tiny()).env.estimators is None
+    assert VectorAUVEnv("training", 2, route={}).estimators is None
+    assert VectorAUVEnv("training", 2, inputs="prev_action").estimators is None
+    assert VectorAUVEnv("training", 2, inputs="current_estimate").estimators is not None
+
+
 def test_export_records_the_inputs_and_the_controller_refuses_what_it_cannot_supply(tmp_path):
     t = Trainer(_tiny(inputs=BOTH, random_current=0.5))
     t.update()

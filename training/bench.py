@@ -15,6 +15,9 @@ import os
 import time
 from pathlib import Path
 
+from mapless.controller.contract import check_inputs
+from mapless.errors import UserError
+
 log = logging.getLogger(__name__)
 
 
@@ -32,6 +35,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--nav", choices=("routing", "stack"), default=None,
                         help="through this navigation layer, as `mapless train --nav` (routing = --route)")
     parser.add_argument("--rollout", type=int, default=None, help="steps per vehicle per update (default: PPOConfig's)")
+    parser.add_argument("--inputs", default="", metavar="NAMES",
+                        help="the contract's optional inputs beyond the 15, as `mapless train --inputs`")
 
 
 def bench_train(args) -> dict:
@@ -54,6 +59,10 @@ def bench_train(args) -> dict:
     nav = getattr(args, "nav", None)
     cfg.route = {} if getattr(args, "route", False) or nav else None
     cfg.navigation = "stack" if nav == "stack" else "routing"
+    try:
+        cfg.inputs = ",".join(check_inputs(getattr(args, "inputs", "") or ""))
+    except ValueError as e:
+        raise UserError(f"--inputs {args.inputs}: {e}") from None
     if getattr(args, "rollout", None):
         cfg.num_steps = int(args.rollout)
     n_updates = max(1, int(getattr(args, "updates", 3) or 3))
@@ -101,6 +110,7 @@ def bench_train(args) -> dict:
         "worlds": cfg.worlds,
         "route": cfg.route is not None,
         "navigation": cfg.navigation if cfg.route is not None else "none",
+        "inputs": cfg.inputs,
         "torch_threads": torch.get_num_threads(),
         "cpu_count": os.cpu_count(),
         "load_average_1min": round(load, 2),

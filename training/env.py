@@ -30,10 +30,10 @@ drawn per episode from the vehicle's stream. Without it the scenario's constant 
 
 Optional inputs (``inputs=``, controller/contract.py OPTIONAL_INPUTS): the observation grows by
 the current estimate and by the previous applied action (zero at an episode's start). The
-estimate is the controller's own (controller/current_estimate.py CurrentEstimator, one per
-vehicle, new at each episode start), fed as onboard with the applied command and the INS sample,
-here one per control step (onboard every INS sample, 10 Hz), and turned into the body frame by
-the measured heading.
+estimate is the controller's own (controller/current_estimate.py: the N vehicles' filters as one
+BatchCurrentEstimator, a lane restarted at each episode start), fed as onboard with the applied
+command and the INS sample, here one per control step (onboard every INS sample, 10 Hz), and
+turned into the body frame by the measured heading.
 
 Every episode is reproducible from its setup (start pose, plant seed, targets, current) and its
 applied inputs; :meth:`VectorAUVEnv.state_dict` stores exactly that, and
@@ -49,7 +49,7 @@ import numpy as np
 
 from mapless.controller import contract
 from mapless.controller.autonomy import NAVIGATION_LAYERS, Autonomy, AutonomySettings, build_autonomy
-from mapless.controller.current_estimate import CurrentEstimator
+from mapless.controller.current_estimate import BatchCurrentEstimator
 from mapless.controller.mission import scenario_fence
 from mapless.plant.batch import INPUT_NAMES, BatchPlant, substeps_per
 from mapless.plant.scenario import Scenario, load_scenario
@@ -191,12 +191,13 @@ class VectorAUVEnv:
             self.autonomy = build_autonomy(route, self.num_envs, navigation="stack")
         else:
             self.autonomy = Autonomy(AutonomySettings.from_overrides(route, tracker=False), self.num_envs)
-        # the controller's current estimator, one per vehicle, where the policy or the stack's safety
-        # filter takes its estimate (the controller hands it to the stack every tick)
+        # the controller's current estimator, a lane per vehicle, where the policy or the stack's
+        # safety filter takes its estimate (the controller hands it to the stack every tick); none
+        # otherwise (the paper's setup pays nothing for it)
         self._stack_current = navigation == "stack" and route is not None
-        self.estimators: list[CurrentEstimator] | None = None
+        self.estimators: BatchCurrentEstimator | None = None
         if "current_estimate" in self.inputs_taken or self._stack_current:
-            self.estimators = [CurrentEstimator() for _ in range(self.num_envs)]
+            self.estimators = BatchCurrentEstimator(self.num_envs)
         self.seed(seed)
 
     # -- seeding -----------------------------------------------------------------------
@@ -266,17 +267,16 @@ class VectorAUVEnv:
         self.plant.reset(np.asarray(idx), poses, np.array([ep.seed for ep in episodes]))
         self._out = self.plant.outputs(self.inputs).copy()
         if self.estimators is not None:  # a new mission: still water until measured, at rest
-            for i in idx:
-                self.estimators[i] = CurrentEstimator()
-                self.estimators[i].update(0.0, self._out[i, self._c_ins])
+            self.estimators.reset(idx)
+            self.estimators.update(0.0, self._out[np.asarray(idx)][:, self._c_ins], idx)
 
     def _estimate(self, rows, steps) -> None:
-        """The current estimators of vehicles `rows` after a control step, the `steps`-th of
-        their episodes: the command applied during it, then the INS sample at its end."""
-        for i, k in zip(rows, steps):
-            est = self.estimators[i]
-            est.command(self.inputs[i, 0], self.inputs[i, 1])
-            est.update(k * contract.CONTROL_PERIOD_S, self._out[i, self._c_ins])
+        """The current estimators of vehicles `rows` (None: all) after a control step, the
+        `steps`-th of their episodes: the command applied during it, then the INS sample at its end."""
+        lanes = None if rows is None else np.asarray(rows, dtype=np.int64)
+        inputs, out = (self.inputs, self._out) if lanes is None else (self.inputs[lanes], self._out[lanes])
+        self.estimators.command(inputs[:, 0], inputs[:, 1], lanes)
+        self.estimators.update(np.asarray(steps) * contract.CONTROL_PERIOD_S, out[:, self._c_ins], lanes)
 
     @staticmethod
     def _input_row(ep: _Episode, surge: float, yaw: float) -> np.ndarray:
@@ -293,7 +293,7 @@ class VectorAUVEnv:
         n, e, psi, u, v, r = (out[:, c] for c in self._c_ins)
         obs = self.autonomy.observe(out[:, self._sonar], n, e, psi, u, v, r, tgt, rows)
         if self.inputs_taken:  # as the controller builds them (Controller.policy_observation)
-            cur = None if self.estimators is None else np.array([self.estimators[i].current() for i in rows]).reshape(-1, 2)
+            cur = None if self.estimators is None else self.estimators.current(rows)
             obs = contract.add_optional_inputs(obs, self.inputs_taken, psi, cur, self.inputs[rows, 0:2])
         return np.clip(obs, self._obs_low, self._obs_high)
 
@@ -303,8 +303,8 @@ class VectorAUVEnv:
         tracker would have rescued onboard is the policy's failure."""
         n, e, psi, u = (self._out[:, c] for c in self._c_ins[:4])
         if self._stack_current:  # as the controller: the safety filter assumes this tick's estimate
-            for i, est in enumerate(self.estimators):
-                self.autonomy.set_current(est.current(), i)
+            for i, current in enumerate(self.estimators.current()):
+                self.autonomy.set_current(current, i)
         return self.autonomy.command(actions, n, e, psi, u)
 
     @property
@@ -364,7 +364,7 @@ class VectorAUVEnv:
             n_reached[i] = ep.target_index + (1 if success[i] else 0)
         done = terminated | truncated
         if self.estimators is not None:
-            self._estimate(range(self.num_envs), [ep.steps for ep in self.episodes])
+            self._estimate(None, [ep.steps for ep in self.episodes])
         obs = self._observe(out)
         info = {
             "done": done,
