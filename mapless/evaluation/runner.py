@@ -38,7 +38,7 @@ import numpy as np
 
 from mapless.controller import contract
 from mapless.controller.autonomy import build_autonomy
-from mapless.controller.current_estimate import CurrentEstimator
+from mapless.controller.current_estimate import BatchCurrentEstimator
 from mapless.controller.mission import scenario_fence
 from mapless.evaluation.metrics import EpisodeResult, set_optimum_times, summarize
 from mapless.evaluation.over_mavlink import MavlinkView
@@ -198,20 +198,21 @@ class PlantView:
     the controller feeds its own: each INS sample at its time, each command applied."""
 
     def __init__(self, lanes: int, estimate_current: bool = False):
-        self.estimators = [CurrentEstimator() for _ in range(lanes)] if estimate_current else None
+        # one batched filter for the block's lanes: each lane's numbers are a one-vehicle filter's
+        self.estimators = BatchCurrentEstimator(lanes) if estimate_current else None
 
     def start(self, lanes) -> None:
         """New episodes on `lanes`: their estimators start from still water."""
         if self.estimators is not None:
-            for i in lanes:
-                self.estimators[i] = CurrentEstimator()
+            self.estimators.reset(list(lanes))
 
     def sense(self, sonar, ins, steps) -> tuple[np.ndarray, np.ndarray]:
         """The sonar and INS rows unchanged; `steps` as MavlinkView.sense's."""
         if self.estimators is not None:
-            for i, k in enumerate(steps):
-                if k is not None:
-                    self.estimators[i].update(k * contract.CONTROL_PERIOD_S, ins[i])
+            rows = [i for i, k in enumerate(steps) if k is not None]
+            if rows:
+                t = np.array([steps[i] * contract.CONTROL_PERIOD_S for i in rows])
+                self.estimators.update(t, np.asarray(ins, dtype=np.float64)[rows], rows)
         return sonar, ins
 
     def act(self, actions, running=None) -> np.ndarray:
@@ -219,13 +220,15 @@ class PlantView:
         the `running` lanes (None for an idle lane; default all)."""
         applied = contract.clip_action(actions)
         if self.estimators is not None:
-            for i in range(len(applied)) if running is None else running:
-                if i is not None:
-                    self.estimators[i].command(float(applied[i, 0]), float(applied[i, 1]))
+            rows = [i for i in (range(len(applied)) if running is None else running) if i is not None]
+            if rows:
+                cmd = np.asarray(applied, dtype=np.float64)[rows]
+                self.estimators.command(cmd[:, 0], cmd[:, 1], rows)
         return applied
 
     def current(self, lane: int) -> tuple[float, float]:
-        return self.estimators[lane].current()
+        n, e = self.estimators.x[lane, 1:3]
+        return float(n), float(e)
 
 
 # ---------------------------------------------------------------------------- one block ---
