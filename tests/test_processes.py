@@ -20,11 +20,20 @@ def done(*_):
     open(sys.argv[1], "w").write(json.dumps({"ticks": 7}))
     sys.exit(0)
 signal.signal(signal.SIGTERM, done)
+open(sys.argv[1] + ".up", "w").close()  # the handler is in place: the vehicle may go
 print("controller: armed", flush=True)
 while True:
     time.sleep(0.05)
 """
-CRASHING_VEHICLE = "import sys; print('vehicle: step 1'); print('Traceback: the FMU is gone', flush=True); sys.exit(3)"
+# a vehicle that crashes once the controller is up (on a loaded machine the controller's start can
+# take longer than the supervisor's grace: a SIGTERM before its handler would end it with -15)
+CRASHING_VEHICLE = """
+import os, sys, time
+end = time.monotonic() + 60
+while not os.path.exists(sys.argv[1]) and time.monotonic() < end:
+    time.sleep(0.01)
+print('vehicle: step 1'); print('Traceback: the FMU is gone', flush=True); sys.exit(3)
+"""
 STEADY_VEHICLE = "import time; print('vehicle: up', flush=True); time.sleep(60)"
 DEAF_CONTROLLER = "import signal, time; signal.signal(signal.SIGTERM, signal.SIG_IGN); print('deaf', flush=True); time.sleep(60)"
 
@@ -36,7 +45,7 @@ def _py(code: str, *args: str) -> list[str]:
 def test_a_vehicle_that_dies_early_is_reported_with_its_log_and_the_controller_stopped(tmp_path, caplog):
     summary = tmp_path / "controller.json"
     with caplog.at_level(logging.WARNING, logger="mapless.mavlink.processes"):
-        run = run_pair("test", _py(CONTROLLER, str(summary)), _py(CRASHING_VEHICLE), tmp_path,
+        run = run_pair("test", _py(CONTROLLER, str(summary)), _py(CRASHING_VEHICLE, f"{summary}.up"), tmp_path,
                        PairTiming(timeout=30.0, vehicle_grace=0.2), show=False)
     assert run.vehicle_exited_first and not run.timed_out and run.stopped_by is None
     assert run.vehicle.returncode == 3 and run.controller.returncode == 0
@@ -49,8 +58,10 @@ def test_a_vehicle_that_dies_early_is_reported_with_its_log_and_the_controller_s
 
 def test_the_timeout_stops_both_and_a_deaf_controller_is_killed(tmp_path):
     t0 = time.monotonic()
+    # 3 s: the deaf controller must have set SIG_IGN before the timeout's SIGTERM, which a Python
+    # start on a loaded machine can take most of a second to do
     run = run_pair("test", _py(DEAF_CONTROLLER), _py(STEADY_VEHICLE), tmp_path,
-                   PairTiming(timeout=1.0, controller_exit=0.5, vehicle_exit=0.5), show=False)
+                   PairTiming(timeout=3.0, controller_exit=0.5, vehicle_exit=0.5), show=False)
     assert run.timed_out and not run.vehicle_exited_first
     assert run.controller.returncode == -9  # SIGTERM ignored: SIGKILL after its grace
     assert run.vehicle.returncode == -15  # the vehicle ends on SIGTERM
