@@ -327,16 +327,29 @@ def test_the_controller_gives_the_navigation_layer_the_scenarios_fence(policy):
 
 
 def test_the_controller_flies_without_a_fence_the_vehicle_refuses(policy):
-    ctrl, srv, th = _connected(policy, load_scenario(WALLED), lambda s: s.mission_server.plans.pop(FENCE))
+    asked = []  # the mission_type of each MISSION_REQUEST_LIST the vehicle gets
+
+    def refusing(srv):
+        srv.mission_server.plans.pop(FENCE)
+        handle = srv.mission_server.handle
+
+        def counting(msg):
+            if msg.get_type() == "MISSION_REQUEST_LIST":
+                asked.append(msg.mission_type)
+            handle(msg)
+
+        srv.mission_server.handle = counting
+
+    ctrl, srv, th = _connected(policy, load_scenario(WALLED), refusing)
     try:
         m = ctrl.download_mission()
-        t0 = time.monotonic()
-        again = ctrl.download_fence()  # not asked again
-        asked_again_s = time.monotonic() - t0
+        fence_asks = asked.count(FENCE)
+        again = ctrl.download_fence()  # not asked again (had it asked, it would wait for the answer)
     finally:
         _stop(srv, th)
         ctrl.close()
-    assert m.total == 1 and m.fence is None and again is None and asked_again_s < 0.05
+    assert m.total == 1 and m.fence is None and again is None
+    assert fence_asks >= 1 and asked.count(FENCE) == fence_asks, asked
     report = ctrl.summary(0.0)["fence"]
     assert report["answer"] == "refused" and report["box"] is None
     assert f"MISSION_ACK result {mavlink.MAV_MISSION_UNSUPPORTED}" in report["text"]
