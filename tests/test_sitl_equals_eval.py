@@ -8,7 +8,8 @@ and what the controller makes of it (EvalSpec.mavlink, mapless/evaluation/over_m
 DISTANCE_SENSOR centimetres, float32 LOCAL_POSITION_NED and ATTITUDE, the controller's Kalman
 filter, MANUAL_CONTROL per mille); the controller is given the scenario as its mission file, as
 the batch path has it (targets in metres and the operating area; a mission downloaded over
-MAVLink carries its waypoints in 1e-7 degrees and no fence). Without that model the two part
+MAVLink carries its waypoints, and the fence that follows it its vertices, in 1e-7 degrees:
+tests/test_fence_mavlink.py). Without that model the two part
 after the first step (test_without_the_link_...): the comparison is sharp enough to see one
 per mille of thrust.
 
