@@ -27,6 +27,7 @@ from mapless.plant.scenario import load_scenario, open_water_toml
 
 sys.path.insert(0, os.path.dirname(__file__))
 from controller_support import save, steer_model  # noqa: E402
+from mavlink_support import recv, start_vehicle, stop_vehicle  # noqa: E402
 
 WALLED = "single-target"  # a walled world, 180 x 360 m: its fence is (0, 180, 0, 360)
 
@@ -41,41 +42,15 @@ def _unwalled(tmp_path):
     return scn
 
 
-def _start(scn, **cfg):
-    port = link.free_udp_port()
-    gcs = link.connect(f"udpin:127.0.0.1:{port}", 255, 190)
-    srv = PlantServer(scn, PlantServerConfig(connect=f"udpout:127.0.0.1:{port}", quiet=True, idle_timeout=20.0, **cfg))
-    th = threading.Thread(target=srv.run, daemon=True)
-    th.start()
-    assert gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=10) is not None
-    return srv, th, gcs
-
-
-def _stop(srv, th, conn=None):
-    srv.stop()
-    th.join(timeout=10)
-    if conn is not None:
-        conn.close()
-
-
 @pytest.fixture
 def vehicle():
-    srv, th, gcs = _start(load_scenario(WALLED))
+    srv, th, gcs = start_vehicle(load_scenario(WALLED))
     yield srv, gcs
-    _stop(srv, th, gcs)
-
-
-def _recv(conn, kind, timeout=3.0, cond=None):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        m = conn.recv_match(type=kind, blocking=True, timeout=0.1)
-        if m is not None and (cond is None or cond(m)):
-            return m
-    return None
+    stop_vehicle(srv, th, gcs)
 
 
 def _download(gcs, mission_type=FENCE, timeout=1.0):
-    return mission_protocol.download(gcs, (1, 1), lambda pred, s: _recv(gcs, None, s, pred), timeout,
+    return mission_protocol.download(gcs, (1, 1), lambda pred, s: recv(gcs, None, s, pred), timeout,
                                      mission_type=mission_type)
 
 
@@ -131,19 +106,19 @@ def test_the_operating_area_comes_back_as_the_same_box_over_udp(vehicle):
 def test_a_vehicle_without_a_fence_answers_count_0_and_clear_all_clears_it(vehicle, tmp_path):
     srv, gcs = vehicle
     gcs.mav.mission_clear_all_send(1, 1, FENCE)
-    ack = _recv(gcs, "MISSION_ACK")
+    ack = recv(gcs, "MISSION_ACK")
     assert (ack.type, ack.mission_type) == (mavlink.MAV_MISSION_ACCEPTED, FENCE)
     assert _download(gcs) == [] and len(srv.mission) == 1  # the fence gone, the mission kept
     gcs.mav.mission_clear_all_send(1, 1, mavlink.MAV_MISSION_TYPE_ALL)
-    ack = _recv(gcs, "MISSION_ACK")
+    ack = recv(gcs, "MISSION_ACK")
     assert (ack.type, ack.mission_type) == (mavlink.MAV_MISSION_ACCEPTED, mavlink.MAV_MISSION_TYPE_ALL)
     assert srv.mission == []
-    srv2, th2, gcs2 = _start(_unwalled(tmp_path))
+    srv2, th2, gcs2 = start_vehicle(_unwalled(tmp_path))
     try:
         assert _download(gcs2) == []
         assert not srv2.fence.items
     finally:
-        _stop(srv2, th2, gcs2)
+        stop_vehicle(srv2, th2, gcs2)
 
 
 def test_a_type_the_vehicle_does_not_keep_is_unsupported(vehicle):
@@ -218,10 +193,10 @@ def test_a_malformed_fence_upload_is_refused_and_the_fence_kept(vehicle, case):
 def test_a_float_mission_item_that_fits_no_int_is_refused(vehicle):
     srv, gcs = vehicle
     gcs.mav.mission_count_send(1, 1, 4, FENCE)
-    assert _recv(gcs, "MISSION_REQUEST_INT", cond=lambda m: m.mission_type == FENCE) is not None
+    assert recv(gcs, "MISSION_REQUEST_INT", cond=lambda m: m.mission_type == FENCE) is not None
     gcs.mav.mission_item_send(1, 1, 0, mavlink.MAV_FRAME_GLOBAL, fence.VERTEX_INCLUSION, 0, 1, 4.0, 0, 0, 0,
                               math.nan, 8.5, 0.0, FENCE)
-    ack = _recv(gcs, "MISSION_ACK")
+    ack = recv(gcs, "MISSION_ACK")
     assert (ack.type, ack.mission_type) == (mavlink.MAV_MISSION_INVALID_PARAM5_X, FENCE)
     assert srv.handler_errors == 0 and len(srv.fence.items) == 4
 
@@ -229,9 +204,9 @@ def test_a_float_mission_item_that_fits_no_int_is_refused(vehicle):
 def test_a_fence_item_inside_a_mission_upload_is_denied(vehicle):
     srv, gcs = vehicle
     gcs.mav.mission_count_send(1, 1, 2, MISSION)
-    assert _recv(gcs, "MISSION_REQUEST_INT", cond=lambda m: m.seq == 0 and m.mission_type == MISSION) is not None
+    assert recv(gcs, "MISSION_REQUEST_INT", cond=lambda m: m.seq == 0 and m.mission_type == MISSION) is not None
     gcs.mav.send(_vertex(0))  # mission_type FENCE: not this upload's
-    ack = _recv(gcs, "MISSION_ACK")
+    ack = recv(gcs, "MISSION_ACK")
     assert (ack.type, ack.mission_type) == (mavlink.MAV_MISSION_DENIED, FENCE)
     assert srv.mission_server.upload is not None and srv.mission_server.upload.mission_type == MISSION
 
@@ -307,7 +282,7 @@ def test_the_controller_gives_the_navigation_layer_the_scenarios_fence(policy):
     try:
         m = ctrl.download_mission()
     finally:
-        _stop(srv, th)
+        stop_vehicle(srv, th)
         ctrl.close()
     assert m.total == 1 and m.fence == scenario_fence(scn)
     assert ctrl.summary(0.0)["fence"] == {"source": "vehicle", "answer": "fence", "items": 4, "vertices": 4,
@@ -346,7 +321,7 @@ def test_the_controller_flies_without_a_fence_the_vehicle_refuses(policy):
         fence_asks = asked.count(FENCE)
         again = ctrl.download_fence()  # not asked again (had it asked, it would wait for the answer)
     finally:
-        _stop(srv, th)
+        stop_vehicle(srv, th)
         ctrl.close()
     assert m.total == 1 and m.fence is None and again is None
     assert fence_asks >= 1 and asked.count(FENCE) == fence_asks, asked
@@ -364,7 +339,7 @@ def test_the_controller_says_why_a_fence_is_not_taken_or_there_is_none(policy, t
     try:
         m = ctrl.download_mission()
     finally:
-        _stop(srv, th)
+        stop_vehicle(srv, th)
         ctrl.close()
     assert m.fence is None and ctrl.fence_report["vertices"] == 5
     assert "fence is not used: no inclusion rectangle" in ctrl.fence_report["text"]
@@ -372,7 +347,7 @@ def test_the_controller_says_why_a_fence_is_not_taken_or_there_is_none(policy, t
     try:
         m = ctrl.download_mission()
     finally:
-        _stop(srv, th)
+        stop_vehicle(srv, th)
         ctrl.close()
     assert m.total == 1 and m.fence is None
     assert ctrl.fence_report["answer"] == "none" and ctrl.fence_report["items"] == 0
@@ -421,7 +396,7 @@ def test_mavsdk_downloads_the_fence_and_uploads_its_own():
     try:
         asyncio.run(asyncio.wait_for(session(), 40))
     finally:
-        _stop(srv, th)
+        stop_vehicle(srv, th)
     (polygon,) = got["ours"].polygons
     assert polygon.fence_type == FenceType.INCLUSION and not got["ours"].circles
     for p, (n, e) in zip(polygon.points, _corners(scenario_fence(load_scenario(WALLED)))):
@@ -462,7 +437,7 @@ def test_mavproxy_fence_list_and_fence_load(tmp_path):
         mp.type_in("exit")
     finally:
         mp.stop()
-        _stop(srv, th)
+        stop_vehicle(srv, th)
     assert len(listed) == 4, listed
     for row, (n, e) in zip(listed, _corners(scenario_fence(load_scenario(WALLED)))):
         assert origin.to_local(float(row[2]), float(row[3])) == pytest.approx((n, e), abs=0.01)

@@ -4,39 +4,25 @@ second sender, the float MISSION_ITEM, and the controller's download() end, whic
 answers of its own mission_type (the fence's edges: tests/test_fence_mavlink.py)."""
 from __future__ import annotations
 
-import threading
+import os
+import sys
 import time
 
 import pytest
 
 from mapless.mavlink import link, mission_protocol
 from mapless.mavlink.link import LocalOrigin, mavlink
-from mapless.mavlink.plant_server import PlantServer, PlantServerConfig
 from mapless.plant.scenario import load_scenario
+
+sys.path.insert(0, os.path.dirname(__file__))
+from mavlink_support import recv, start_vehicle, stop_vehicle  # noqa: E402
 
 
 @pytest.fixture
 def vehicle():
-    port = link.free_udp_port()
-    gcs = link.connect(f"udpin:127.0.0.1:{port}", 255, 190)
-    srv = PlantServer(load_scenario("single-target"),
-                      PlantServerConfig(connect=f"udpout:127.0.0.1:{port}", quiet=True, idle_timeout=20.0))
-    th = threading.Thread(target=srv.run, daemon=True)
-    th.start()
-    assert gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=10) is not None
+    srv, th, gcs = start_vehicle(load_scenario("single-target"))
     yield srv, gcs
-    srv.stop()
-    th.join(timeout=10)
-    gcs.close()
-
-
-def _recv(conn, kind, timeout=3.0, cond=None):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        m = conn.recv_match(type=kind, blocking=True, timeout=0.1)
-        if m is not None and (cond is None or cond(m)):
-            return m
-    return None
+    stop_vehicle(srv, th, gcs)
 
 
 def _item(seq, north, east):
@@ -46,10 +32,10 @@ def _item(seq, north, east):
 def test_an_item_that_does_not_come_is_asked_for_again_then_the_upload_ends(vehicle):
     srv, gcs = vehicle
     gcs.mav.mission_count_send(1, 1, 3, 0)
-    assert _recv(gcs, "MISSION_REQUEST_INT", cond=lambda m: m.seq == 0) is not None
+    assert recv(gcs, "MISSION_REQUEST_INT", cond=lambda m: m.seq == 0) is not None
     t0 = time.monotonic()
     asks = 0
-    while _recv(gcs, "MISSION_REQUEST_INT", timeout=1.5, cond=lambda m: m.seq == 0) is not None:
+    while recv(gcs, "MISSION_REQUEST_INT", timeout=1.5, cond=lambda m: m.seq == 0) is not None:
         asks += 1
     assert asks == mission_protocol.ITEM_RETRIES
     assert time.monotonic() - t0 > mission_protocol.ITEM_RETRIES * mission_protocol.ITEM_TIMEOUT_S
@@ -60,24 +46,24 @@ def test_an_item_that_does_not_come_is_asked_for_again_then_the_upload_ends(vehi
 def test_repeats_are_ignored_an_item_ahead_is_refused_and_another_sender_denied(vehicle):
     srv, gcs = vehicle
     gcs.mav.mission_count_send(1, 1, 3, 0)
-    assert _recv(gcs, "MISSION_REQUEST_INT", cond=lambda m: m.seq == 0) is not None
+    assert recv(gcs, "MISSION_REQUEST_INT", cond=lambda m: m.seq == 0) is not None
     gcs.mav.send(_item(0, 0.0, 0.0))
-    assert _recv(gcs, "MISSION_REQUEST_INT", cond=lambda m: m.seq == 1) is not None
+    assert recv(gcs, "MISSION_REQUEST_INT", cond=lambda m: m.seq == 1) is not None
     gcs.mav.send(_item(2, 50.0, 60.0))  # ahead of the request
-    ack = _recv(gcs, "MISSION_ACK")
+    ack = recv(gcs, "MISSION_ACK")
     assert ack is not None and ack.type == mavlink.MAV_MISSION_INVALID_SEQUENCE
     other = mavlink.MAVLink(gcs, srcSystem=254, srcComponent=190)  # a second ground station on the link
     other.send(_item(1, 10.0, 10.0))
-    ack = _recv(gcs, "MISSION_ACK", cond=lambda m: m.target_system == 254)
+    ack = recv(gcs, "MISSION_ACK", cond=lambda m: m.target_system == 254)
     assert ack is not None and ack.type == mavlink.MAV_MISSION_DENIED
     gcs.mav.send(_item(0, 0.0, 0.0))  # a repeat: nothing
     # the request for seq 1 stands: the upload goes on from there, the float form taken as INT
     lat, lon = LocalOrigin().to_global(40.0, 30.0)
     gcs.mav.mission_item_send(1, 1, 1, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_CMD_NAV_WAYPOINT, 0, 1,
                               0.0, 3.0, 0.0, 0.0, lat, lon, -2.0, 0)
-    assert _recv(gcs, "MISSION_REQUEST_INT", cond=lambda m: m.seq == 2) is not None
+    assert recv(gcs, "MISSION_REQUEST_INT", cond=lambda m: m.seq == 2) is not None
     gcs.mav.send(_item(2, 50.0, 60.0))
-    ack = _recv(gcs, "MISSION_ACK", cond=lambda m: m.type == mavlink.MAV_MISSION_ACCEPTED)
+    ack = recv(gcs, "MISSION_ACK", cond=lambda m: m.type == mavlink.MAV_MISSION_ACCEPTED)
     assert ack is not None
     (n1, e1, _), (n2, e2, _) = srv.mission
     assert (n1, e1) == pytest.approx((40.0, 30.0), abs=0.5)  # MISSION_ITEM's float32 degrees: ~0.4 m here
@@ -88,7 +74,7 @@ def test_download_reads_the_vehicles_mission_home_first(vehicle):
     srv, gcs = vehicle
 
     def wait_for(pred, seconds):
-        return _recv(gcs, None, seconds, pred)
+        return recv(gcs, None, seconds, pred)
 
     items = mission_protocol.download(gcs, (1, 1), wait_for)
     scn = load_scenario("single-target")
@@ -103,7 +89,7 @@ def test_download_takes_only_answers_of_its_own_mission_type(vehicle):
     srv, gcs = vehicle
 
     def wait_for(pred, seconds):
-        return _recv(gcs, None, seconds, pred)
+        return recv(gcs, None, seconds, pred)
 
     gcs.mav.mission_request_list_send(1, 1, mission_protocol.FENCE)  # its MISSION_COUNT 4 comes first
     items = mission_protocol.download(gcs, (1, 1), wait_for)
