@@ -255,3 +255,21 @@ def test_no_flapping_between_policy_and_route_along_a_wall():
     switches back and forth."""
     assert len(flown_along_a_wall(NavigationConfig().planner.lookahead_m)) <= 2
     assert len(flown_along_a_wall(0.0)) >= 4  # the same flight without hysteresis flaps
+
+
+def test_the_backends_counts_outlive_a_failsafe_reset_but_an_episodes_do_not():
+    # a reverse command onto unseen water astern is held by the reverse guard: one act per tick
+    nav = NavigationBackend(fence=(0.0, 100.0, 0.0, 100.0))
+    scan = np.full(10, float(SONAR_RANGE_M))
+    for _ in range(3):
+        nav.look(scan, 50.0, 50.0, 0.0, (60.0, 50.0))
+        nav.command(np.array([-1.0, 0.0]), 50.0, 50.0, 0.0, 0.0)
+    assert nav.summary()["safety_ticks"] == 3
+    nav.reset()  # the controller's failsafe forgets the grid
+    nav.look(scan, 50.0, 50.0, 0.0, (60.0, 50.0))
+    nav.command(np.array([-1.0, 0.0]), 50.0, 50.0, 0.0, 0.0)
+    mission, episode = nav.summary(), nav.summary(since_reset=True)
+    assert mission["safety_ticks"] == 4 and episode["safety_ticks"] == 1
+    assert sum(mission["ticks"].values()) == 4 and sum(episode["ticks"].values()) == 1
+    assert len(mission["transitions"]) >= len(episode["transitions"])
+    assert mission["state"] == episode["state"] == nav.state.name

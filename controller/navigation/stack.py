@@ -275,6 +275,7 @@ class NavigationBackend:
         self.current = (float(current[0]), float(current[1]))
         self._fence = None if fence is None else tuple(float(x) for x in fence)
         self._stack = NavigationStack(1, self.cfg, fence=self._fence, current=self.current)
+        self._earlier: dict = _empty_totals()  # the counts of the runs before the last reset
 
     @property
     def fence(self):
@@ -285,7 +286,10 @@ class NavigationBackend:
         self._fence = None if fence is None else tuple(float(x) for x in fence)
 
     def reset(self) -> None:
-        """A new mission: forget the grid (a grid of the fence's shape when the fence changed)."""
+        """Forget the grid (a grid of the fence's shape when the fence changed), at a mission's
+        start or after a failsafe. The counts so far are kept for summary(): a failsafe must not
+        wipe the record of what the safety filter did before it."""
+        _add_totals(self._earlier, self._stack.summary(0))
         if self._stack.fence != self._fence:
             self._stack = NavigationStack(1, self.cfg, fence=self._fence, current=self.current)
         else:
@@ -324,5 +328,31 @@ class NavigationBackend:
 
     guard = command
 
-    def summary(self) -> dict:
-        return self.stack.summary(0)
+    def summary(self, since_reset: bool = False) -> dict:
+        """The state, ticks per state, transitions and the filter's counts, added up over every
+        reset since this backend was built (the controller's mission); since_reset: only since
+        the last reset (`mapless eval` resets once per episode and reports each)."""
+        now = self.stack.summary(0)
+        if since_reset:
+            return now
+        total = _add_totals(_empty_totals(), self._earlier)
+        _add_totals(total, now)
+        return {**now, **total}
+
+
+_COUNTS = ("safety_ticks", "unsettled_ticks", "flown_ticks")
+
+
+def _empty_totals() -> dict:
+    return {"ticks": {s.name: 0 for s in NavState}, "transitions": [], **{key: 0 for key in _COUNTS}}
+
+
+def _add_totals(total: dict, summary: dict) -> dict:
+    """Add one run's summary (NavigationStack.summary) to `total`, in place. A transition's t_s
+    counts from the reset before it."""
+    for name, n in summary["ticks"].items():
+        total["ticks"][name] += n
+    total["transitions"] += summary["transitions"]
+    for key in _COUNTS:
+        total[key] += summary[key]
+    return total

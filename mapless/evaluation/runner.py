@@ -339,7 +339,7 @@ def run_block(spec: EvalSpec, setups: list[Setup], progress: Callable[[int], Non
                 outcome = "timeout"
             if outcome is not None:
                 if stack:
-                    s.navigation = autonomy.navigators[i].summary()
+                    s.navigation = autonomy.navigators[i].summary(since_reset=True)  # this episode's
                 results.append(_result(spec, s, outcome, float(out[i, c_minc])))
                 ended.append(i)
         if ended:
