@@ -145,9 +145,8 @@ def _reading(surge: float, yaw: float) -> str:
 
 
 def _check(args) -> int:
-    from mapless.controller.contract import ACTION_HIGH, ACTION_LOW
+    from mapless.controller.contract import ACTION_HIGH, ACTION_LOW, CONTROLLER_INPUTS
     from mapless.controller.policy import load_policy, probe_observations, probe_situations
-    from mapless.controller.runtime import CONTROLLER_INPUTS
 
     policy = load_policy(args.policy, supplies=CONTROLLER_INPUTS)  # what `mapless controller` would fly
     batch = "batch fixed at 1 (run one observation at a time, as onboard)" if policy.batch_one else "any batch size"

@@ -115,6 +115,9 @@ OPTIONAL_INPUTS = {
 }
 OPTIONAL_INPUT_LIMITS = {"current_estimate": (-5.0, 5.0), "prev_action": (ACTION_LOW, ACTION_HIGH)}
 ONNX_INPUTS_KEY = "mapless.inputs"
+# the optional inputs the onboard tick supplies (controller/runtime.py policy_observation, and
+# evaluation's run_block the same way): the current estimator's estimate and the command last sent
+CONTROLLER_INPUTS = ("current_estimate", "prev_action")
 
 
 def check_inputs(inputs) -> tuple[str, ...]:

@@ -34,7 +34,8 @@ from pathlib import Path
 import numpy as np
 
 from mapless.controller.autonomy import build_autonomy
-from mapless.controller.contract import CONTROL_PERIOD_S, N_SONARS, add_optional_inputs, observation_problems
+from mapless.controller.contract import (CONTROL_PERIOD_S, CONTROLLER_INPUTS, N_SONARS, add_optional_inputs,
+                                        observation_problems)
 from mapless.controller.current_estimate import CurrentEstimator
 from mapless.controller.failsafe import Failsafe, FailsafeConfig, VehicleFailsafe, check_ages, ins_problems
 from mapless.controller.filter import NavFilter, NavFilterConfig, ins_measurement
@@ -48,11 +49,6 @@ from mapless.mavlink import fence, mission_protocol, wire
 from mapless.signals import Stopped, StopSignals
 
 log = logging.getLogger(__name__)
-
-# the contract's optional inputs the tick feeds a policy that takes them (policy_observation):
-# the current estimator's estimate and the command last sent
-CONTROLLER_INPUTS = ("current_estimate", "prev_action")
-
 
 @dataclass
 class ControllerConfig:

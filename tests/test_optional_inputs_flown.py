@@ -17,7 +17,8 @@ pytest.importorskip("onnx")
 from mapless.cli import main  # noqa: E402
 from mapless.controller import contract  # noqa: E402
 from mapless.controller.policy import load_policy  # noqa: E402
-from mapless.controller.runtime import CONTROLLER_INPUTS, Controller, ControllerConfig  # noqa: E402
+from mapless.controller.contract import CONTROLLER_INPUTS  # noqa: E402
+from mapless.controller.runtime import Controller, ControllerConfig  # noqa: E402
 from mapless.mavlink import wire  # noqa: E402
 from mapless.training.env import VectorAUVEnv  # noqa: E402
 from mapless.training.randomisation import Randomisation  # noqa: E402

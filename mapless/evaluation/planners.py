@@ -60,7 +60,7 @@ class OnnxController(Controller):
 
     def __init__(self, path, threads: int = 1):
         from mapless.controller.policy import load_policy
-        from mapless.controller.runtime import CONTROLLER_INPUTS
+        from mapless.controller.contract import CONTROLLER_INPUTS
 
         self.policy = load_policy(path, intra_threads=threads, supplies=CONTROLLER_INPUTS)
         self.inputs = self.policy.inputs

@@ -124,7 +124,7 @@ def resolve_controllers(policies=(), planners: str | None = "vfh", default_polic
     same controller flown through the route planner (a column NAME+route). Every policy is
     loaded and checked here (PolicyError: a UserError naming it)."""
     from mapless.controller.policy import DEFAULT_POLICY, load_policy
-    from mapless.controller.runtime import CONTROLLER_INPUTS
+    from mapless.controller.contract import CONTROLLER_INPUTS
     from mapless.evaluation.planners import PLANNERS
 
     out: list[SuiteController] = []
