@@ -191,10 +191,3 @@ class Mission:
     def summary(self) -> dict:
         return {"state": self.state, "targets_total": self.total, "targets_reached_estimate": len(self.reached),
                 "index": self.index, "abort_reason": self.abort_reason, "source": self.source}
-
-
-
-def scenario_fence(scn) -> tuple[float, float, float, float] | None:
-    """A walled scenario's operating area: its boundary, which the route planner treats as a wall
-    before the sonars have seen it (an open world: None)."""
-    return (0.0, float(scn.world_north), 0.0, float(scn.world_east)) if scn.walls else None

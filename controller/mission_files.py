@@ -27,7 +27,7 @@ import json
 import math
 from pathlib import Path
 
-from mapless.controller.mission import DEFAULT_RADIUS, Mission, geo_problem, scenario_fence, target_problem
+from mapless.controller.mission import DEFAULT_RADIUS, Mission, geo_problem, target_problem
 from mapless.errors import UserError
 
 KINDS = ("a JSON mission {\"targets\": [[north, east], ...]}, a QGroundControl plan (.plan), "
@@ -70,7 +70,7 @@ def load_mission_file(path) -> Mission:
 
 
 def _scenario(path) -> Mission:
-    from mapless.plant.scenario import load_scenario
+    from mapless.plant.scenario import load_scenario, scenario_fence
 
     scn = load_scenario(path)
     if not scn.target_points:

@@ -35,7 +35,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from mapless.controller.mission import scenario_fence
+from mapless.plant.scenario import scenario_fence
 from mapless.errors import UserError
 from mapless.mavlink import fence, link, validate, wire
 from mapless.mavlink.guided import GUIDED_TIMEOUT_S, SURGE_LIMITS, YAW_LIMITS, Setpoint, SpeedHeadingController

@@ -320,6 +320,13 @@ def bundled_scenarios() -> list[str]:
     return sorted(p.stem for p in BUNDLED_DIR.glob("*.toml"))
 
 
+def scenario_fence(scn: Scenario) -> tuple[float, float, float, float] | None:
+    """A walled scenario's operating area, (north min, north max, east min, east max) in m: its
+    boundary, which the navigation layer treats as a wall before the sonars have seen it, and
+    the fence the vehicle serves (an open world: None)."""
+    return (0.0, float(scn.world_north), 0.0, float(scn.world_east)) if scn.walls else None
+
+
 def load_scenario(name_or_path: str | Path) -> Scenario:
     """A bundled scenario by name (`training`, `single-target`, `multi-target`) or any .toml file."""
     text = str(name_or_path)

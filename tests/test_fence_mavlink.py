@@ -17,7 +17,7 @@ import warnings
 import numpy as np
 import pytest
 
-from mapless.controller.mission import scenario_fence
+from mapless.plant.scenario import scenario_fence
 from mapless.controller.runtime import Controller, ControllerConfig
 from mapless.mavlink import fence, link, mission_protocol
 from mapless.mavlink.link import LocalOrigin, mavlink

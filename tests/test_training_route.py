@@ -107,7 +107,7 @@ def test_train_cli_refuses_route_set_without_route(tmp_path, capsys):
 
 
 def test_route_fences_each_world_and_guards_reversing(slalom):
-    from mapless.controller.mission import scenario_fence
+    from mapless.plant.scenario import scenario_fence
 
     pool = [slalom, generate_world("rocks", 700_125, 1, extent=(120.0, 240.0))]  # a fence of its own
     env = VectorAUVEnv("training", 8, seed=5, r_c=0.0, route={}, worlds=pool)

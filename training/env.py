@@ -50,7 +50,7 @@ import numpy as np
 from mapless.controller import contract
 from mapless.controller.autonomy import NAVIGATION_LAYERS, Autonomy, AutonomySettings, build_autonomy
 from mapless.controller.current_estimate import BatchCurrentEstimator
-from mapless.controller.mission import scenario_fence
+from mapless.plant.scenario import scenario_fence
 from mapless.plant.batch import INPUT_NAMES, BatchPlant, substeps_per
 from mapless.plant.scenario import Scenario, load_scenario
 from mapless.training.randomisation import CurrentLaw, Randomisation, draw_current, draw_sensors, sample_wall_start

@@ -39,7 +39,7 @@ import numpy as np
 from mapless.controller import contract
 from mapless.controller.autonomy import build_autonomy
 from mapless.controller.current_estimate import BatchCurrentEstimator
-from mapless.controller.mission import scenario_fence
+from mapless.plant.scenario import scenario_fence
 from mapless.evaluation.metrics import EpisodeResult, set_optimum_times, summarize
 from mapless.evaluation.over_mavlink import MavlinkView
 

@@ -27,7 +27,8 @@ def _scenario(arg):
 
 def _mission(scn):
     """The scenario's targets, as the controller would fly them from it (a stream's mission replaces them)."""
-    from mapless.controller.mission import Mission, scenario_fence
+    from mapless.controller.mission import Mission
+    from mapless.plant.scenario import scenario_fence
 
     if scn is None or not scn.target_points:
         return None
