@@ -42,7 +42,9 @@ class DStarLite:
     Written for CPython without a compiler (the onboard install): vertices are flat cell ids,
     g, rhs, the costs, each vertex's open key and its cached edges are lists indexed by them,
     the grid's geometry (neighbours, the 3 x 3 block round a cell, rows and columns) comes from
-    tables built once per grid shape, and the hot loops work on local names; the edge cache
+    tables built once per grid shape (grid_tables: neighbour offsets shared by all cells of one
+    border pattern, 8 bytes a cell and table, not a tuple of ids each), and the hot loops work
+    on local names; the edge cache
     is filled only for vertices expanded underconsistent or on a route. The queue is a
     heap of (k1, k2, vertex) with lazy deletion: an entry is current while it equals the
     vertex's open key (k1, k2), and a vertex is pushed again only when its key changes."""
@@ -59,7 +61,7 @@ class DStarLite:
         self.km = 0.0
         self.start = start[0] * self.w + start[1]
         self.last = self.start
-        self._axis, self._diagonal, self._around, self._row, self._col = _grid_tables(self.h, self.w)
+        self._axis, self._diagonal, self._around, self._row, self._col = grid_tables(self.h, self.w)
         self._half_axis, self._half_diagonal = 0.5 * self.cell_m, 0.5 * self.cell_m * _SQ2  # half an edge's length
         self.queue: list = []  # heap of (k1, k2, vertex)
         self._k1: list = [None] * n  # the open key of each vertex in the queue (None: not in it)
@@ -92,9 +94,9 @@ class DStarLite:
             return ()
         half, half_diagonal = self._half_axis, self._half_diagonal
         # a diagonal's corner cells a, b are the two cells it cuts between
-        return (*[(v, half * (cu + cost[v])) for v in self._axis[u] if cost[v] != _INF],
-                *[(v, half_diagonal * (cu + cost[v])) for v, a, b in self._diagonal[u]
-                  if cost[v] != _INF and cost[a] != _INF and cost[b] != _INF])
+        return (*[(u + d, half * (cu + cost[u + d])) for d in self._axis[u] if cost[u + d] != _INF],
+                *[(u + d, half_diagonal * (cu + cost[u + d])) for d, da, db in self._diagonal[u]
+                  if cost[u + d] != _INF and cost[u + da] != _INF and cost[u + db] != _INF])
 
     def _best_rhs(self, u: int) -> float:
         """min over the edges out of u of c(u, v) + g(v) (inf: none). Without cached edges the
@@ -114,16 +116,18 @@ class DStarLite:
         if cu == _INF:
             return best
         half = self._half_axis
-        for v in self._axis[u]:
+        for d in self._axis[u]:
+            v = u + d
             cv = cost[v]
             if cv != _INF:
                 t = half * (cu + cv) + g[v]
                 if t < best:
                     best = t
         half = self._half_diagonal
-        for v, a, b in self._diagonal[u]:
+        for d, da, db in self._diagonal[u]:
+            v = u + d
             cv = cost[v]
-            if cv != _INF and cost[a] != _INF and cost[b] != _INF:
+            if cv != _INF and cost[u + da] != _INF and cost[u + db] != _INF:
                 t = half * (cu + cv) + g[v]
                 if t < best:
                     best = t
@@ -146,7 +150,8 @@ class DStarLite:
         if cu == _INF:
             return out
         half = self._half_axis
-        for v in self._axis[u]:
+        for d in self._axis[u]:
+            v = u + d
             cv = cost[v]
             if cv != _INF and v != goal:
                 t = half * (cu + cv) + gu
@@ -154,9 +159,10 @@ class DStarLite:
                     rhs[v] = t
                     out.append(v)
         half = self._half_diagonal
-        for v, a, b in self._diagonal[u]:
+        for d, da, db in self._diagonal[u]:
+            v = u + d
             cv = cost[v]
-            if cv != _INF and cost[a] != _INF and cost[b] != _INF and v != goal:
+            if cv != _INF and cost[u + da] != _INF and cost[u + db] != _INF and v != goal:
                 t = half * (cu + cv) + gu
                 if t < rhs[v]:
                     rhs[v] = t
@@ -302,14 +308,19 @@ class DStarLite:
             if value == old[k]:
                 continue
             old[k] = value
-            for u in around[k]:
-                edges[u] = None
-                pending.add(u)
+            for d in around[k]:
+                edges[k + d] = None
+                pending.add(k + d)
         if pending:
             self.settled = False
 
     def cost_to_go(self, cell: tuple[int, int]) -> float:
-        return self.g[cell[0] * self.w + cell[1]]
+        """A cell's cost-to-go on the search's present map: min(g, rhs). The search stops once
+        the start's key is the least (Fig. 4), which may leave a vertex overconsistent (g = inf,
+        rhs its cost): the last tick's start, one cell behind the vehicle, usually is."""
+        u = cell[0] * self.w + cell[1]
+        g, rhs = self.g[u], self.rhs[u]
+        return g if g < rhs else rhs
 
     def route(self, start: tuple[int, int], max_cells: int | None = None) -> list[tuple[int, int]]:
         """The route from `start` to the goal, greedily along min c + g; [] when there is none."""
@@ -377,27 +388,38 @@ def pull_subgoal(cost: np.ndarray, here: tuple[float, float], route: list[tuple[
     return best
 
 
+def _offsets(w: int, top: bool, bottom: bool, left: bool, right: bool) -> tuple:
+    """The neighbour offsets of a cell on the given borders (flat ids: v = u + d), in _MOVES order."""
+    axis, diagonal, block = [], [], [0]
+    for di, dj in _MOVES:
+        if (di < 0 and top) or (di > 0 and bottom) or (dj < 0 and left) or (dj > 0 and right):
+            continue
+        d = di * w + dj
+        block.append(d)
+        if di and dj:
+            diagonal.append((d, dj, di * w))  # the corner cells (i, j + dj) and (i + di, j)
+        else:
+            axis.append(d)
+    return tuple(axis), tuple(diagonal), tuple(block)
+
+
 @functools.lru_cache(maxsize=4)
-def _grid_tables(h: int, w: int) -> tuple:
-    """The grid's geometry, built once per shape (it is the same for every target), per vertex:
-    its axis neighbours; its diagonal neighbours as (v, corner cell a, corner cell b), both in
-    _MOVES order (the order route() breaks ties in); the vertex and its in-grid neighbours (the
-    vertices whose edges a change of its cost touches); its row; its column."""
+def grid_tables(h: int, w: int) -> tuple:
+    """The grid's geometry, built once per shape (it is the same for every target), per vertex
+    u as offsets d (neighbour u + d): its axis neighbours; its diagonal neighbours as (d, corner
+    offset a, corner offset b), both in _MOVES order (the order route() breaks ties in); the
+    vertex and its in-grid neighbours (the vertices whose edges a change of its cost touches);
+    its row; its column. A cell's offsets depend only on which borders it lies on, so the nine
+    patterns are shared: 8 bytes a cell and table (per-cell tuples of ids took ~1.2 kB a cell,
+    290 MB on a 500 x 500 grid)."""
     axis, diagonal, around = [], [], []
-    for u in range(h * w):
-        i, j = divmod(u, w)
-        ax, dg, block = [], [], [u]
-        for di, dj in _MOVES:
-            a, b = i + di, j + dj
-            if 0 <= a < h and 0 <= b < w:
-                v = a * w + b
-                block.append(v)
-                if di and dj:
-                    dg.append((v, i * w + b, a * w + j))
-                else:
-                    ax.append(v)
-        axis.append(tuple(ax))
-        diagonal.append(tuple(dg))
-        around.append(tuple(block))
-    cells = range(h * w)
-    return tuple(axis), tuple(diagonal), tuple(around), [u // w for u in cells], [u % w for u in cells]
+    for i in range(h):
+        top, bottom = i == 0, i == h - 1
+        pats = [_offsets(w, top, bottom, j == 0, j == w - 1) for j in ((0, 1, w - 1) if w > 2 else range(w))]
+        row = [pats[0]] + [pats[1]] * (w - 2) + [pats[2]] if w > 2 else pats
+        axis.extend(p[0] for p in row)
+        diagonal.extend(p[1] for p in row)
+        around.extend(p[2] for p in row)
+    rows = [i for i in range(h) for _ in range(w)]  # the loop's own int objects: shared, not one per cell
+    cols = list(range(w)) * h
+    return axis, diagonal, around, rows, cols

@@ -19,12 +19,12 @@ import time
 
 import numpy as np
 
-from mapless.controller.contract import CONTROL_PERIOD_S, SONAR_BEARING_DEG, velocity_to_action
+from mapless.controller.contract import CONTROL_PERIOD_S, SONAR_BEARING_DEG, action_to_velocity, velocity_to_action
 from mapless.controller.navigation.behaviour import Behaviour, NavState
 from mapless.controller.navigation.config import NavigationConfig
 from mapless.controller.navigation.costmap import LETHAL, Costmaps
 from mapless.controller.navigation.grid import OccupancyGrids
-from mapless.controller.navigation.planner import DStarLite, line_of_sight, pull_subgoal, segment_cost
+from mapless.controller.navigation.planner import DStarLite, grid_tables, line_of_sight, pull_subgoal, segment_cost
 from mapless.controller.navigation.safety import filter_actions
 
 _FORWARD = np.abs(np.asarray(SONAR_BEARING_DEG)) <= 30.0  # the sonars within 30 deg of the bow
@@ -32,6 +32,7 @@ _FORWARD = np.abs(np.asarray(SONAR_BEARING_DEG)) <= 30.0  # the sonars within 30
 
 _PASSABLE = float(np.finfo(np.float64).max)  # a line-of-sight ceiling that only a lethal cell exceeds
 _TURN_ON_SPOT = math.radians(60.0)  # RECOVER turns on the spot while its aim lies further off the bow
+_YAW_RATE_MAX = abs(action_to_velocity(0.0, 1.0)[1])  # rad/s: the full yaw command's steady rate (0.18)
 
 
 def _bearing_error(aim, north: float, east: float, psi: float) -> float:
@@ -40,13 +41,16 @@ def _bearing_error(aim, north: float, east: float, psi: float) -> float:
     return (err + math.pi) % (2 * math.pi) - math.pi
 
 
-def _cost_to_go(planner, cell) -> float:
-    """A cell's cost-to-go on the search's present map: min(g, rhs). D* Lite stops once the
-    start's key is the least (Fig. 4), which may leave a vertex overconsistent (g = inf, rhs
-    its cost): the last tick's start, one cell behind the vehicle, usually is."""
-    g = planner.cost_to_go(cell)
-    rhs = getattr(planner, "rhs", None)
-    return min(g, rhs[cell[0] * planner.w + cell[1]]) if rhs is not None else g
+def inside_turning_circle(target, north: float, east: float, psi: float, speed_mps: float) -> bool:
+    """The target lies inside the circle the vehicle turns on at the full yaw rate at this speed
+    (radius R = u / r_max, centred R abeam on the target's side): no turn at this speed reaches
+    it, the vehicle passes it and comes round again (Dubins: a point inside the minimum turning
+    circle needs a slower or a longer way)."""
+    radius = max(0.0, speed_mps) / _YAW_RATE_MAX
+    dn, de = target[0] - north, target[1] - east
+    ahead = dn * math.cos(psi) + de * math.sin(psi)
+    abeam = -dn * math.sin(psi) + de * math.cos(psi)  # positive to starboard
+    return math.hypot(ahead, abs(abeam) - radius) < radius
 
 
 def grid_shape_for(fence, cell_m: float):
@@ -73,6 +77,7 @@ class NavigationStack:
         shape, self._fence_origin = grid_shape_for(fence, c)
         self.fence = fence
         self.grids = OccupancyGrids(self.n, self.cfg.grid, shape)
+        grid_tables(*self.grids.shape)  # the search's geometry, built before the mission flies, not on its first tick
         self.costs = Costmaps(self.grids, self.cfg.costmap)
         self.current = np.zeros((self.n, 2))
         self.current[:] = current
@@ -88,6 +93,8 @@ class NavigationStack:
         self._aim: list[tuple[float, float] | None] = [None] * self.n  # RECOVER flies at this point this tick
         self._prev_cell: list[tuple[int, int] | None] = [None] * self.n  # the vehicle's cell at the last settled tick
         self.flown_ticks = np.zeros(self.n, dtype=np.int64)  # ticks the stack flew the vehicle itself
+        self.speed = np.zeros(self.n)  # m/s: each vehicle's surge speed through the water at the last command
+        self._approach: list[tuple | None] = [None] * self.n  # the target whose final approach the stack flies
         self.tick_s: list[float] = []  # wall time of each look() + command() pair, per lane share
         self.tick_cpu_s: list[float] = []  # and the CPU time of this thread (less at the mercy of a loaded machine)
         self._t0 = None
@@ -113,6 +120,8 @@ class NavigationStack:
             self._aim[k] = None
             self._prev_cell[k] = None
             self.flown_ticks[k] = 0
+            self.speed[k] = 0.0
+            self._approach[k] = None
             if current is not None:
                 self.current[k] = current
             self.costs.reset(int(k), self.fence)  # all unknown (without a fence, independent of the origin)
@@ -177,7 +186,7 @@ class NavigationStack:
         prev = self._prev_cell[k]
         headway = 0.0
         if prev is not None and on_grid and not outside and math.isfinite(to_go) and prev != here:
-            then = _cost_to_go(planner, prev)  # on the map as it is now
+            then = planner.cost_to_go(prev)  # on the map as it is now
             headway = then - to_go if math.isfinite(then) else 0.0
         self._prev_cell[k] = here
         state = beh.step(t_s, target, outside_fence=outside, cost_to_go=to_go, headway_m=headway,
@@ -189,6 +198,8 @@ class NavigationStack:
         self.routes[k] = route or None
         near = math.hypot(target[0] - north, target[1] - east) <= cfg.planner.lookahead_m and bool(route) \
             and line_of_sight(cost, here_f, goal_f, _PASSABLE)
+        if state in (NavState.FOLLOW_POLICY, NavState.FOLLOW_ROUTE) and self._final_approach(k, sonar, target, north, east, psi, near):
+            return target
         if state == NavState.FOLLOW_ROUTE and near:
             return target  # within a lookahead and no wall between: the route's end itself, not a point past it
         if state == NavState.FOLLOW_ROUTE:
@@ -213,6 +224,22 @@ class NavigationStack:
             return aim
         return target
 
+    def _final_approach(self, k, sonar, target, north, east, psi, near) -> bool:
+        """The adaptor's second use (docs/navigation.md), Nav2's goal approach: a target within a
+        lookahead, in line of sight, that lies inside the turning circle at the present speed is
+        approached by the stack at recover_speed_mps (stack._pursue turns on the spot), and so
+        until the target changes or leaves the lookahead or the sight; the policy at 2 m/s flies
+        past it and circles. Nothing close ahead is asked of it (else the policy, which avoids it)."""
+        if not near:
+            self._approach[k] = None
+            return False
+        if self._approach[k] != target and inside_turning_circle(target, north, east, psi, float(self.speed[k])):
+            self._approach[k] = target
+        if self._approach[k] != target or float(np.min(sonar[_FORWARD])) < self.cfg.costmap.vehicle_radius_m + self.cfg.grid.cell_m:
+            return False
+        self._aim[k] = target
+        return True
+
     def _planning_cost(self, cost, goal):
         """The costmap the search runs on: the goal's own cell is never lethal (a target near a
         wall must not be cut off by its own inflation)."""
@@ -236,6 +263,8 @@ class NavigationStack:
         t0, c0 = time.perf_counter(), time.thread_time()
         lanes = np.atleast_1d(np.asarray(lanes, dtype=np.int64))
         action = np.array(action, dtype=np.float64).reshape(-1, 2)
+        if u is not None:
+            self.speed[lanes] = np.broadcast_to(np.asarray(u, dtype=np.float64), lanes.shape)
         for row, k in enumerate(lanes.tolist()):
             if self._aim[k] is not None:
                 action[row] = self._pursue(self._aim[k], float(np.atleast_1d(north)[row]), float(np.atleast_1d(east)[row]),
