@@ -8,7 +8,7 @@ import pytest
 from mapless.controller.contract import CONTROL_PERIOD_S, SONAR_RANGE_M
 from mapless.controller.navigation.behaviour import Behaviour, NavState
 from mapless.controller.navigation.config import BehaviourConfig, NavigationConfig
-from mapless.controller.navigation.stack import NavigationBackend, NavigationStack
+from mapless.controller.navigation.stack import NavigationBackend, NavigationStack, inside_turning_circle
 
 DT = CONTROL_PERIOD_S
 CFG = BehaviourConfig(stall_s=10.0, verdict_s=20.0)
@@ -273,3 +273,34 @@ def test_the_backends_counts_outlive_a_failsafe_reset_but_an_episodes_do_not():
     assert sum(mission["ticks"].values()) == 4 and sum(episode["ticks"].values()) == 1
     assert len(mission["transitions"]) >= len(episode["transitions"])
     assert mission["state"] == episode["state"] == nav.state.name
+
+
+def test_the_turning_circle_grows_with_speed():
+    # at 2 m/s the full yaw rate (0.18 rad/s) turns on a circle of 11 m: a target 5 m ahead and
+    # 5 m abeam lies inside it, on either side; at 0.5 m/s (2.8 m) it does not
+    for abeam in (5.0, -5.0):
+        assert inside_turning_circle((55.0, 50.0 + abeam), 50.0, 50.0, 0.0, 2.0)
+        assert not inside_turning_circle((55.0, 50.0 + abeam), 50.0, 50.0, 0.0, 0.5)
+    assert not inside_turning_circle((80.0, 50.0), 50.0, 50.0, 0.0, 2.0)  # dead ahead
+    assert not inside_turning_circle((50.0, 55.0), 50.0, 50.0, 0.0, 0.0)  # stopped: it turns on the spot
+
+
+def test_the_stack_flies_the_final_approach_to_a_target_inside_the_turning_circle():
+    scan = np.full(10, float(SONAR_RANGE_M))
+
+    def fly(target, speed, ticks=6):
+        nav = NavigationBackend(fence=(0.0, 100.0, 0.0, 100.0))
+        for _ in range(ticks):
+            nav.look(scan, 50.0, 50.0, 0.0, target)
+            act = nav.command(np.array([1.0, 0.0]), 50.0, 50.0, 0.0, speed)
+        return nav, act
+
+    nav, act = fly((52.0, 58.0), 2.0)  # 8 m to starboard, just forward of the beam, at full speed
+    assert nav.tracking and nav.summary()["flown_ticks"] > 0
+    assert act[0] == 0.0 and act[1] == 1.0  # 76 deg off the bow: it turns on the spot to starboard
+    nav, act = fly((52.0, 42.0), 2.0)  # the same to port
+    assert nav.tracking and act[1] == -1.0
+    nav, act = fly((60.0, 52.0), 2.0)  # nearly ahead: the policy's, untouched
+    assert not nav.tracking and nav.summary()["flown_ticks"] == 0 and np.array_equal(act, [1.0, 0.0])
+    nav, act = fly((52.0, 58.0), 0.3)  # slow: a turn reaches it, the policy's
+    assert not nav.tracking
