@@ -8,10 +8,16 @@ per-tick bound (stack.WORK_PER_TICK, the default) and unbounded. Per tick, look(
 the wall time and this thread's CPU time (the CPU time is the steadier figure on a shared
 machine), p50/p90/p99/max in ms, and the share of ticks whose bounded search went on into the
 next tick. Goal (issue 22): p99 <= 5 ms.
+
+Footprint: one stack built and one tick flown towards the first target of the bundled
+multi-target scenario, with its fence and without one (the 1 km open grid): the construction
+and first tick's wall time, then the same traced by tracemalloc (MB held after the tick).
 """
 from __future__ import annotations
 
 import platform
+import time
+import tracemalloc
 
 import numpy as np
 
@@ -61,6 +67,37 @@ def _run(bound, families, per_family: int) -> dict:
     return out
 
 
+def footprint() -> dict:
+    from mapless.controller.navigation.planner import grid_tables
+    from mapless.controller.navigation.stack import NavigationStack
+    from mapless.plant.scenario import load_scenario, scenario_fence
+
+    scn = load_scenario("multi-target")
+    start, target = (scn.start_north, scn.start_east), tuple(scn.target_points[0])
+    sonar = np.full((1, 10), 50.0)
+    out = {}
+    for label, fence in (("fenced", scenario_fence(scn)), ("open", None)):
+        for traced in (False, True):
+            grid_tables.cache_clear()  # each case pays its own tables
+            if traced:
+                tracemalloc.start()
+            t0 = time.perf_counter()
+            stack = NavigationStack(1, fence=fence)
+            t1 = time.perf_counter()
+            stack.look([0], sonar, [start[0]], [start[1]], [0.0], [target])
+            stack.command([0], [[0.5, 0.0]], [start[0]], [start[1]], [0.0])
+            t2 = time.perf_counter()
+            if traced:
+                out[f"footprint_{label}_traced_mb"] = tracemalloc.get_traced_memory()[0] / 1e6
+                tracemalloc.stop()
+            else:
+                out[f"footprint_{label}_grid"] = list(stack.grids.shape)
+                out[f"footprint_{label}_construct_ms"] = (t1 - t0) * 1e3
+                out[f"footprint_{label}_first_tick_ms"] = (t2 - t1) * 1e3
+            del stack
+    return out
+
+
 def bench_navigation(args) -> dict:
     from mapless.controller.navigation import stack as st
 
@@ -70,4 +107,5 @@ def bench_navigation(args) -> dict:
     for label, bound in (("dstar_bounded", st.WORK_PER_TICK), ("dstar", None)):
         for key, value in _run(bound, families, args.episodes_per_family).items():
             result[f"{label}_{key}"] = value
+    result.update(footprint())
     return result
