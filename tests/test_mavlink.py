@@ -11,6 +11,7 @@ from mapless.mavlink import link
 from mapless.mavlink.link import LocalOrigin, mavlink
 from mapless.mavlink.plant_server import PlantServer, PlantServerConfig
 from mapless.plant.scenario import load_scenario
+from mavlink_support import recv
 
 
 def _server(port, scenario="single-target", **kw):
@@ -29,12 +30,7 @@ def _stop(srv, th):
 
 
 def _recv(conn, kind, timeout=5.0, cond=None):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        m = conn.recv_match(type=kind, blocking=True, timeout=0.2)
-        if m is not None and (cond is None or cond(m)):
-            return m
-    return None
+    return recv(conn, kind, timeout, cond)
 
 
 def _command(conn, cmd, *params, timeout=3.0):

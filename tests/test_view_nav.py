@@ -12,9 +12,10 @@ import pytest
 
 from mapless.controller.mission import Mission
 from mapless.controller.navigation.behaviour import NavState
-from mapless.mavlink.link import Tlog, mavlink
+from mapless.mavlink.link import mavlink
 from mapless.view.replay import replay_frames
 from mapless.view.source import read_tlog
+from test_view import _write_tlog
 
 REPO = Path(__file__).resolve().parent.parent
 SHIPPED = REPO / "controller" / "policies" / "default.onnx"
@@ -54,14 +55,6 @@ def _stack_telemetry(states: list[int | None]) -> list[tuple[float, bytes]]:
     return out
 
 
-def _tlog(path: Path, records) -> Path:
-    tlog = Tlog(path)
-    for t, buf in records:
-        tlog.write(buf, t)
-    tlog.close()
-    return path
-
-
 def _cells(frames) -> set:
     cells: set = set()
     for f in frames:
@@ -75,7 +68,7 @@ def _cells(frames) -> set:
 def test_the_reported_state_is_the_behaviour_and_the_rerun_draws_nothing(tmp_path):
     route, policy, recover = int(NavState.FOLLOW_ROUTE), int(NavState.FOLLOW_POLICY), int(NavState.RECOVER)
     states = [policy] * 8 + [route] * 8 + [recover] * 4 + [int(NavState.UNREACHABLE)] * 4
-    frames, _ = replay_frames(_tlog(tmp_path / "stack.tlog", _stack_telemetry(states)), Mission([TARGET], 3.0))
+    frames, _ = replay_frames(_write_tlog(tmp_path / "stack.tlog", _stack_telemetry(states)), Mission([TARGET], 3.0))
     assert len(frames) == len(states)
     # frame k closes before the command of tick k: it shows the state reported after frame k - 1
     assert frames[0]["nav_state"] is None and frames[0]["behaviour"] == "target"
@@ -91,7 +84,7 @@ def test_the_reported_state_is_the_behaviour_and_the_rerun_draws_nothing(tmp_pat
 
 
 def test_without_nav_state_the_route_planner_is_rerun_as_before(tmp_path):
-    frames, _ = replay_frames(_tlog(tmp_path / "routing.tlog", _stack_telemetry([None] * 24)), Mission([TARGET], 3.0))
+    frames, _ = replay_frames(_write_tlog(tmp_path / "routing.tlog", _stack_telemetry([None] * 24)), Mission([TARGET], 3.0))
     assert all(f["nav_state"] is None for f in frames)
     assert _cells(frames)  # the wall, in the re-run's grid
     assert {f["behaviour"] for f in frames} <= {"target", "route", "tracker", "unstick"}
@@ -99,7 +92,7 @@ def test_without_nav_state_the_route_planner_is_rerun_as_before(tmp_path):
 
 
 def test_an_unknown_state_number_is_shown_as_its_number(tmp_path):
-    frames, _ = replay_frames(_tlog(tmp_path / "odd.tlog", _stack_telemetry([0, 9, 9])), Mission([TARGET], 3.0))
+    frames, _ = replay_frames(_write_tlog(tmp_path / "odd.tlog", _stack_telemetry([0, 9, 9])), Mission([TARGET], 3.0))
     assert [f["nav_state"] for f in frames] == [None, "FOLLOW_POLICY", "NAV_STATE 9"]
 
 
