@@ -40,12 +40,16 @@ from mapless.controller.current_estimate import CurrentEstimator
 from mapless.controller.failsafe import Failsafe, FailsafeConfig, VehicleFailsafe, check_ages, ins_problems
 from mapless.controller.filter import NavFilter, NavFilterConfig, ins_measurement
 from mapless.controller.loop import FixedRateLoop, LoopStats, TickRecord
-from mapless.controller.mission import Mission
-from mapless.controller.mission_files import load_mission_file
+from mapless.controller.gcs_links import GcsLinks, param_name, takes_vehicle_away
+from mapless.controller.ground_station import GroundStation
+from mapless.controller.guided import VelocitySetpoints
+from mapless.controller.mission import Home, Mission
+from mapless.controller.mission_files import load_mission_file, mission_from_items
 from mapless.controller.navigation.grid import OPEN_EXTENT_M
 from mapless.controller.policy import load_policy
 from mapless.errors import UserError
-from mapless.mavlink import fence, mission_protocol, wire
+from mapless.mavlink import fence, link, mission_protocol, wire
+from mapless.mavlink.link import ARDUSUB_MODES, MODE_NAMES, LocalOrigin, mavlink, statustext
 from mapless.signals import Stopped, StopSignals
 
 log = logging.getLogger(__name__)
@@ -138,7 +142,6 @@ class Controller:
             cfg.sysid = cfg.target_system  # MAVProxy and QGC show a component of the vehicle's own system
         # the policy first: a wrong model is refused before a connection is even opened
         self.policy = load_policy(cfg.policy, supplies=CONTROLLER_INPUTS)
-        from mapless.mavlink.link import ARDUSUB_MODES
 
         if cfg.mode not in ARDUSUB_MODES:
             raise UserError(f"--mode {cfg.mode}: not an ArduSub mode ({', '.join(ARDUSUB_MODES)})")
@@ -211,7 +214,6 @@ class Controller:
         self.stopped_by = None  # the signal's name, when one stopped the run
         self.setpoints = None  # GUIDED velocity setpoints (controller/guided.py), with --command guided
         self.need_mode = False  # a ground station asked for AUTO / GUIDED: the vehicle back into our mode
-        from mapless.controller.ground_station import GroundStation
 
         self.station = GroundStation(self, cfg.start, cfg.override_timeout)  # GUIDED, AUTO, pause, the pilot
         self.station.hold_initial()
@@ -232,7 +234,6 @@ class Controller:
         if not self.cfg.quiet:
             log.info("[controller t=%8.1fs] %s", t, text)
         if status and self.conn is not None:
-            from mapless.mavlink.link import mavlink, statustext
 
             sev = mavlink.MAV_SEVERITY_INFO if severity is None else severity
             statustext(self.conn, text, sev)
@@ -246,14 +247,12 @@ class Controller:
         return time.time()
 
     def open(self) -> None:
-        from mapless.mavlink import link
 
         self.conn = link.connect(self.cfg.connect, self.cfg.sysid, self.cfg.compid, self.cfg.baud)
         if self.cfg.signing_key:
             self.signing = link.enable_signing(self.conn, self.cfg.signing_key)
         urls = [self.cfg.gcs] if isinstance(self.cfg.gcs, str) else list(self.cfg.gcs or [])
         if urls:
-            from mapless.controller.gcs_links import GcsLinks
 
             self.gcs = GcsLinks(urls, self.cfg.sysid, self.cfg.compid)
             self.gcs_batch = link.Batch(self.gcs)
@@ -272,14 +271,11 @@ class Controller:
         mav.send = send
         self.batch = link.Batch(self.conn)  # the tag and MANUAL_CONTROL in one datagram
         if self.cfg.command == "guided":
-            from mapless.controller.guided import VelocitySetpoints
 
             self.setpoints = VelocitySetpoints(self.conn, self.cfg.target_system, self.cfg.target_component)
 
     def pump(self, timeout: float = 0.0) -> int:
-        from mapless.mavlink import link
 
-        from mapless.controller.gcs_links import takes_vehicle_away
 
         self.stop_signals.check()  # a stop request ends the loop here, between messages
         if timeout > 0:
@@ -320,20 +316,16 @@ class Controller:
     def _refuse_takeover(self, msg) -> None:
         """A ground station's write of SYSID_MYGCS & co. (gcs_links.TAKEOVER_PARAMS) is not passed on:
         it is read instead, so the ground station gets the value in force, and told why."""
-        from mapless.controller.gcs_links import param_name
-        from mapless.mavlink.link import mavlink
 
         name = param_name(msg)
         self.takeover_refused += 1
         self.conn.mav.param_request_read_send(self.cfg.target_system, self.cfg.target_component, name.encode(), -1)
         text = f"refused PARAM_SET {name}: it takes the vehicle from the controller (--gcs-takeover-params)"
         self.log(text)
-        from mapless.mavlink.link import statustext
 
         statustext(self.gcs, text, mavlink.MAV_SEVERITY_WARNING)
 
     def _periodic(self) -> None:
-        from mapless.mavlink.link import mavlink
 
         wall = time.monotonic()
         if wall >= self._next_hb:
@@ -419,7 +411,6 @@ class Controller:
         if kind == "HEARTBEAT":
             if msg.get_srcComponent() != self.cfg.target_component:
                 return
-            from mapless.mavlink.link import mavlink
 
             v.heartbeat_wall = wall
             v.armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
@@ -429,7 +420,6 @@ class Controller:
             self.vehicle_fs.sys_status(msg.onboard_control_sensors_present, msg.onboard_control_sensors_enabled,
                                        msg.onboard_control_sensors_health)
         elif kind == "PARAM_VALUE":
-            from mapless.controller.gcs_links import param_name
 
             self.vehicle_fs.param(param_name(msg), msg.param_value)
         elif kind == "ATTITUDE":
@@ -448,7 +438,6 @@ class Controller:
             v.frame_unix = msg.time_unix_usec / 1e6
             v.frame_new = True
         elif kind == "HOME_POSITION":
-            from mapless.controller.mission import Home
 
             v.home = Home.from_message(msg) or v.home
         elif kind == "GPS_GLOBAL_ORIGIN":
@@ -536,7 +525,6 @@ class Controller:
                                 f"{self.cfg.target_component} on {self.cfg.connect} within {self.cfg.heartbeat_wait:g} s "
                                 "(is the vehicle running, the URL right, the signing key the same?)")
             self.pump(0.05)
-        from mapless.mavlink.link import MODE_NAMES
 
         self.log(f"vehicle found: mode {MODE_NAMES.get(self.v.mode, self.v.mode)}, "
                  f"{'armed' if self.v.armed else 'disarmed'}")
@@ -569,12 +557,10 @@ class Controller:
     def download_mission(self, timeout: float = 1.0) -> Mission | None:
         """The vehicle's mission (MISSION_REQUEST_LIST ... MISSION_ACK) and, when it has targets,
         its fence as the navigation layer's operating area; None if the mission's download fails."""
-        from mapless.mavlink.link import mavlink
 
         items = self._download(mission_protocol.MISSION, timeout)
         if not isinstance(items, list):
             return None
-        from mapless.controller.mission_files import mission_from_items
 
         try:  # seq 0 is the home (ArduPilot, QGC, MAVProxy), not a target; global items wait for HOME_POSITION
             m = mission_from_items(items, "vehicle")
@@ -593,7 +579,6 @@ class Controller:
         fence, one the layer cannot take (mavlink/fence.py says which), or a vehicle that refuses
         the type or does not answer for it (then it is not asked again). Logged, and the --json
         summary's "fence"."""
-        from mapless.mavlink.link import mavlink
 
         if self.fence_report.get("answer") in ("refused", "no answer"):
             return None
@@ -618,7 +603,6 @@ class Controller:
         """(lat, lon) -> (north, east) in the vehicle's local frame: from its GPS_GLOBAL_ORIGIN (the
         origin of ArduPilot's LOCAL_POSITION_NED), asked for when not heard yet, else from its
         HOME_POSITION (whose x, y are the home's local position); None when neither is known."""
-        from mapless.mavlink.link import LocalOrigin, mavlink
 
         if self.v.origin is None:
             self.command(mavlink.MAV_CMD_REQUEST_MESSAGE, (mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN, 0, 0, 0, 0, 0, 0),
@@ -667,7 +651,6 @@ class Controller:
         loop.end_tick()
 
     def _failsafe_events(self, events) -> None:
-        from mapless.mavlink.link import mavlink
 
         for kind, text in events:
             sev = mavlink.MAV_SEVERITY_CRITICAL if kind == "engaged" else mavlink.MAV_SEVERITY_NOTICE
@@ -689,7 +672,6 @@ class Controller:
         if v.ins_problem:
             reasons["ins_values"] = v.ins_problem
         if self.armed_by_us and v.mode is not None and v.mode != self._mode_number:
-            from mapless.mavlink.link import MODE_NAMES
 
             # someone (the pilot, an autopilot failsafe) changed the mode: theirs wins, we hold zero
             reasons["mode"] = f"vehicle in mode {MODE_NAMES.get(v.mode, v.mode)}, not {self.cfg.mode}"
@@ -791,7 +773,6 @@ class Controller:
 
     def _set_vehicle_current(self, seq: int) -> None:
         """Tell the vehicle which target we fly to now (it then watches for that one)."""
-        from mapless.mavlink.link import mavlink
 
         # `seq` is the target's index; past the last target there is no seq to send: the vehicle's
         # own reach detection ends its mission
@@ -802,7 +783,6 @@ class Controller:
 
     def _prepare(self) -> bool:
         """Mission and arming; True when armed with an active mission."""
-        from mapless.mavlink.link import ARDUSUB_MODES, mavlink
 
         if self.need_download and time.monotonic() - self._last_download_try > 2.0:
             self._last_download_try = time.monotonic()
@@ -856,7 +836,6 @@ class Controller:
         return True
 
     def disarm(self) -> None:
-        from mapless.mavlink.link import mavlink
 
         if self.conn is None:
             return  # never connected: nothing to stop
