@@ -18,7 +18,6 @@ def steer_model(surge: float = 0.7, gain: float = 4.0, out_name: str = ONNX_OUTP
 
     `out_name` and `metadata` exist so that tests can build deliberately wrong models from it."""
     try:
-        import onnx
         from onnx import TensorProto, helper, numpy_helper
     except ImportError:
         from mapless.errors import UserError
@@ -49,6 +48,15 @@ def steer_model(surge: float = 0.7, gain: float = 4.0, out_name: str = ONNX_OUTP
                               [helper.make_tensor_value_info(ONNX_INPUT_NAME, TensorProto.FLOAT, ["batch", 15])],
                               [helper.make_tensor_value_info(out_name, TensorProto.FLOAT, ["batch", 2])],
                               initializer=[numpy_helper.from_array(v, k) for k, v in consts.items()])
+    return finished_model(graph, metadata)
+
+
+def finished_model(graph, metadata=None):
+    """`graph` as a checked opset-17 ModelProto carrying the contract's metadata (or `metadata`):
+    the stand-in's, and the tests' hand-built policies'."""
+    import onnx  # the onnx package is a dev dependency: only building a stand-in needs it
+    from onnx import helper
+
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
     model.ir_version = 8
     for k, v in (ONNX_METADATA if metadata is None else metadata).items():

@@ -25,16 +25,10 @@ def _model(nodes, inits, in_shape=("batch", 15), out_shape=("batch", 2), metadat
             v if isinstance(v, np.ndarray) and v.dtype == np.int64 else np.asarray(v, dtype=np.float32), k)
             for k, v in inits.items()],
     )
-    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
-    model.ir_version = 8
-    for k, v in (ONNX_METADATA if metadata is None else metadata).items():
-        p = model.metadata_props.add()
-        p.key, p.value = k, v
-    onnx.checker.check_model(model)
-    return model
+    return finished_model(graph, metadata)
 
 
-from mapless.hil.standin import steer_model  # noqa: E402,F401  (the one stand-in steering policy)
+from mapless.hil.standin import finished_model, steer_model  # noqa: E402,F401  (the one stand-in steering policy)
 
 
 def constant_model(action=(2.0, 0.0), clip=False, in_shape=("batch", 15), out_shape=("batch", 2), metadata=None):
